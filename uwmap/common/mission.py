@@ -1,0 +1,319 @@
+"""The mission: one pydantic model for everything a run is made of, loaded from TOML.
+
+A mission file sets any field; ``--set key.path=value`` overrides one after loading
+(list items by index: ``robots.0.path.speed_px_per_step=20``). Processes get their
+own part of it through small factories, never the whole tree.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+import types
+import typing
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import tomli_w
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from uwmap.common.errors import MissionError
+
+DEFAULT_MISSION = "paper.toml"
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class SceneConfig(_Section):
+    """The sea floor the robots fly over; world frame = this image's pixel grid."""
+
+    kind: Literal["generated", "file"] = "generated"
+    path: str | None = Field(None, description="PNG, JPEG or TIFF when kind = 'file'")
+    width_px: int = Field(4416, ge=256, le=32768)
+    height_px: int = Field(3312, ge=256, le=32768)
+    seed: int = Field(0, ge=0)
+    cache_dir: str | None = Field(None, description="default: $XDG_CACHE_HOME/uwmap")
+
+    @model_validator(mode="after")
+    def _file_needs_path(self) -> SceneConfig:
+        if self.kind == "file" and not self.path:
+            raise ValueError("scene.path is required when scene.kind = 'file'")
+        return self
+
+
+PathKind = Literal["waypoints", "lawnmower", "loop", "figure_eight", "spiral"]
+
+
+class PathConfig(_Section):
+    """A robot's pre-programmed path; heading follows the direction of travel."""
+
+    kind: PathKind = "waypoints"
+    waypoints_px: list[tuple[float, float]] = Field(default_factory=list)
+    center_px: tuple[float, float] | None = None
+    size_px: tuple[float, float] | None = Field(
+        None, description="width and height of a generated pattern"
+    )
+    lanes: int = Field(4, ge=1, le=1000, description="lawnmower lanes")
+    turns: float = Field(2.0, gt=0, le=100, description="spiral turns")
+    laps: int = Field(1, ge=1, le=100, description="loop and figure-eight laps")
+    rotation_rad: float = Field(0.0, ge=-7.0, le=7.0, description="pattern rotation")
+    speed_px_per_step: float = Field(30.68, gt=0, le=10000)
+    start_step: int = Field(0, ge=0)
+    frames: int | None = Field(None, ge=1, description="default: as many as the path holds")
+    altitude: float = Field(
+        1.0, ge=0.5, le=2.0, description="footprint scale relative to the nominal altitude"
+    )
+
+    @model_validator(mode="after")
+    def _pattern_complete(self) -> PathConfig:
+        if self.kind == "waypoints" and len(self.waypoints_px) < 2:
+            raise ValueError("a 'waypoints' path needs at least 2 waypoints_px")
+        if self.kind != "waypoints" and (self.center_px is None or self.size_px is None):
+            raise ValueError(f"a '{self.kind}' path needs center_px and size_px")
+        return self
+
+
+class RobotConfig(_Section):
+    id: int = Field(ge=1, le=65535)
+    path: PathConfig
+
+
+class CameraConfig(_Section):
+    """The downward camera; each imperfection can be switched off with 0."""
+
+    frame_px: int = Field(128, ge=32, le=1024)
+    noise_std_dn: float = Field(2.0, ge=0, le=64, description="sensor noise, grey levels")
+    blur_sigma_px: float = Field(0.5, ge=0, le=8)
+    vignetting: float = Field(0.25, ge=0, le=0.9, description="relative fall-off at corners")
+    light_gradient: float = Field(0.1, ge=0, le=0.9, description="uneven light across frame")
+    seed: int = Field(0, ge=0)
+
+
+class LossConfig(_Section):
+    model: Literal["none", "bernoulli", "gilbert_elliott"] = "none"
+    probability: float = Field(0.0, ge=0, le=1, description="bernoulli loss per fragment")
+    good_to_bad: float = Field(0.01, ge=0, le=1)
+    bad_to_good: float = Field(0.3, ge=0, le=1)
+    loss_good: float = Field(0.0, ge=0, le=1)
+    loss_bad: float = Field(0.5, ge=0, le=1)
+
+
+class OutageConfig(_Section):
+    robots: tuple[int, int] | None = Field(None, description="channel's two robots; all if unset")
+    start_s: float = Field(ge=0)
+    end_s: float = Field(ge=0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> OutageConfig:
+        if self.end_s <= self.start_s:
+            raise ValueError("an outage must end after it starts")
+        return self
+
+
+class LinkConfig(_Section):
+    """The acoustic channel that the link shaper imposes."""
+
+    rate_bps: float = Field(4800.0, gt=0, le=1e9)
+    topology: Literal["mesh", "hub", "shared"] = "mesh"
+    hub_robot: int | None = Field(None, description="relay robot of the hub topology")
+    duplex: Literal["half", "full"] = "half"
+    unlimited: bool = Field(False, description="deliver at once, still accounting every byte")
+    frame_bytes: int = Field(256, ge=16, le=65536, description="modem frame; larger is fragmented")
+    frame_overhead_bytes: int = Field(0, ge=0, le=1024)
+    queue_limit_bytes: int = Field(16384, ge=64)
+    drop_policy: Literal["tail", "oldest"] = "tail"
+    loss: LossConfig = Field(default_factory=LossConfig)
+    outages: list[OutageConfig] = Field(default_factory=list)
+    propagation_delay: bool = False
+    sound_speed_m_per_s: float = Field(1500.0, gt=0)
+    metres_per_px: float = Field(0.01, gt=0)
+    seed: int = Field(0, ge=0)
+
+
+StrategyName = Literal["none", "full", "multi"]
+
+
+class StrategyConfig(_Section):
+    """What each robot sends its peers."""
+
+    name: StrategyName = "multi"
+    d_max_px: float = Field(128.0, gt=0, description="Algorithm 1: only nearer images are sent")
+    jpeg_quality: int = Field(30, ge=1, le=100)
+    update_encoding: Literal["reference", "compact"] = "reference"
+
+
+class ClockConfig(_Section):
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    step_s: float = Field(1.0, gt=0, description="mission seconds per step")
+    realtime_speedup: float = Field(1.0, gt=0, le=1000, description="realtime: mission s per wall s")
+    done_timeout_s: float = Field(60.0, gt=0, description="lockstep: wait this long for agents")
+    max_steps: int | None = Field(None, ge=1)
+
+
+class OutputConfig(_Section):
+    dir: str | None = Field(None, description="default: runs/<timestamp>-<strategy>")
+
+
+MissionName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+
+
+class Mission(_Section):
+    """Everything a run is made of."""
+
+    name: MissionName = "paper"
+    seed: int = Field(1, ge=0)
+    scene: SceneConfig = Field(default_factory=SceneConfig)
+    camera: CameraConfig = Field(default_factory=CameraConfig)
+    link: LinkConfig = Field(default_factory=LinkConfig)
+    strategy: StrategyConfig = Field(default_factory=StrategyConfig)
+    clock: ClockConfig = Field(default_factory=ClockConfig)
+    output: OutputConfig = Field(default_factory=OutputConfig)
+    robots: list[RobotConfig] = Field(min_length=1, max_length=64)
+
+    @model_validator(mode="after")
+    def _robots_consistent(self) -> Mission:
+        ids = [robot.id for robot in self.robots]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"robot ids must be unique, got {ids}")
+        if self.link.topology == "hub":
+            if self.link.hub_robot is None:
+                raise ValueError("link.hub_robot is required when link.topology = 'hub'")
+            if self.link.hub_robot not in ids:
+                raise ValueError(f"link.hub_robot {self.link.hub_robot} is not one of {ids}")
+        for outage in self.link.outages:
+            if outage.robots is not None and not set(outage.robots) <= set(ids):
+                raise ValueError(f"link.outages robots {outage.robots} are not all in {ids}")
+        return self
+
+    @property
+    def robot_ids(self) -> list[int]:
+        return [robot.id for robot in self.robots]
+
+    def robot(self, robot_id: int) -> RobotConfig:
+        for robot in self.robots:
+            if robot.id == robot_id:
+                return robot
+        raise MissionError(f"robot {robot_id} is not in the mission (robots: {self.robot_ids})")
+
+
+# --- loading -------------------------------------------------------------------------
+
+
+def default_mission_path() -> Path:
+    """The packaged reference mission (the seed paper's defaults)."""
+    return Path(str(resources.files("uwmap.launch") / "missions" / DEFAULT_MISSION))
+
+
+def load_mission(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> Mission:
+    """Load a mission file (the default one if ``path`` is None) and apply ``key=value``."""
+    source = str(path) if path is not None else f"mission {DEFAULT_MISSION}"
+    path = Path(path) if path is not None else default_mission_path()
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise MissionError(f"{source}: no such mission file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MissionError(f"{source}: cannot read: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise MissionError(f"{source}: not valid TOML: {exc}") from None
+    for override in overrides:
+        apply_override(data, override)
+    return validate_mission(data, source=source)
+
+
+def validate_mission(data: dict[str, Any], source: str = "mission") -> Mission:
+    """Validate a mission tree; a problem becomes one MissionError line naming the key."""
+    try:
+        return Mission.model_validate(data)
+    except ValidationError as exc:
+        raise MissionError(f"{source}: {describe_validation_error(exc)}") from None
+
+
+def apply_override(data: dict[str, Any], override: str) -> None:
+    """Apply one ``dotted.key=value`` override in place; the value is read as TOML."""
+    key, sep, raw = override.partition("=")
+    key = key.strip()
+    if not sep or not re.fullmatch(r"[A-Za-z0-9_]+(\.[A-Za-z0-9_]+)*", key):
+        raise MissionError(f"--set {override!r}: expected key.path=value")
+    parts = key.split(".")
+    node: Any = data
+    for depth, part in enumerate(parts):
+        last = depth == len(parts) - 1
+        where = ".".join(parts[: depth + 1])
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise MissionError(f"--set {key}: {where} is not an index below {len(node)}")
+            index: int | str = int(part)
+        elif isinstance(node, dict):
+            index = part
+        else:
+            raise MissionError(f"--set {key}: {'.'.join(parts[:depth])} has no sub-keys")
+        if last:
+            node[index] = _parse_value(raw.strip())
+        else:
+            if isinstance(node, dict) and part not in node:
+                node[part] = {}
+            node = node[index]
+
+
+def _parse_value(raw: str) -> Any:
+    try:
+        return tomllib.loads(f"value = {raw}")["value"]
+    except tomllib.TOMLDecodeError:
+        return raw  # a bare word is a string: --set strategy.name=full
+
+
+def mission_to_toml(mission: Mission) -> str:
+    """The mission as TOML, exactly as it would be used (unset optional values left out)."""
+    return tomli_w.dumps(mission.model_dump(mode="json", exclude_none=True))
+
+
+def describe_validation_error(exc: ValidationError) -> str:
+    """One line for the first problem: the dotted key, what is wrong, what is allowed."""
+    error = exc.errors()[0]
+    loc = [part for part in error["loc"] if not _is_union_tag(part)]
+    key = ".".join(str(part) for part in loc) or "mission"
+    more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+    if error["type"] == "extra_forbidden":
+        allowed = _allowed_keys(loc[:-1])
+        hint = f"; allowed: {', '.join(allowed)}" if allowed else ""
+        return f"{key}: unknown key{hint}{more}"
+    if error["type"] == "missing":
+        return f"{key}: required key is missing{more}"
+    message = error["msg"].removeprefix("Value error, ")
+    got = error.get("input")
+    shown = "" if isinstance(got, dict | list) or got is None else f" (got {got!r})"
+    return f"{key}: {message}{shown}{more}"
+
+
+def _is_union_tag(part: object) -> bool:
+    # pydantic puts the union member's type name in the location, e.g. 'tuple[float, float]'
+    return isinstance(part, str) and ("[" in part or part in {"int", "float", "str", "none"})
+
+
+def _allowed_keys(loc: list[Any]) -> list[str]:
+    model: Any = Mission
+    for part in loc:
+        if isinstance(part, int):
+            continue
+        field = model.model_fields.get(part) if isinstance(model, type) else None
+        if field is None:
+            return []
+        model = _model_in(field.annotation)
+        if model is None:
+            return []
+    return sorted(model.model_fields) if isinstance(model, type) else []
+
+
+def _model_in(annotation: Any) -> type[BaseModel] | None:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    if isinstance(annotation, types.UnionType) or typing.get_origin(annotation) is not None:
+        for arg in typing.get_args(annotation):
+            found = _model_in(arg)
+            if found is not None:
+                return found
+    return None

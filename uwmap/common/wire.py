@@ -1,0 +1,161 @@
+"""Binary headers that two processes share: clock ticks, camera frames, truth, done
+reports and the link envelope. Little-endian ``struct`` layouts, each defined once.
+
+These travel on Zenoh between processes, not over the acoustic link, except the
+envelope: its addressing stands for the modem's own frame header, which the link
+shaper charges as ``link.frame_overhead_bytes``.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+from uwmap.common.errors import WireError
+
+
+def _unpack(layout: struct.Struct, data: bytes, what: str) -> tuple:
+    if len(data) < layout.size:
+        raise WireError("truncated", f"{what}: {len(data)} bytes, header needs {layout.size}")
+    return layout.unpack_from(data)
+
+
+def _finite(value: float, what: str) -> float:
+    if not math.isfinite(value):
+        raise WireError("non_finite", f"{what} is {value}")
+    return value
+
+
+@dataclass(frozen=True)
+class ClockTick:
+    """One step of the mission clock; ``final`` closes the mission."""
+
+    step: int
+    mission_time_s: float
+    final: bool = False
+
+    _LAYOUT = struct.Struct("<IdB")
+
+    def encode(self) -> bytes:
+        return self._LAYOUT.pack(self.step, self.mission_time_s, int(self.final))
+
+    @classmethod
+    def decode(cls, data: bytes) -> ClockTick:
+        if len(data) != cls._LAYOUT.size:
+            raise WireError("bad_length", f"clock tick of {len(data)} bytes")
+        step, time_s, final = cls._LAYOUT.unpack(data)
+        if final > 1:
+            raise WireError("bad_flag", f"clock final flag {final}")
+        return cls(step, _finite(time_s, "mission time"), bool(final))
+
+
+@dataclass(frozen=True, eq=False)
+class CameraFrame:
+    """A robot's grey frame at one step (uint8, rows x cols)."""
+
+    robot: int
+    step: int
+    mission_time_s: float
+    image: np.ndarray
+
+    _LAYOUT = struct.Struct("<HIdHH")
+
+    def encode(self) -> bytes:
+        rows, cols = self.image.shape
+        header = self._LAYOUT.pack(self.robot, self.step, self.mission_time_s, rows, cols)
+        return header + np.ascontiguousarray(self.image, dtype=np.uint8).tobytes()
+
+    @classmethod
+    def decode(cls, data: bytes) -> CameraFrame:
+        robot, step, time_s, rows, cols = _unpack(cls._LAYOUT, data, "camera frame")
+        if len(data) != cls._LAYOUT.size + rows * cols or rows == 0 or cols == 0:
+            raise WireError("bad_length", f"camera frame {rows}x{cols} in {len(data)} bytes")
+        pixels = np.frombuffer(data, dtype=np.uint8, offset=cls._LAYOUT.size)
+        return cls(robot, step, _finite(time_s, "mission time"), pixels.reshape(rows, cols))
+
+
+@dataclass(frozen=True)
+class TruthPose:
+    """Where a frame really was: world frame = scene pixels, heading in rad, scale = the
+    ratio of the footprint to the nominal one. For evaluation only."""
+
+    robot: int
+    step: int
+    vertex: int
+    x_px: float
+    y_px: float
+    heading_rad: float
+    scale: float
+
+    _LAYOUT = struct.Struct("<HIIdddd")
+
+    def encode(self) -> bytes:
+        return self._LAYOUT.pack(
+            self.robot, self.step, self.vertex, self.x_px, self.y_px, self.heading_rad, self.scale
+        )
+
+    @classmethod
+    def decode(cls, data: bytes) -> TruthPose:
+        if len(data) != cls._LAYOUT.size:
+            raise WireError("bad_length", f"truth pose of {len(data)} bytes")
+        robot, step, vertex, *values = cls._LAYOUT.unpack(data)
+        for value in values:
+            _finite(value, "truth pose")
+        return cls(robot, step, vertex, *values)
+
+
+@dataclass(frozen=True)
+class DoneReport:
+    """An agent has finished ``step`` (lockstep waits for one from every agent)."""
+
+    robot: int
+    step: int
+
+    _LAYOUT = struct.Struct("<HI")
+
+    def encode(self) -> bytes:
+        return self._LAYOUT.pack(self.robot, self.step)
+
+    @classmethod
+    def decode(cls, data: bytes) -> DoneReport:
+        if len(data) != cls._LAYOUT.size:
+            raise WireError("bad_length", f"done report of {len(data)} bytes")
+        return cls(*cls._LAYOUT.unpack(data))
+
+
+PRIORITY_GRAPH = 0  # graph updates: never wait behind images
+PRIORITY_BULK = 1  # images
+ENVELOPE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """A message handed to the modem: who sends it to whom, in which order, how urgent.
+    The payload is opaque to the link shaper."""
+
+    src: int
+    dst: int
+    seq: int
+    priority: int
+    payload: bytes
+
+    _LAYOUT = struct.Struct("<BHHIB")
+    HEADER_BYTES = _LAYOUT.size
+
+    def encode(self) -> bytes:
+        header = self._LAYOUT.pack(ENVELOPE_VERSION, self.src, self.dst, self.seq, self.priority)
+        return header + self.payload
+
+    @classmethod
+    def decode(cls, data: bytes) -> Envelope:
+        version, src, dst, seq, priority = _unpack(cls._LAYOUT, data, "envelope")
+        if version != ENVELOPE_VERSION:
+            raise WireError("bad_version", f"envelope version {version}")
+        if priority not in (PRIORITY_GRAPH, PRIORITY_BULK):
+            raise WireError("bad_priority", f"envelope priority {priority}")
+        if src == dst:
+            raise WireError("bad_address", f"envelope from {src} to itself")
+        return cls(src, dst, seq, priority, bytes(data[cls._LAYOUT.size :]))

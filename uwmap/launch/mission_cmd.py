@@ -1,0 +1,20 @@
+"""``uwmap mission show [FILE] [--set key=value ...]``: print the resolved mission."""
+
+from __future__ import annotations
+
+import argparse
+
+from uwmap.common.cli_args import add_mission_args, mission_from_args
+from uwmap.common.mission import mission_to_toml
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    actions = parser.add_subparsers(dest="action", metavar="ACTION")
+    actions.required = True
+    show = actions.add_parser("show", help="print the mission as it would be used (TOML)")
+    add_mission_args(show, positional=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    print(mission_to_toml(mission_from_args(args)), end="")
+    return 0
