@@ -109,21 +109,66 @@ class TruthPose:
 
 @dataclass(frozen=True)
 class DoneReport:
-    """An agent has finished ``step`` (lockstep waits for one from every agent)."""
+    """An agent has finished ``step`` and has handed its modem ``tx_total`` envelopes since
+    it started; the shaper waits for that many before it advances past ``step``."""
 
     robot: int
     step: int
+    tx_total: int
 
-    _LAYOUT = struct.Struct("<HI")
+    _LAYOUT = struct.Struct("<HIQ")
 
     def encode(self) -> bytes:
-        return self._LAYOUT.pack(self.robot, self.step)
+        return self._LAYOUT.pack(self.robot, self.step, self.tx_total)
 
     @classmethod
     def decode(cls, data: bytes) -> DoneReport:
         if len(data) != cls._LAYOUT.size:
             raise WireError("bad_length", f"done report of {len(data)} bytes")
         return cls(*cls._LAYOUT.unpack(data))
+
+
+@dataclass(frozen=True)
+class ChannelBacklog:
+    """One of a robot's channels as the shaper sees it at the end of a step."""
+
+    peer: int
+    queued_bytes: int
+    capacity_bytes_per_step: float
+
+
+@dataclass(frozen=True)
+class BacklogReport:
+    """The shaper's end-of-step word to one robot: how many envelopes it delivered to it
+    in ``step`` (the agent waits for them all, which makes lockstep repeatable) and the
+    backlog of each of its channels (flow control)."""
+
+    robot: int
+    step: int
+    delivered: int
+    channels: tuple[ChannelBacklog, ...]
+
+    _HEAD = struct.Struct("<HIIH")
+    _CHANNEL = struct.Struct("<HIf")
+
+    def encode(self) -> bytes:
+        head = self._HEAD.pack(self.robot, self.step, self.delivered, len(self.channels))
+        body = b"".join(
+            self._CHANNEL.pack(c.peer, c.queued_bytes, c.capacity_bytes_per_step)
+            for c in self.channels
+        )
+        return head + body
+
+    @classmethod
+    def decode(cls, data: bytes) -> BacklogReport:
+        robot, step, delivered, count = _unpack(cls._HEAD, data, "backlog report")
+        if len(data) != cls._HEAD.size + count * cls._CHANNEL.size:
+            raise WireError("bad_length", f"backlog report of {count} channels in {len(data)} B")
+        channels = []
+        for offset in range(cls._HEAD.size, len(data), cls._CHANNEL.size):
+            peer, queued, capacity = cls._CHANNEL.unpack_from(data, offset)
+            channels.append(ChannelBacklog(peer, queued, _finite(capacity, "capacity")))
+        return cls(robot, step, delivered, tuple(channels))
 
 
 PRIORITY_GRAPH = 0  # graph updates: never wait behind images
