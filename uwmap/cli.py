@@ -8,9 +8,9 @@ so ``uwmap --version`` stays quick.
 from __future__ import annotations
 
 import argparse
-import typing
 import importlib
 import sys
+import typing
 from collections.abc import Sequence
 
 from uwmap import __version__
@@ -35,7 +35,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Cooperative underwater photo-mapping under acoustic bandwidth limits.",
     )
     parser.add_argument("--version", action="version", version=f"uwmap {__version__}")
-    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
+    subparsers = parser.add_subparsers(
+        dest="command", metavar="COMMAND", parser_class=OneLineParser
+    )
     subparsers.required = True
     for name, (module_name, help_text) in COMMANDS.items():
         module = importlib.import_module(module_name)

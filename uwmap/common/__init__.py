@@ -1,1 +1,1 @@
-"""What several processes share: errors, topic keys, wire headers, the session helper, the mission."""
+"""What several processes share: errors, topic keys, wire headers, Zenoh session, mission."""

@@ -22,7 +22,11 @@ def add_mission_args(parser: argparse.ArgumentParser, *, positional: bool = Fals
     else:
         parser.add_argument("--mission", metavar="FILE", help="mission file (default: paper)")
     parser.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
         help="override one mission value, e.g. link.rate_bps=2400 (repeatable)",
     )
 

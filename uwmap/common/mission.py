@@ -148,7 +148,9 @@ class StrategyConfig(_Section):
 class ClockConfig(_Section):
     mode: Literal["lockstep", "realtime"] = "lockstep"
     step_s: float = Field(1.0, gt=0, description="mission seconds per step")
-    realtime_speedup: float = Field(1.0, gt=0, le=1000, description="realtime: mission s per wall s")
+    realtime_speedup: float = Field(
+        1.0, gt=0, le=1000, description="realtime: mission s per wall s"
+    )
     done_timeout_s: float = Field(60.0, gt=0, description="lockstep: wait this long for agents")
     max_steps: int | None = Field(None, ge=1)
 

@@ -45,15 +45,24 @@ def add_connection_args(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("zenoh")
     group.add_argument("--mode", choices=["peer", "client", "router"], default="peer")
     group.add_argument(
-        "--connect", "-e", action="append", default=[], metavar="ENDPOINT",
+        "--connect",
+        "-e",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
         help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
     )
     group.add_argument(
-        "--listen", "-l", action="append", default=[], metavar="ENDPOINT",
+        "--listen",
+        "-l",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
         help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)",
     )
     group.add_argument(
-        "--no-multicast-scouting", action="store_true",
+        "--no-multicast-scouting",
+        action="store_true",
         help="do not discover peers by UDP multicast (use with fixed endpoints)",
     )
 
@@ -76,9 +85,7 @@ def zenoh_config(options: ConnectionOptions) -> zenoh.Config:
         config.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
     if options.listen:
         config.insert_json5("listen/endpoints", json.dumps(list(options.listen)))
-    config.insert_json5(
-        "scouting/multicast/enabled", json.dumps(options.multicast_scouting)
-    )
+    config.insert_json5("scouting/multicast/enabled", json.dumps(options.multicast_scouting))
     for key, value in options.extra_json5.items():
         config.insert_json5(key, value)
     return config

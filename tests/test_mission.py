@@ -1,0 +1,86 @@
+"""Mission files: the default loads, overrides apply, bad ones fail with one clear line."""
+
+import subprocess
+import sys
+import tomllib
+
+import pytest
+
+from uwmap.common.errors import MissionError
+from uwmap.common.mission import load_mission, mission_to_toml, validate_mission
+
+
+def test_default_mission_holds_the_reference_values():
+    mission = load_mission()
+    assert mission.robot_ids == [1, 2, 3, 4]
+    assert (mission.scene.width_px, mission.scene.height_px) == (4416, 3312)
+    assert mission.camera.frame_px == 128
+    assert mission.link.rate_bps == 4800 and mission.link.duplex == "half"
+    assert mission.link.topology == "mesh"
+    assert mission.strategy.name == "multi" and mission.strategy.jpeg_quality == 30
+    assert sum(robot.path.frames for robot in mission.robots) == 1581
+
+
+def test_resolved_mission_reloads_to_the_same_model(tmp_path):
+    mission = load_mission(overrides=["link.rate_bps=2400", "strategy.name=full"])
+    path = tmp_path / "resolved.toml"
+    path.write_text(mission_to_toml(mission))
+    assert load_mission(path) == mission
+    assert mission.link.rate_bps == 2400 and mission.strategy.name == "full"
+
+
+def test_list_items_are_overridden_by_index():
+    mission = load_mission(overrides=["robots.1.path.speed_px_per_step=12.5"])
+    assert mission.robots[1].path.speed_px_per_step == 12.5
+    assert mission.robots[0].path.speed_px_per_step == 30.68
+
+
+@pytest.mark.parametrize(
+    ("override", "expected"),
+    [
+        ("link.ratee=3", "link.ratee: unknown key; allowed: drop_policy"),
+        ("link.rate_bps=-4", "link.rate_bps: Input should be greater than 0 (got -4)"),
+        ("clock.mode=fast", "clock.mode: Input should be 'lockstep' or 'realtime'"),
+        ("robots.0.path.lanes=0", "robots.0.path.lanes: Input should be greater than or equal"),
+        ("robots.9.id=3", "robots.9 is not an index below 4"),
+        ("strategy", "expected key.path=value"),
+        ("robots.1.id=1", "robot ids must be unique"),
+        ("link.topology=hub", "link.hub_robot is required"),
+    ],
+)
+def test_bad_overrides_name_the_key_and_what_is_allowed(override, expected):
+    with pytest.raises(MissionError) as caught:
+        load_mission(overrides=[override])
+    assert expected in str(caught.value)
+    assert "\n" not in str(caught.value)
+
+
+def test_bad_files_fail_clearly(tmp_path):
+    with pytest.raises(MissionError, match="no such mission file"):
+        load_mission(tmp_path / "missing.toml")
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[link\nrate_bps = 1")
+    with pytest.raises(MissionError, match="not valid TOML"):
+        load_mission(broken)
+    with pytest.raises(MissionError, match="robots: required key is missing"):
+        validate_mission({"name": "x"})
+
+
+def _uwmap(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "uwmap.cli", *args], capture_output=True, text=True, timeout=60
+    )
+
+
+def test_command_line_shows_the_mission_and_fails_in_one_line(tmp_path):
+    version = _uwmap("--version")
+    assert version.returncode == 0 and version.stdout.startswith("uwmap ")
+    shown = _uwmap("mission", "show", "--set", "link.rate_bps=1200")
+    assert shown.returncode == 0, shown.stderr
+    assert tomllib.loads(shown.stdout)["link"]["rate_bps"] == 1200
+    bad = _uwmap("mission", "show", "--set", "link.nope=1")
+    assert bad.returncode == 2
+    assert bad.stderr.count("\n") == 1 and "link.nope: unknown key" in bad.stderr
+    assert "Traceback" not in bad.stderr
+    unknown = _uwmap("mission", "frobnicate")
+    assert unknown.returncode == 2 and unknown.stderr.count("\n") == 1

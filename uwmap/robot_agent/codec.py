@@ -1,0 +1,241 @@
+"""Bytes of Start, Update and Image messages: little-endian, one message-type byte first.
+
+Sizes, type byte included (DESIGN.md, "Wire format"):
+
+- Start: type u8, robot u16, position 3 x f32, quat_xyzw 4 x f32 = 31 bytes.
+- Update: type u8, from (robot u16, vertex u32), to (robot u16, vertex u32), pose
+  difference 7 x f32, covariance format u8, covariance. The format byte is either
+  ``DENSE`` (then 49 x f32, row-major) or the number n of sparse entries, each a u8
+  holding two 4-bit indices (row high, column low, row <= column: the matrix is
+  symmetric, so the upper triangle says it all) and an f32. 42 + 5 n bytes; a
+  registration edge (10 entries) is 92 bytes, dense is 238.
+- Image: type u8, robot u16, vertex u32, length u32, JPEG = 11 + JPEG bytes.
+- Compact Update (``compact`` module): a registration edge in 34 or 38 bytes.
+
+Decoding validates everything and raises ``WireError`` with a reason tag to count by.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Collection
+
+import cv2
+import numpy as np
+
+from uwmap.common.errors import WireError
+from uwmap.robot_agent import compact
+from uwmap.robot_agent.messages import (
+    POSE_DIM,
+    ImageMessage,
+    Message,
+    StartMessage,
+    UpdateMessage,
+    VertexRef,
+)
+
+START, UPDATE, IMAGE, UPDATE_COMPACT = 1, 2, 3, 4
+DENSE = 0xFF
+QUAT_NORM_TOLERANCE = 1e-3
+PSD_TOLERANCE = 1e-6  # relative to the largest eigenvalue
+
+_START = struct.Struct("<BH3f4f")
+_UPDATE_HEAD = struct.Struct("<BHIHI7f")  # the covariance format byte follows
+_SPARSE_ENTRY = struct.Struct("<Bf")
+_DENSE_BODY = struct.Struct(f"<{POSE_DIM * POSE_DIM}f")
+_IMAGE_HEAD = struct.Struct("<BHII")
+_UPPER = np.triu_indices(POSE_DIM)
+
+START_BYTES = _START.size
+UPDATE_HEAD_BYTES = _UPDATE_HEAD.size + 1
+IMAGE_OVERHEAD_BYTES = _IMAGE_HEAD.size
+
+
+class MessageCodec:
+    """Encodes and validates messages of one mission (its robots and frame size)."""
+
+    def __init__(
+        self,
+        *,
+        robot_ids: Collection[int],
+        frame_shape: tuple[int, int],
+        compact_updates: bool = False,
+    ) -> None:
+        self.robot_ids = frozenset(robot_ids)
+        self.frame_shape = tuple(frame_shape)
+        self.compact_updates = compact_updates
+
+    # --- encoding -----------------------------------------------------------------
+
+    def encode(self, message: Message, *, dense: bool = False) -> bytes:
+        """The bytes of ``message``. Updates go compact when the mission asks for it and
+        the edge fits; otherwise sparse or dense covariance, whichever is smaller (or
+        dense when ``dense`` is set)."""
+        if isinstance(message, StartMessage):
+            return _START.pack(START, message.robot, *message.position, *message.quat_xyzw)
+        if isinstance(message, UpdateMessage):
+            if self.compact_updates and not dense:
+                packed = compact.encode(message, UPDATE_COMPACT)
+                if packed is not None:
+                    return packed
+            return _encode_update(message, dense=dense)
+        if isinstance(message, ImageMessage):
+            ref = message.ref
+            head = _IMAGE_HEAD.pack(IMAGE, ref.robot, ref.vertex, len(message.jpeg))
+            return head + message.jpeg
+        raise TypeError(f"not a message: {type(message).__name__}")
+
+    # --- decoding -----------------------------------------------------------------
+
+    def decode(self, data: bytes) -> Message:
+        """The message in ``data``; raises ``WireError`` naming what is wrong."""
+        if not data:
+            raise WireError("truncated", "empty message")
+        kind = data[0]
+        if kind == START:
+            return self._decode_start(data)
+        if kind == UPDATE:
+            return self._decode_update(data)
+        if kind == UPDATE_COMPACT:
+            message = compact.decode(data)
+            self._check_refs(message.from_ref, message.to_ref)
+            return message
+        if kind == IMAGE:
+            return self._decode_image(data)
+        raise WireError("unknown_type", f"message type {kind}")
+
+    def _decode_start(self, data: bytes) -> StartMessage:
+        if len(data) != _START.size:
+            raise WireError("bad_length", f"start message of {len(data)} bytes")
+        _, robot, *values = _START.unpack(data)
+        self._check_robot(robot)
+        _check_finite(values, "start pose")
+        _check_quaternion(values[3:])
+        return StartMessage(robot, values[:3], values[3:])
+
+    def _decode_update(self, data: bytes) -> UpdateMessage:
+        if len(data) < _UPDATE_HEAD.size + 1:
+            raise WireError("truncated", f"update of {len(data)} bytes")
+        _, r_from, v_from, r_to, v_to, *pose = _UPDATE_HEAD.unpack_from(data)
+        form = data[_UPDATE_HEAD.size]
+        from_ref, to_ref = VertexRef(r_from, v_from), VertexRef(r_to, v_to)
+        self._check_refs(from_ref, to_ref)
+        _check_finite(pose, "pose difference")
+        _check_quaternion(pose[3:])
+        body = memoryview(data)[_UPDATE_HEAD.size + 1 :]
+        covariance = _decode_dense(body) if form == DENSE else _decode_sparse(body, form)
+        check_covariance(covariance)
+        return UpdateMessage(from_ref, to_ref, pose[:3], pose[3:], covariance)
+
+    def _decode_image(self, data: bytes) -> ImageMessage:
+        if len(data) < _IMAGE_HEAD.size:
+            raise WireError("truncated", f"image message of {len(data)} bytes")
+        _, robot, vertex, length = _IMAGE_HEAD.unpack_from(data)
+        if length != len(data) - _IMAGE_HEAD.size:
+            raise WireError(
+                "bad_length", f"image says {length} bytes, carries {len(data) - _IMAGE_HEAD.size}"
+            )
+        self._check_robot(robot)
+        jpeg = bytes(data[_IMAGE_HEAD.size :])
+        check_jpeg(jpeg, self.frame_shape)
+        return ImageMessage(VertexRef(robot, vertex), jpeg)
+
+    def _check_robot(self, robot: int) -> None:
+        if robot not in self.robot_ids:
+            raise WireError("unknown_robot", f"robot {robot}")
+
+    def _check_refs(self, from_ref: VertexRef, to_ref: VertexRef) -> None:
+        self._check_robot(from_ref.robot)
+        self._check_robot(to_ref.robot)
+        if from_ref == to_ref:
+            raise WireError("self_edge", f"edge from {from_ref} to itself")
+
+
+def _encode_update(message: UpdateMessage, *, dense: bool) -> bytes:
+    head = _UPDATE_HEAD.pack(
+        UPDATE,
+        message.from_ref.robot,
+        message.from_ref.vertex,
+        message.to_ref.robot,
+        message.to_ref.vertex,
+        *message.position,
+        *message.quat_xyzw,
+    )
+    covariance = message.covariance
+    rows, cols = _UPPER
+    nonzero = np.flatnonzero(covariance[rows, cols])
+    sparse_bytes = _SPARSE_ENTRY.size * len(nonzero)
+    if dense or sparse_bytes >= _DENSE_BODY.size:
+        return head + bytes([DENSE]) + _DENSE_BODY.pack(*covariance.ravel())
+    entries = b"".join(
+        _SPARSE_ENTRY.pack((rows[k] << 4) | cols[k], covariance[rows[k], cols[k]]) for k in nonzero
+    )
+    return head + bytes([len(nonzero)]) + entries
+
+
+def _decode_dense(body: memoryview) -> np.ndarray:
+    if len(body) != _DENSE_BODY.size:
+        raise WireError("bad_length", f"dense covariance of {len(body)} bytes")
+    return np.frombuffer(body, dtype="<f4").reshape(POSE_DIM, POSE_DIM).copy()
+
+
+def _decode_sparse(body: memoryview, count: int) -> np.ndarray:
+    if count > len(_UPPER[0]):
+        raise WireError("bad_format", f"covariance format byte {count}")
+    if len(body) != count * _SPARSE_ENTRY.size:
+        raise WireError("bad_length", f"{count} sparse entries in {len(body)} bytes")
+    covariance = np.zeros((POSE_DIM, POSE_DIM), dtype=np.float32)
+    seen = set()
+    for index, value in _SPARSE_ENTRY.iter_unpack(body):
+        row, col = index >> 4, index & 0x0F
+        if not row <= col < POSE_DIM:
+            raise WireError("bad_index", f"covariance entry ({row}, {col})")
+        if index in seen:
+            raise WireError("duplicate_index", f"covariance entry ({row}, {col}) twice")
+        seen.add(index)
+        covariance[row, col] = covariance[col, row] = value
+    return covariance
+
+
+def _check_finite(values: object, what: str) -> None:
+    if not np.all(np.isfinite(np.asarray(values, dtype=np.float64))):
+        raise WireError("non_finite", f"{what} holds NaN or infinity")
+
+
+def _check_quaternion(quat_xyzw: object) -> None:
+    norm = math.sqrt(sum(float(q) * float(q) for q in quat_xyzw))  # type: ignore[attr-defined]
+    if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
+        raise WireError("bad_quaternion", f"quaternion norm {norm:.6f}")
+
+
+def check_covariance(covariance: np.ndarray) -> None:
+    """Raise ``WireError`` unless ``covariance`` is finite, symmetric and PSD."""
+    if not np.all(np.isfinite(covariance)):
+        raise WireError("non_finite", "covariance holds NaN or infinity")
+    if not np.array_equal(covariance, covariance.T):
+        raise WireError("asymmetric", "covariance is not symmetric")
+    eigenvalues = np.linalg.eigvalsh(covariance.astype(np.float64))
+    floor = -PSD_TOLERANCE * max(1.0, float(np.max(np.abs(eigenvalues))))
+    if eigenvalues[0] < floor:
+        raise WireError("not_psd", f"covariance eigenvalue {eigenvalues[0]:.3g} < 0")
+
+
+def check_jpeg(jpeg: bytes, frame_shape: tuple[int, int]) -> np.ndarray:
+    """The grey frame in ``jpeg``; raises ``WireError`` unless it decodes to the frame size."""
+    if len(jpeg) < 4 or jpeg[:2] != b"\xff\xd8":
+        raise WireError("bad_jpeg", "no JPEG start marker")
+    image = cv2.imdecode(np.frombuffer(jpeg, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise WireError("bad_jpeg", "JPEG does not decode")
+    if image.shape != tuple(frame_shape):
+        raise WireError("wrong_frame_size", f"image {image.shape}, frames are {frame_shape}")
+    return image
+
+
+def encode_jpeg(image: np.ndarray, quality: int) -> bytes:
+    """A grey uint8 frame as JPEG (OpenCV) at ``quality``."""
+    ok, buffer = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return buffer.tobytes()
