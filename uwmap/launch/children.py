@@ -1,0 +1,107 @@
+"""The child processes of a mission: spawned (never forked), logged, watched, stopped."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+# Four agents share two cores: one BLAS thread each avoids oversubscription.
+_SINGLE_THREADED = {
+    "OPENBLAS_NUM_THREADS": "1",
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "PYTHONUNBUFFERED": "1",
+}
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    log_path: Path
+    process: subprocess.Popen
+
+    @property
+    def returncode(self) -> int | None:
+        return self.process.poll()
+
+
+def uwmap_argv(*args: str) -> list[str]:
+    """The command line of a ``uwmap`` subcommand in this interpreter."""
+    return [sys.executable, "-m", "uwmap.cli", *args]
+
+
+class ProcessGroup:
+    """Children started together; the first failure, or the caller, stops them all."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.children: list[Child] = []
+
+    def start(self, name: str, argv: list[str]) -> Child:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log_path = self.log_dir / f"{name}.log"
+        env = {**os.environ, **_SINGLE_THREADED}
+        with log_path.open("wb") as log:
+            process = subprocess.Popen(
+                argv,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                env=env,
+                start_new_session=True,  # Ctrl-C reaches us; we stop the children in order
+            )
+        child = Child(name, argv, log_path, process)
+        self.children.append(child)
+        return child
+
+    def failed(self) -> Child | None:
+        """The first child that exited with an error, if any."""
+        for child in self.children:
+            code = child.returncode
+            if code is not None and code != 0:
+                return child
+        return None
+
+    def running(self) -> list[Child]:
+        return [child for child in self.children if child.returncode is None]
+
+    def wait(self, names: set[str], timeout_s: float) -> bool:
+        """Wait until the named children have exited; False on timeout or a failure."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.failed() is not None:
+                return False
+            if all(c.returncode is not None for c in self.children if c.name in names):
+                return True
+            time.sleep(0.05)
+        return False
+
+    def stop(self, grace_s: float = 10.0) -> None:
+        """SIGINT every running child, then SIGTERM, then SIGKILL, each after a grace time."""
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            alive = self.running()
+            if not alive:
+                return
+            for child in alive:
+                with contextlib.suppress(ProcessLookupError):
+                    child.process.send_signal(sig)
+            deadline = time.monotonic() + grace_s
+            while self.running() and time.monotonic() < deadline:
+                time.sleep(0.05)
+
+    @staticmethod
+    def tail(child: Child, lines: int = 15) -> str:
+        """The last lines a child logged."""
+        try:
+            with child.log_path.open("r", encoding="utf-8", errors="replace") as log:
+                return "".join(deque(log, maxlen=lines))
+        except OSError:
+            return ""

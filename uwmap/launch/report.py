@@ -1,0 +1,92 @@
+"""``report.md``: the run's figures beside the seed paper's, for a person to read."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from uwmap.common.mission import Mission
+
+# Table I of the seed paper (4 robots, 4800 bit/s): mean, std (px), mean heading (rad)
+SEED_TABLE = {
+    "full": (15.91, 8.85, 0.565),
+    "multi": (13.52, 7.70, 0.509),
+    "none": (28.94, 20.99, 1.322),
+}
+STRATEGY_NAMES = {"full": "Full Comms", "multi": "Multi-Robot (Algorithm 1)", "none": "No Comms"}
+
+
+def _number(value: float | None, digits: int = 2) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}"
+
+
+def _triple(values: tuple) -> str:
+    return " | ".join(_number(v, 3 if i == 2 else 2) for i, v in enumerate(values))
+
+
+def error_row(name: str, metrics: dict) -> str:
+    seed = SEED_TABLE.get(name)
+    ours = (
+        metrics["position_error_px"]["mean"],
+        metrics["position_error_px"]["std"],
+        metrics["heading_error_rad"]["mean"],
+    )
+    seed_text = (
+        " | ".join(_number(v, 3 if i == 2 else 2) for i, v in enumerate(seed))
+        if seed
+        else ("n/a | n/a | n/a")
+    )
+    ours_text = " | ".join(_number(v, 3 if i == 2 else 2) for i, v in enumerate(ours))
+    return f"| {STRATEGY_NAMES.get(name, name)} | {ours_text} | {seed_text} |"
+
+
+ERROR_HEADER = (
+    "| strategy | mean pos. error (px) | std (px) | mean heading error (rad) "
+    "| seed mean (px) | seed std (px) | seed heading (rad) |\n"
+    "|---|---|---|---|---|---|---|"
+)
+
+
+def write_report(path: Path, mission: Mission, metrics: dict) -> None:
+    link = metrics["link"]
+    lines = [
+        f"# Run report: mission `{mission.name}`, strategy `{metrics['strategy']}`",
+        "",
+        f"{metrics['robots']} robots, {metrics['frames']} frames, {metrics['steps']} steps; "
+        f"link {mission.link.rate_bps:g} bit/s per channel ({mission.link.topology}, "
+        f"{mission.link.duplex}-duplex{', unlimited' if link.get('unlimited') else ''}).",
+        "",
+        "## Map accuracy (mean over robots of each robot's final map)",
+        "",
+        ERROR_HEADER,
+        error_row(metrics["strategy"], metrics),
+        "",
+        "| robot | vertices held | mean (px) | std (px) | heading (rad) |",
+        "|---|---|---|---|---|",
+    ]
+    for robot, errors in metrics["per_robot"].items():
+        lines.append(
+            f"| {robot} | {errors['vertices']} | {_number(errors['position_mean_px'])} | "
+            f"{_number(errors['position_std_px'])} | {_number(errors['heading_mean_rad'], 3)} |"
+        )
+    lines += [
+        "",
+        "## Exchange",
+        "",
+        f"- inter-robot edges: {metrics['inter_robot_edges']}",
+        f"- images sent: {metrics['images_sent']}, images that produced an edge: "
+        f"{metrics['images_useful']}",
+        f"- bytes per channel per step: mean {_number(link['mean_bytes_per_channel_step'], 1)}, "
+        f"max {link['max_bytes_per_channel_step']}, capacity "
+        f"{_number(link['capacity_bytes_per_channel_step'], 1)}; steps over capacity: "
+        f"{link['over_capacity_steps']}",
+        f"- wall time {metrics['wall_s']:.1f} s for {metrics['mission_s']:.0f} mission s "
+        f"({_number(metrics['realtime_factor'], 1)}x real time)",
+        "",
+        "![position error per vertex](errors.png)",
+        "",
+        "![bytes per channel per step](bandwidth.png)",
+        "",
+        "![photomosaics](mosaic.png)",
+        "",
+    ]
+    path.write_text("\n".join(lines), encoding="utf-8")

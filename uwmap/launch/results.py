@@ -1,0 +1,109 @@
+"""Turn a finished run folder into metrics.json, report.md and the pictures."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from uwmap.common.errors import UwmapError
+from uwmap.common.mission import Mission
+from uwmap.common.tum import read_tum, write_tum
+from uwmap.common.wire import TruthPose
+from uwmap.launch.evaluation import MapErrors, Poses, map_errors, team_errors, vertex_errors
+from uwmap.launch.link_summary import load_link_table
+from uwmap.launch.mosaic_sheet import compose_mosaics
+from uwmap.launch.plots import plot_bandwidth, plot_errors
+from uwmap.launch.report import write_report
+from uwmap.launch.run import RunOutcome
+
+TRAJECTORY = re.compile(r"trajectory_robot_(\d+)\.tum$")
+
+
+def robot_dir(out_dir: Path, robot: int) -> Path:
+    """Where agent ``robot`` writes its outputs (the agent and the launcher agree here)."""
+    return out_dir / f"robot_{robot}"
+
+
+def truth_poses(truth: dict[tuple[int, int], TruthPose]) -> Poses:
+    return {key: (p.x_px, p.y_px, p.heading_rad) for key, p in truth.items()}
+
+
+def write_truth(out_dir: Path, truth: dict[tuple[int, int], TruthPose], step_s: float) -> None:
+    """Each robot's true trajectory as TUM, timestamps = mission time of the frame."""
+    for robot in sorted({robot for robot, _ in truth}):
+        rows = [
+            (p.step * step_s, p.x_px, p.y_px, p.heading_rad)
+            for (owner, _), p in truth.items()
+            if owner == robot
+        ]
+        write_tum(out_dir / "truth" / f"robot_{robot}.tum", rows)
+
+
+def load_map(out_dir: Path, holder: int, mission: Mission) -> tuple[Poses, dict]:
+    """Robot ``holder``'s final map: every vertex it holds, keyed (owner, vertex), and
+    the mission time of each."""
+    poses: dict[tuple[int, int], tuple[float, float, float]] = {}
+    times: dict[tuple[int, int], float] = {}
+    folder = robot_dir(out_dir, holder)
+    files = sorted(folder.glob("trajectory_robot_*.tum"))
+    if not files:
+        raise UwmapError(f"{folder}: agent {holder} wrote no trajectories")
+    step_s = mission.clock.step_s
+    for path in files:
+        owner = int(TRAJECTORY.search(path.name).group(1))
+        start_step = mission.robot(owner).path.start_step
+        for time_s, x_px, y_px, heading_rad in read_tum(path):
+            # vertex v of a robot is its v-th frame, taken at step start_step + v
+            vertex = int(round(time_s / step_s)) - start_step
+            poses[(owner, vertex)] = (x_px, y_px, heading_rad)
+            times[(owner, vertex)] = time_s
+    return poses, times
+
+
+def load_counters(out_dir: Path, robot: int) -> dict:
+    path = robot_dir(out_dir, robot) / "counters.json"
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise UwmapError(f"{path}: cannot read the agent's counters: {exc}") from None
+
+
+def evaluate_run(mission: Mission, outcome: RunOutcome) -> dict:
+    """Evaluate every robot's final map against the truth and write the run's outputs."""
+    out_dir = outcome.out_dir
+    truth = truth_poses(outcome.truth)
+    write_truth(out_dir, outcome.truth, mission.clock.step_s)
+    maps: dict[int, MapErrors] = {}
+    errors_over_time = {}
+    for robot in mission.robot_ids:
+        estimate, times = load_map(out_dir, robot, mission)
+        maps[robot] = map_errors(estimate, truth)
+        keys, errors = vertex_errors(estimate, truth)
+        errors_over_time[robot] = (np.array([times[k] for k in keys]), errors[:, 0])
+    counters = {robot: load_counters(out_dir, robot) for robot in mission.robot_ids}
+    link = load_link_table(out_dir)
+    metrics = {
+        "strategy": mission.strategy.name,
+        "robots": len(mission.robots),
+        "frames": len(outcome.truth),
+        "steps": outcome.steps,
+        **team_errors(maps),
+        "inter_robot_edges": sum(c.get("inter_robot_edges_found", 0) for c in counters.values()),
+        "images_sent": sum(c.get("images_sent", 0) for c in counters.values()),
+        "images_useful": sum(c.get("images_useful", 0) for c in counters.values()),
+        "link": link.summary(),
+        "wall_s": outcome.wall_s,
+        "mission_s": outcome.mission_s,
+        "realtime_factor": outcome.mission_s / outcome.wall_s if outcome.wall_s > 0 else None,
+        "per_robot": {str(robot): maps[robot].as_dict() for robot in mission.robot_ids},
+    }
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+    title = f"{mission.name}, strategy {mission.strategy.name}"
+    plot_errors(out_dir / "errors.png", errors_over_time, title)
+    plot_bandwidth(out_dir / "bandwidth.png", link, title)
+    compose_mosaics(out_dir / "mosaic.png", [robot_dir(out_dir, r) for r in mission.robot_ids])
+    write_report(out_dir / "report.md", mission, metrics)
+    return metrics
