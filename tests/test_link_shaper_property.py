@@ -1,0 +1,120 @@
+"""Property tests: random traffic never beats a channel's capacity in any step, and every
+byte offered is delivered, lost, dropped, refused or still queued. Plus the step gate."""
+
+from __future__ import annotations
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from uwmap.common.mission import LinkConfig
+from uwmap.common.wire import Envelope
+from uwmap.link_shaper.factory import shaper_from_link_config
+from uwmap.link_shaper.gate import StepGate
+
+ROBOTS = [1, 2, 3, 4]
+
+links = st.fixed_dictionaries({
+    "rate_bps": st.integers(20, 2000).map(lambda capacity: 8.0 * capacity),
+    "topology": st.sampled_from(["mesh", "hub", "shared"]),
+    "duplex": st.sampled_from(["half", "full"]),
+    "frame_bytes": st.integers(16, 300),
+    "frame_overhead_bytes": st.integers(0, 20),
+    "queue_limit_bytes": st.integers(64, 5000),
+    "drop_policy": st.sampled_from(["tail", "oldest"]),
+    "loss": st.fixed_dictionaries({
+        "model": st.sampled_from(["none", "bernoulli", "gilbert_elliott"]),
+        "probability": st.floats(0, 0.5),
+    }),
+    "outages": st.lists(st.fixed_dictionaries({
+        "start_s": st.integers(0, 10), "end_s": st.integers(11, 14)}), max_size=1),
+    "seed": st.integers(0, 100),
+})
+offers = st.tuples(
+    st.sampled_from([*ROBOTS, 9]),  # robot of the key; 9 is unknown
+    st.sampled_from([*ROBOTS, 7]),  # destination; 7 is unknown
+    st.integers(0, 3000),  # payload bytes
+    st.integers(0, 2),  # priority; 2 is malformed
+    st.booleans(),  # truncate the envelope
+)
+traffic = st.lists(st.lists(offers, max_size=12), min_size=1, max_size=14)
+
+
+@settings(max_examples=60, deadline=None)
+@given(link=links, steps=traffic)
+def test_capacity_is_never_exceeded_and_bytes_are_conserved(link: dict, steps: list) -> None:
+    config = LinkConfig(**link, hub_robot=2)
+    shaper = shaper_from_link_config(config, ROBOTS, 1.0)
+    shaper.advance(0, 0.0)
+    capacity_per_transmitter = config.rate_bps / 8
+    ledger: dict[str, dict[str, int]] = {}
+    seq = 0
+    for k, step_offers in enumerate(steps, start=1):
+        for robot, dst, size, priority, truncate in step_offers:
+            seq += 1
+            raw = Envelope(robot, dst, seq, 0, bytes(size)).encode()
+            raw = raw[:4] if truncate else raw[:9] + bytes([priority]) + raw[10:]
+            shaper.offer(None if robot == 9 else robot, raw)
+        for row in shaper.advance(k, float(k)).stats.channels:
+            transmitters = 1 if config.duplex == "half" else (
+                len(ROBOTS) if row.channel == "shared" else 2)
+            assert row.sent_bytes <= transmitters * capacity_per_transmitter
+            totals = ledger.setdefault(row.channel, dict.fromkeys(
+                ["offered", "delivered", "lost", "dropped", "refused"], 0))
+            for name in totals:
+                totals[name] += getattr(row, f"{name}_bytes")
+            totals["queued"] = row.queued_bytes
+    for channel, t in ledger.items():
+        accounted = t["delivered"] + t["lost"] + t["dropped"] + t["refused"] + t["queued"]
+        assert t["offered"] == accounted, channel
+    e2e = shaper.totals
+    assert e2e.offered_bytes == (e2e.delivered_bytes + e2e.lost_bytes + e2e.dropped_bytes
+                                 + e2e.refused_bytes + shaper.queued_bytes())
+
+
+def test_saturated_channel_uses_its_whole_capacity() -> None:
+    shaper = shaper_from_link_config(LinkConfig(frame_overhead_bytes=4), ROBOTS, 1.0)
+    shaper.advance(0, 0.0)
+    sent = []
+    for k in range(1, 30):
+        for src, dst in [(1, 2), (2, 1)]:
+            shaper.offer(src, Envelope(src, dst, k, 1, bytes(1000)).encode())
+        sent.append(next(r for r in shaper.advance(k, float(k)).stats.channels
+                         if r.channel == "1-2").sent_bytes)
+    assert sent == [600] * len(sent)
+
+
+# --- the step gate -----------------------------------------------------------------
+
+
+def test_gate_waits_for_done_reports_and_their_envelopes() -> None:
+    gate = StepGate((1, 2))
+    assert gate.missing(0) == []  # the first tick waits for nobody
+    gate.processed(0)
+    assert {m.robot for m in gate.missing(1)} == {1, 2}
+    gate.on_done(1, 0, 2)
+    gate.on_done(2, 0, 0)
+    assert [m.robot for m in gate.missing(1)] == [1]
+    gate.on_envelope(1)
+    gate.on_envelope(1)
+    assert gate.missing(1) == []
+
+
+def test_gate_gives_up_on_a_dead_agent_and_takes_it_back() -> None:
+    gate = StepGate((1, 2))
+    gate.processed(0)
+    gate.on_done(1, 0, 0)
+    assert "robot 2 did not report step 0 done" in gate.missing(1)[0].describe(1)
+    gate.give_up([2])
+    gate.on_done(1, 1, 0)
+    assert gate.missing(2) == []  # robot 2 is not waited for any more
+    for _ in range(5):
+        gate.on_envelope(2)
+    gate.on_done(2, 1, 5)
+    gate.on_done(2, 2, 5)  # back, and counted again
+    gate.on_done(1, 2, 0)
+    assert gate.missing(3) == []
+    gate.on_done(2, 3, 1)  # restarted: counts from 0 again
+    gate.on_done(1, 3, 0)
+    assert [m.robot for m in gate.missing(4)] == [2]
+    gate.on_envelope(2)
+    assert gate.missing(4) == []

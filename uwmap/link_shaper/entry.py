@@ -1,0 +1,30 @@
+"""``uwmap shaper --mission FILE [--out DIR]``: the acoustic channel as its own process."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+from uwmap.common.cli_args import (
+    add_connection_args,
+    add_mission_args,
+    connection_from_args,
+    mission_from_args,
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_mission_args(parser)
+    parser.add_argument(
+        "--out", metavar="DIR", type=Path,
+        help="run folder: write link_stats.jsonl and link_totals.json there at the end",
+    )
+    add_connection_args(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from uwmap.link_shaper.process import main  # Zenoh is imported only when it runs
+
+    logging.basicConfig(format="uwmap shaper: %(levelname)s: %(message)s", level=logging.INFO)
+    return main(mission_from_args(args), connection_from_args(args), args.out)

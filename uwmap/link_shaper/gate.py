@@ -1,0 +1,87 @@
+"""Step 2 of docs/step-protocol.md: before tick k, wait for every robot's
+``DoneReport(robot, k-1, tx_total)`` and for the ``tx_total`` envelopes it announces.
+
+Pure bookkeeping; the process supplies wall-clock time. A robot that has not reported
+within the timeout is marked absent and is not waited for again until it reports (its
+agent died); when an agent restarts its ``tx_total`` starts from 0 again, which the
+gate recognises and counts from there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass
+class _Robot:
+    received: int = 0  # envelopes seen on its tx key, well-formed or not
+    base: int = 0  # envelopes of earlier incarnations of its agent
+    done_step: int | None = None
+    tx_total: int = 0
+    absent: bool = False
+
+
+@dataclass(frozen=True)
+class Missing:
+    """A robot the gate is still waiting for at some step."""
+
+    robot: int
+    done_step: int | None
+    received: int
+    expected: int | None
+
+    def describe(self, step: int) -> str:
+        if self.done_step is None or self.done_step < step - 1:
+            return f"robot {self.robot} did not report step {step - 1} done"
+        return (f"robot {self.robot} reported step {step - 1} done but only "
+                f"{self.received} of its {self.expected} envelopes arrived")
+
+
+class StepGate:
+    """Decides when a lockstep tick may be processed."""
+
+    def __init__(self, robots: tuple[int, ...]) -> None:
+        self._robots = {robot: _Robot() for robot in robots}
+        self._first_tick_seen = False
+
+    def on_envelope(self, robot: int | None) -> None:
+        if robot in self._robots:
+            self._robots[robot].received += 1
+
+    def on_done(self, robot: int, step: int, tx_total: int) -> None:
+        state = self._robots.get(robot)
+        if state is None:
+            return
+        if state.done_step is not None and tx_total < state.tx_total:
+            # A new incarnation counts from 0: what the old one announced is its base.
+            # (Envelopes the old one sent after its last report make the gate early, once.)
+            state.base += state.tx_total
+        state.done_step = step
+        state.tx_total = tx_total
+        state.absent = False
+
+    def missing(self, step: int) -> list[Missing]:
+        """Robots not yet done with ``step - 1``; empty means tick ``step`` may go.
+        The first tick the shaper sees waits for nobody: nothing came before it."""
+        if not self._first_tick_seen:
+            return []
+        waiting = []
+        for robot, state in self._robots.items():
+            if state.absent:
+                continue
+            if state.done_step is None or state.done_step < step - 1:
+                waiting.append(Missing(robot, state.done_step, state.received, None))
+            elif state.received < state.base + state.tx_total:
+                expected = state.base + state.tx_total
+                waiting.append(Missing(robot, state.done_step, state.received - state.base,
+                                       expected - state.base))
+        return waiting
+
+    def processed(self, step: int) -> None:
+        """Tick ``step`` was processed."""
+        self._first_tick_seen = True
+
+    def give_up(self, robots: list[int]) -> None:
+        """Stop waiting for ``robots`` until they report again."""
+        for robot in robots:
+            self._robots[robot].absent = True

@@ -1,0 +1,155 @@
+"""The link shaper process: Zenoh in, the pure LinkShaper in one thread, Zenoh out.
+
+Subscriber callbacks only put raw samples on a queue; the main loop decodes, shapes and
+publishes, so all shaping happens in one thread. In lockstep a tick waits at the
+StepGate (bounded by ``clock.done_timeout_s``) before the shaper advances to it.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import zenoh
+
+from uwmap.common.errors import WireError
+from uwmap.common.keys import MissionKeys
+from uwmap.common.mission import Mission
+from uwmap.common.session import ConnectionOptions, open_session, stop_on_signals
+from uwmap.common.wire import ClockTick, DoneReport, TruthPose
+from uwmap.link_shaper.factory import shaper_from_link_config
+from uwmap.link_shaper.gate import StepGate
+from uwmap.link_shaper.output import write_accounting
+from uwmap.link_shaper.shaper import LinkShaper
+from uwmap.link_shaper.stats_wire import StatsReport
+
+log = logging.getLogger("uwmap.link_shaper")
+_POLL_S = 0.05  # how often the loop looks at the stop flag and the gate's timeout
+_DRAIN = 4096  # samples handled between looks at the pending ticks
+
+
+def _robot_in(key: str, leaf_from_end: int) -> int | None:
+    part = key.split("/")[-leaf_from_end]
+    return int(part) if part.isdigit() else None
+
+
+class _Loop:
+    """The main loop's state: pending ticks, the gate, what has been published."""
+
+    def __init__(self, mission: Mission, session: zenoh.Session, shaper: LinkShaper) -> None:
+        self.keys = MissionKeys(mission.name)
+        self.lockstep = mission.clock.mode == "lockstep"
+        self.timeout_s = mission.clock.done_timeout_s
+        self.shaper = shaper
+        self.gate = StepGate(shaper.topology.robots)
+        self.pending: deque[tuple[ClockTick, float]] = deque()  # tick, wall time it came
+        self.last_step: int | None = None
+        self.finished = False
+        self.reports: list[StatsReport] = []
+        self.bad_control: dict[str, int] = {}
+        block = zenoh.CongestionControl.BLOCK  # never let Zenoh drop what we account for
+        robots = shaper.topology.robots
+        self.rx = {r: session.declare_publisher(self.keys.modem_rx(r), congestion_control=block)
+                   for r in robots}
+        self.backlog = {r: session.declare_publisher(self.keys.modem_backlog(r),
+                                                     congestion_control=block) for r in robots}
+        self.stats = session.declare_publisher(self.keys.modem_stats, congestion_control=block)
+
+    def handle(self, kind: str, key: str, data: bytes) -> None:
+        """One sample from a subscriber."""
+        try:
+            if kind == "tx":
+                robot = _robot_in(key, 2)
+                self.gate.on_envelope(robot)
+                self.shaper.offer(robot, data)
+            elif kind == "done":
+                report = DoneReport.decode(data)
+                self.gate.on_done(report.robot, report.step, report.tx_total)
+            elif kind == "clock":
+                self.pending.append((ClockTick.decode(data), time.monotonic()))
+            elif kind == "truth":
+                pose = TruthPose.decode(data)
+                self.shaper.set_position(pose.robot, pose.x_px, pose.y_px)
+        except WireError as exc:
+            self.bad_control[f"{kind}:{exc.reason}"] = self.bad_control.get(
+                f"{kind}:{exc.reason}", 0) + 1
+
+    def run_ready_ticks(self) -> None:
+        """Process every pending tick whose wait is over."""
+        while self.pending and not self.finished:
+            tick, since = self.pending[0]
+            if self.lockstep:
+                missing = self.gate.missing(tick.step)
+                if missing:
+                    if time.monotonic() - since < self.timeout_s:
+                        return
+                    for m in missing:
+                        log.warning("%s within %.0f s; going on without it",
+                                    m.describe(tick.step), self.timeout_s)
+                    self.gate.give_up([m.robot for m in missing])
+            self.pending.popleft()
+            self._process(tick)
+
+    def _process(self, tick: ClockTick) -> None:
+        stale = self.last_step is not None and tick.step <= self.last_step
+        if stale and not tick.final:
+            return  # a repeated tick: already done
+        output = self.shaper.advance(tick.step, tick.mission_time_s)
+        for dst, envelope in output.deliveries:
+            self.rx[dst].put(envelope)
+        for report in output.backlogs:
+            self.backlog[report.robot].put(report.encode())
+        assert output.stats is not None
+        self.stats.put(output.stats.encode())
+        self.reports.append(output.stats)
+        self.gate.processed(tick.step)
+        self.last_step = tick.step
+        self.finished = tick.final
+
+
+def main(
+    mission: Mission, connection: ConnectionOptions, out_dir: Path | None = None,
+    *, stop: threading.Event | None = None,
+) -> int:
+    """Shape the mission's robot-to-robot traffic until the final tick or SIGINT/SIGTERM;
+    then write the accounting into ``out_dir`` (if given). Returns the exit code."""
+    stop = stop if stop is not None else stop_on_signals()
+    shaper = shaper_from_link_config(mission.link, mission.robot_ids, mission.clock.step_s)
+    inbox: queue.SimpleQueue[tuple[str, str, bytes]] = queue.SimpleQueue()
+    keys = MissionKeys(mission.name)
+
+    def subscribe(session: zenoh.Session, key: str, kind: str) -> zenoh.Subscriber:
+        def callback(sample: zenoh.Sample) -> None:
+            inbox.put((kind, str(sample.key_expr), sample.payload.to_bytes()))
+        return session.declare_subscriber(key, callback)
+
+    with open_session(connection) as session:
+        loop = _Loop(mission, session, shaper)
+        subscribers = [
+            subscribe(session, keys.clock, "clock"),
+            subscribe(session, keys.modem_tx_all, "tx"),
+            subscribe(session, keys.agent_done_all, "done"),
+        ]
+        if mission.link.propagation_delay:
+            subscribers += [subscribe(session, keys.truth(r), "truth") for r in mission.robot_ids]
+        token = session.liveliness().declare_token(keys.alive("shaper"))
+        while not stop.is_set() and not loop.finished:
+            try:
+                loop.handle(*inbox.get(timeout=_POLL_S))
+                for _ in range(_DRAIN):  # take what is there before looking at the ticks
+                    loop.handle(*inbox.get_nowait())
+            except queue.Empty:
+                pass
+            loop.run_ready_ticks()
+        token.undeclare()
+        for subscriber in subscribers:
+            subscriber.undeclare()
+    if loop.bad_control:
+        log.warning("ignored malformed control messages: %s", loop.bad_control)
+    if out_dir is not None:
+        write_accounting(out_dir, loop.reports, shaper.totals)
+    return 0
