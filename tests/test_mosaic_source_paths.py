@@ -1,0 +1,68 @@
+"""Paths: generators at the robot's speed, heading along travel, the seed's statistics."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from uwmap.common.errors import MissionError
+from uwmap.common.mission import PathConfig, load_mission
+from uwmap.mosaic_source.path_stats import back_edges, path_stats
+from uwmap.mosaic_source.paths import mission_steps, path_from_config, team_paths
+
+SCENE = {"width_px": 4416, "height_px": 3312, "frame_px": 128}
+
+
+def test_default_mission_reproduces_the_seed_statistics() -> None:
+    mission = load_mission()
+    paths = team_paths(mission.robots, **SCENE)
+    stats = path_stats(paths, 128)
+    seed = {
+        "frames": 1581,
+        "longest_path": 438,
+        "steps": 513,
+        "mean_px_per_step": 30.68,
+        "back_edges_per_vertex": 2.314,
+    }
+    for name, value in seed.items():
+        assert getattr(stats, name) == pytest.approx(value, rel=0.02), name
+    assert stats.inter_robot_pairs > 0  # the robots cross each other's tracks
+    assert all((back_edges(p, 128) > 2).any() for p in paths[2:])  # and loops exist
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        PathConfig(kind="lawnmower", center_px=(1000, 800), size_px=(900, 500), lanes=3),
+        PathConfig(kind="loop", center_px=(1000, 800), size_px=(900, 500), laps=2),
+        PathConfig(kind="figure_eight", center_px=(1000, 800), size_px=(900, 500)),
+        PathConfig(kind="spiral", center_px=(1000, 800), size_px=(900, 900), turns=3),
+        PathConfig(waypoints_px=[(300, 300), (900, 300), (900, 1000)], speed_px_per_step=20),
+    ],
+)
+def test_generators_travel_at_speed_and_head_along_travel(config: PathConfig) -> None:
+    path = path_from_config(1, config, **SCENE)
+    steps = np.diff(path.xy_px, axis=0)
+    assert np.allclose(np.hypot(*steps.T), config.speed_px_per_step)
+    travel = np.arctan2(steps[:, 1], steps[:, 0])
+    turn = np.angle(np.exp(1j * (path.heading_rad[1:] - travel)))
+    assert np.abs(turn).max() < 0.5  # the heading is the tangent, between two chords
+
+
+def test_start_step_frames_and_heading_sign() -> None:
+    config = PathConfig(waypoints_px=[(300, 300), (300, 900)], start_step=7, frames=10)
+    path = path_from_config(3, config, **SCENE)
+    assert path.frames == 10 and path.vertex_at(6) is None and path.vertex_at(7) == 0
+    assert path.vertex_at(16) == 9 and path.vertex_at(17) is None
+    assert np.allclose(path.heading_rad, math.pi / 2)  # travelling down the image (+y)
+    assert mission_steps([path]) == 17 and mission_steps([path], max_steps=5) == 5
+
+
+def test_a_path_leaving_the_scene_is_a_mission_error_naming_the_robot() -> None:
+    config = PathConfig(waypoints_px=[(300, 300), (4410, 300)])
+    with pytest.raises(MissionError, match=r"robot 7: path leaves the 4416x3312 px scene"):
+        path_from_config(7, config, **SCENE)
+    with pytest.raises(MissionError, match="robot 2: path holds"):
+        path_from_config(2, PathConfig(waypoints_px=[(300, 300), (400, 300)], frames=50), **SCENE)

@@ -1,0 +1,142 @@
+"""Two processes on loopback: ``uwmap source`` and this test as the agents and the shaper."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+from uwmap.common.keys import MissionKeys
+from uwmap.common.session import ConnectionOptions, open_session
+from uwmap.common.wire import CameraFrame, ClockTick, DoneReport, TruthPose
+
+MISSION = """
+name = "{name}"
+[scene]
+width_px = 1024
+height_px = 768
+cache_dir = "{cache}"
+[clock]
+mode = "lockstep"
+done_timeout_s = {timeout}
+[[robots]]
+id = 1
+[robots.path]
+waypoints_px = [[150, 150], [900, 150], [900, 600]]
+[[robots]]
+id = 2
+[robots.path]
+waypoints_px = [[150, 600], [900, 600]]
+start_step = 5
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def wait_until(condition, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.02)
+    return condition()
+
+
+def run_source(tmp_path: Path, *, answer: tuple[int, ...], timeout_s: float) -> dict:
+    """Start the source, play the agents of ``answer`` and collect what it publishes."""
+    name = f"t{uuid.uuid4().hex[:10]}"  # a mission of its own: other tests cannot interfere
+    mission = tmp_path / "mission.toml"
+    mission.write_text(MISSION.format(name=name, cache=tmp_path / "cache", timeout=timeout_s))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    keys = MissionKeys(name)
+    got: dict = {"ticks": [], "frames": [], "truth": []}
+    final = threading.Event()
+    options = ConnectionOptions(listen=(endpoint,), multicast_scouting=False)
+    with open_session(options) as session:
+        done_pubs = {r: session.declare_publisher(keys.agent_done(r)) for r in answer}
+
+        def on_tick(sample) -> None:
+            tick = ClockTick.decode(sample.payload.to_bytes())
+            got["ticks"].append(tick)
+            if tick.final:
+                final.set()
+                return
+            for robot, pub in done_pubs.items():
+                pub.put(DoneReport(robot, tick.step, 0).encode())
+
+        subs = [
+            session.declare_subscriber(keys.clock, on_tick),
+            session.declare_subscriber(
+                keys.camera("*"),
+                lambda s: got["frames"].append(CameraFrame.decode(s.payload.to_bytes())),
+            ),
+            session.declare_subscriber(
+                keys.truth("*"),
+                lambda s: got["truth"].append(TruthPose.decode(s.payload.to_bytes())),
+            ),
+        ]
+        tokens = [
+            session.liveliness().declare_token(keys.alive(p))
+            for p in ("agent/1", "agent/2", "shaper")
+        ]
+        env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path / "xdg"))
+        command = [
+            sys.executable,
+            "-m",
+            "uwmap.cli",
+            "source",
+            "--mission",
+            str(mission),
+            "--set",
+            "clock.max_steps=20",
+            "--connect",
+            endpoint,
+            "--no-multicast-scouting",
+        ]
+        proc = subprocess.Popen(command, env=env, stderr=subprocess.PIPE, text=True)
+        try:
+            got["returncode"] = proc.wait(timeout=90)
+            got["stderr"] = proc.stderr.read()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        wait_until(final.is_set, 5)
+        wait_until(lambda: len(got["truth"]) >= 35, 2)
+        del subs, tokens
+    return got
+
+
+@pytest.mark.slow
+def test_twenty_lockstep_steps_on_loopback(tmp_path: Path) -> None:
+    got = run_source(tmp_path, answer=(1, 2), timeout_s=20)
+    assert got["returncode"] == 0, got["stderr"]
+    steps = [t.step for t in got["ticks"] if not t.final]
+    assert steps == list(range(20))
+    assert [t.step for t in got["ticks"] if t.final] == [20]
+    assert [t.mission_time_s for t in got["ticks"]][:3] == [0.0, 1.0, 2.0]
+    frames = {(f.robot, f.step) for f in got["frames"]}
+    expected = {(1, k) for k in range(20)} | {(2, k) for k in range(5, 20)}
+    assert frames == expected and len(got["frames"]) == 35
+    assert all(f.image.shape == (128, 128) for f in got["frames"])
+    truth = {(t.robot, t.step, t.vertex) for t in got["truth"]}
+    assert truth == {(r, k, k - (0 if r == 1 else 5)) for r, k in expected}
+    assert next(t for t in got["truth"] if t.robot == 1 and t.step == 0).x_px == 150.0
+
+
+@pytest.mark.slow
+def test_an_agent_that_never_reports_is_named(tmp_path: Path) -> None:
+    got = run_source(tmp_path, answer=(1,), timeout_s=1.5)
+    assert got["returncode"] != 0
+    lines = got["stderr"].strip().splitlines()
+    assert "no done report for step 0 from agent 2" in lines[-1]

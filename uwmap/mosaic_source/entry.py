@@ -1,0 +1,35 @@
+"""``uwmap source --mission FILE``: the world process (scene, paths, camera, mission clock)."""
+
+from __future__ import annotations
+
+import argparse
+
+from uwmap.common.cli_args import (
+    add_connection_args,
+    add_mission_args,
+    connection_from_args,
+    mission_from_args,
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The mission, its overrides and the shared Zenoh flags."""
+    add_mission_args(parser)
+    parser.add_argument(
+        "--wait-for",
+        metavar="NAMES",
+        default=None,
+        help="comma-separated processes to wait for before step 0 "
+        "(default: every agent/<robot> and shaper; '' waits for none)",
+    )
+    add_connection_args(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the source until the mission's end."""
+    from uwmap.mosaic_source.process import main  # zenoh and numpy only when it runs
+
+    participants = None
+    if args.wait_for is not None:
+        participants = [name.strip() for name in args.wait_for.split(",") if name.strip()]
+    return main(mission_from_args(args), connection_from_args(args), participants=participants)

@@ -1,0 +1,39 @@
+"""``uwmap scene [--mission FILE] --out paths.png``: draw the scene with every robot's path."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from uwmap.common.cli_args import add_mission_args, mission_from_args
+from uwmap.common.errors import UwmapError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The mission, its overrides, the output file and its width."""
+    add_mission_args(parser)
+    parser.add_argument("--out", required=True, metavar="PNG", help="picture to write")
+    parser.add_argument("--width", type=int, default=1600, help="picture width in px")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Draw and write the picture."""
+    import cv2
+
+    from uwmap.mosaic_source.paths import team_paths
+    from uwmap.mosaic_source.picture import draw_paths
+    from uwmap.mosaic_source.scene_cache import scene_from_config
+
+    mission = mission_from_args(args)
+    frame_px = mission.camera.frame_px
+    scene = scene_from_config(mission.scene, frame_px=frame_px)
+    paths = team_paths(
+        mission.robots, width_px=scene.shape[1], height_px=scene.shape[0], frame_px=frame_px
+    )
+    picture = draw_paths(scene, paths, frame_px=frame_px, width_px=args.width)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out), picture):
+        raise UwmapError(f"cannot write {out}")
+    print(f"wrote {out} ({picture.shape[1]}x{picture.shape[0]} px, {len(paths)} paths)")
+    return 0
