@@ -20,14 +20,18 @@ test: $(STAMP)
 bench: $(STAMP)
 	mkdir -p bench/results
 	$(PY) bench/codec.py --json bench/results/codec.json
+	$(PY) bench/shaper.py --json bench/results/shaper.json
+	$(PY) bench/source.py --json bench/results/source.json
+	$(PY) bench/registration.py --json bench/results/registration.json
+	$(PY) bench/agent.py --json bench/results/agent.json
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check uwmap tests bench
 	$(VENV)/bin/ruff format --check uwmap tests bench
 
+# The default mission, every process, Algorithm 1; prints where the report is.
 demo: $(STAMP)
-	@echo "make demo arrives with the launch issue (uwmap run): it is not built yet." >&2
-	@exit 1
+	$(VENV)/bin/uwmap run --strategy multi
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info

@@ -36,14 +36,16 @@ class LinkTable:
                 "channels": 0,
                 "unlimited": self.unlimited,
             }
-        capacity = float(np.median(self.capacity_bytes))
+        # the first tick covers no interval, so its capacity is 0: leave it out
+        positive = self.capacity_bytes[self.capacity_bytes > 0]
+        capacity = float(np.median(positive)) if positive.size else 0.0
         over = np.any(self.sent_bytes > self.capacity_bytes + 1e-9, axis=1)
         return {
             "capacity_bytes_per_channel_step": capacity,
             "mean_bytes_per_channel_step": float(self.sent_bytes.mean()),
             "max_bytes_per_channel_step": int(self.sent_bytes.max()),
             "over_capacity_steps": int(over.sum()),
-            "times_capacity_mean": float(self.sent_bytes.mean() / capacity),
+            "times_capacity_mean": float(self.sent_bytes.mean() / capacity) if capacity else None,
             "channels": len(self.channels),
             "unlimited": self.unlimited,
         }

@@ -1,0 +1,45 @@
+"""The registration -> graph edge adapter against the truth: frames rendered by the
+source's camera at known poses, registered by the real registration."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+camera = pytest.importorskip("uwmap.mosaic_source.camera")
+paths = pytest.importorskip("uwmap.mosaic_source.paths")
+scene_mod = pytest.importorskip("uwmap.mosaic_source.scene")
+
+from uwmap.robot_agent import pose as P  # noqa: E402
+from uwmap.robot_agent import registration  # noqa: E402
+from uwmap.robot_agent.frontend import edge_from_registration  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def scene() -> np.ndarray:
+    return scene_mod.generate_scene(width_px=768, height_px=768, seed=3)
+
+
+@pytest.mark.parametrize(
+    "ref_pose, mov_pose",
+    [
+        ((380.0, 380.0, 0.0), (410.5, 372.0, 0.0)),
+        ((380.0, 380.0, 0.6), (395.0, 401.0, 0.75)),
+        ((380.0, 380.0, -2.0), (360.0, 395.0, -2.3)),
+    ],
+)
+def test_edge_from_registration_matches_the_truth(scene, ref_pose, mov_pose):
+    cam = camera.Camera(frame_px=128)
+    frames = [
+        cam.render(scene, paths.Pose(x, y, P.heading_from_camera_angle(t), 1.0), robot=1, step=0)
+        for x, y, t in (ref_pose, mov_pose)
+    ]
+    reg = registration.register(*(registration.prepare_frame(f) for f in frames))
+    assert reg.trusted, reg.reason
+    (dx, dy, dtheta), cov, log_scale = edge_from_registration(reg, reference_scale=1.0)
+    truth = gtsam.Pose2(*ref_pose).between(gtsam.Pose2(*mov_pose))
+    assert (dx, dy) == pytest.approx((truth.x(), truth.y()), abs=0.5)
+    assert P.wrap_angle(dtheta - truth.theta()) == pytest.approx(0.0, abs=0.01)
+    assert abs(log_scale) < 0.05
+    assert cov.shape == (3, 3) and np.all(np.linalg.eigvalsh(cov) > 0)

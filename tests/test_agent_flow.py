@@ -1,0 +1,157 @@
+"""The agent's step with a fake registration from truth poses: exchange between two agents,
+inter-robot edges, order-free Updates, ``none`` silence, bad frames and bad messages."""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+import pytest
+
+from uwmap.common.wire import Envelope
+from uwmap.robot_agent.agent import RobotAgent
+from uwmap.robot_agent.messages import VertexRef
+from uwmap.robot_agent.registration import Registration
+from uwmap.robot_agent.strategy import NearestToPeer, NoExchange
+
+FRAME = (128, 128)
+
+
+class FakeWorld:
+    """Frames are constant images whose grey level names a truth pose (it survives JPEG);
+    registration is the exact relative pose when the footprints overlap."""
+
+    def __init__(self) -> None:
+        self.poses: list[tuple[float, float, float]] = []
+        self.bad: set[tuple[int, int]] = set()  # (reference id, moving id) that fail
+
+    def frame(self, pose: tuple[float, float, float]) -> np.ndarray:
+        self.poses.append(pose)
+        assert len(self.poses) < 256
+        return np.full(FRAME, len(self.poses) - 1, dtype=np.uint8)
+
+    def prepare(self, image: np.ndarray) -> int:
+        return int(round(float(image.mean())))
+
+    def register(self, ref_id: int, mov_id: int) -> Registration:
+        a, b = gtsam.Pose2(*self.poses[ref_id]), gtsam.Pose2(*self.poses[mov_id])
+        rel = a.between(b)
+        trusted = math.hypot(rel.x(), rel.y()) < 100.0 and (ref_id, mov_id) not in self.bad
+        return Registration(
+            dx_px=rel.x(), dy_px=rel.y(), rotation_rad=rel.theta(), scale=1.0,
+            covariance=np.diag([0.1, 0.1, 1e-4, 1e-4]), quality=1.0 if trusted else 0.1,
+            trusted=trusted, reason="" if trusted else "fake",
+        )
+
+
+def make_agent(world: FakeWorld, robot: int, start: tuple[float, float, float],
+               strategy: object | None = None) -> RobotAgent:
+    return RobotAgent(
+        robot, robot_ids=[1, 2, 3], start_pose=start, scales={1: 1.0, 2: 1.0, 3: 1.0},
+        frame_shape=FRAME, strategy=strategy or NearestToPeer(128.0),
+        default_capacity_bytes_per_step=600.0, prepare=world.prepare, register=world.register,
+    )
+
+
+def line(x0: float, y0: float, dx: float, dy: float, n: int) -> list[tuple[float, float, float]]:
+    heading = math.atan2(dy, dx)
+    return [(x0 + i * dx, y0 + i * dy, heading) for i in range(n)]
+
+
+def two_robot_run(steps: int = 14) -> tuple[FakeWorld, RobotAgent, RobotAgent, list[Envelope]]:
+    """Robot 1 flies east along y = 300, robot 2 south across it at x = 400; they exchange
+    directly (no link limits); every envelope addressed to robot 3 is returned."""
+    world = FakeWorld()
+    paths = {1: line(100, 300, 30, 0, steps), 2: line(400, 100, 0, 30, steps)}
+    agents = {r: make_agent(world, r, paths[r][0]) for r in (1, 2)}
+    frames = {r: [world.frame(p) for p in paths[r]] for r in (1, 2)}
+    inbox: dict[int, list[bytes]] = {1: [], 2: [], 3: []}
+    to_three: list[Envelope] = []
+    for k in range(steps):
+        out = []
+        for r, agent in agents.items():
+            received, inbox[r] = inbox[r], []
+            out += agent.step(k, frame=(k, float(k), frames[r][k]), received=received,
+                              backlog=None)
+        for envelope in out:
+            inbox[envelope.dst].append(envelope.encode())
+            if envelope.dst == 3:
+                to_three.append(envelope)
+    return world, agents[1], agents[2], to_three
+
+
+def test_two_agents_exchange_images_and_make_inter_robot_edges():
+    _, a1, a2, _ = two_robot_run()
+    for agent in (a1, a2):
+        c = agent.state.counters
+        assert agent.state.outbox.counters.images_sent > 0
+        assert c.images_received > 0 and c.images_useful > 0
+        assert c.found_edges["inter_robot"] > 0
+        assert c.bad_messages == {}
+        # each holds the other's trajectory, placed by its Start and Updates
+        peer = 2 if agent.state.robot == 1 else 1
+        assert agent.state.graph.has_vertex(VertexRef(peer, 12))
+    # the edges found by one are in the other's graph
+    assert any(e.kind == "inter_robot" and e.from_ref.robot == 2
+               for e in a1.state.graph.accepted.values())
+
+
+def test_updates_are_idempotent_and_order_free():
+    world, _, _, to_three = two_robot_run()
+    results = []
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        messages = [e.encode() for e in to_three]
+        messages += [messages[i] for i in rng.integers(0, len(messages), 20)]  # repeats
+        order = rng.permutation(len(messages))
+        agent = make_agent(world, 3, (0.0, 0.0, 0.0))
+        for k, chunk in enumerate(np.array_split(order, 7)):
+            agent.step(k, frame=None, received=[messages[i] for i in chunk], backlog=None)
+        graph = agent.state.graph
+        assert not graph.pending and graph.counters.rejected == {}
+        results.append((sorted(graph.accepted), graph.final_estimate()))
+    for keys, estimate in results[1:]:
+        assert keys == results[0][0]
+        assert sorted(estimate) == sorted(results[0][1])
+        for ref in estimate:
+            assert estimate[ref] == pytest.approx(results[0][1][ref], abs=1e-6)
+
+
+def test_none_sends_nothing_at_all():
+    world = FakeWorld()
+    agent = make_agent(world, 1, (100.0, 100.0, 0.0), strategy=NoExchange())
+    for k, pose in enumerate(line(100, 100, 30, 0, 8)):
+        assert agent.step(k, frame=(k, float(k), world.frame(pose)), received=[],
+                          backlog=None) == []
+    assert agent.state.outbox.counters.bytes_sent == 0
+    assert agent.state.counters.found_edges["incremental"] == 7
+
+
+@pytest.mark.parametrize("bad_pairs, kind", [({(4, 5)}, "skip"), ({(4, 5), (3, 5)}, "bridge")])
+def test_a_bad_consecutive_registration_does_not_break_the_chain(bad_pairs, kind):
+    world = FakeWorld()
+    world.bad = bad_pairs  # frame ids = vertex indices here
+    path = line(100, 100, 30, 0, 10)
+    agent = make_agent(world, 1, path[0], strategy=NoExchange())
+    for k, pose in enumerate(path):
+        agent.step(k, frame=(k, float(k), world.frame(pose)), received=[], backlog=None)
+    graph = agent.state.graph
+    assert graph.counters.rejected["untrusted"] == len(bad_pairs)
+    assert graph.counters.accepted[kind] == 1
+    error = max(np.hypot(*(graph.estimate(VertexRef(1, v))[:2] - np.array(path[v][:2])))
+                for v in range(10))
+    assert error < 1e-3  # constant velocity bridges this straight path exactly
+
+
+def test_bad_messages_are_counted_and_dropped():
+    world = FakeWorld()
+    agent = make_agent(world, 1, (100.0, 100.0, 0.0))
+    good = Envelope(2, 1, 0, 0, b"\x02garbage").encode()
+    received = [b"", b"\x09" * 20, Envelope(2, 3, 1, 0, b"\x01").encode(), good,
+                Envelope(9, 1, 2, 0, b"\x01").encode()]
+    agent.step(0, frame=(0, 0.0, world.frame((100.0, 100.0, 0.0))), received=received,
+               backlog=None)
+    bad = agent.state.counters.bad_messages
+    assert sum(bad.values()) == 5
+    assert bad["wrong_destination"] == 1 and bad["unknown_sender"] == 1

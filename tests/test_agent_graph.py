@@ -1,0 +1,118 @@
+"""The joint pose graph: a loop with a known optimum, outliers, out-of-order arrival."""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+import pytest
+
+from uwmap.robot_agent import pose as P
+from uwmap.robot_agent.graph import Edge, PoseGraph
+from uwmap.robot_agent.messages import VertexRef
+
+R1 = 1
+
+
+def ref(v: int, robot: int = R1) -> VertexRef:
+    return VertexRef(robot, v)
+
+
+def between(a: tuple[float, float, float], b: tuple[float, float, float]) -> tuple:
+    rel = gtsam.Pose2(*a).between(gtsam.Pose2(*b))
+    return (rel.x(), rel.y(), rel.theta())
+
+
+def test_chain_with_a_loop_reaches_the_least_squares_optimum():
+    # Three 10 px steps along x and a loop edge that says 33 px from 0 to 3: with equal
+    # weights the 3 px disagreement is shared by the four edges, 0.75 px each.
+    graph = PoseGraph(robust_k=1e9)  # plain least squares, to compare with the closed form
+    graph.set_prior(ref(0), (0.0, 0.0, 0.0))
+    cov = np.diag([1.0, 1.0, 1e-4])
+    for v in range(3):
+        graph.add_edge(Edge(ref(v), ref(v + 1), "incremental", (10.0, 0.0, 0.0), cov))
+    graph.add_edge(Edge(ref(0), ref(3), "loop", (33.0, 0.0, 0.0), cov))
+    graph.optimize()
+    estimate = graph.final_estimate()
+    xs = [estimate[ref(v)][0] for v in range(4)]
+    assert xs == pytest.approx([0.0, 10.75, 21.5, 32.25], abs=1e-6)
+    assert graph.counters.accepted == {"incremental": 3, "loop": 1}
+
+
+def test_square_loop_with_exact_edges_recovers_the_truth():
+    truth = [(100.0, 100.0, 0.0), (130.0, 100.0, math.pi / 2), (130.0, 130.0, math.pi),
+             (100.0, 130.0, -math.pi / 2)]
+    graph = PoseGraph()
+    graph.set_prior(ref(0), truth[0])
+    cov = np.diag([0.1, 0.1, 1e-4])
+    for v in range(3):
+        graph.add_edge(Edge(ref(v), ref(v + 1), "incremental", between(truth[v], truth[v + 1]),
+                            cov))
+    graph.add_edge(Edge(ref(3), ref(0), "loop", between(truth[3], truth[0]), cov))
+    graph.optimize()
+    for v, pose in enumerate(truth):
+        got = graph.estimate(ref(v))
+        assert got[:2] == pytest.approx(pose[:2], abs=1e-6)
+        assert P.wrap_angle(got[2] - pose[2]) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_outlier_loop_edge_is_rejected_and_counted():
+    graph = PoseGraph()
+    graph.set_prior(ref(0), (0.0, 0.0, 0.0))
+    cov = np.diag([0.1, 0.1, 1e-4])
+    for v in range(10):
+        graph.add_edge(Edge(ref(v), ref(v + 1), "incremental", (30.0, 0.0, 0.0), cov))
+    graph.optimize()
+    # frame 10 really is 300 px from frame 0; this loop edge says 46 px and 2.6 rad off
+    graph.add_edge(Edge(ref(0), ref(10), "loop", (254.0, 0.0, 2.6), cov))
+    graph.add_edge(Edge(ref(2), ref(9), "loop", (210.0, 0.0, 0.0), cov))  # a good one
+    accepted = graph.optimize()
+    assert [e.key for e in accepted] == [(ref(2), ref(9))]
+    assert graph.counters.rejected == {"mahalanobis": 1}
+    assert graph.estimate(ref(10))[0] == pytest.approx(300.0, abs=1e-3)
+    # a repeat of the rejected edge changes nothing
+    assert not graph.add_edge(Edge(ref(0), ref(10), "loop", (254.0, 0.0, 2.6), cov))
+    assert graph.optimize() == []
+
+
+def test_edges_wait_for_their_vertices_and_arrive_in_any_order():
+    truth = {ref(v): (10.0 * v, 5.0 * v, 0.1 * v) for v in range(6)}
+    truth |= {ref(v, 2): (200.0 + 10.0 * v, 0.0, -0.05 * v) for v in range(4)}
+    cov = np.diag([0.2, 0.2, 1e-4])
+    edges = [Edge(ref(v), ref(v + 1), "incremental", between(truth[ref(v)], truth[ref(v + 1)]),
+                  cov) for v in range(5)]
+    edges += [Edge(ref(v, 2), ref(v + 1, 2), "incremental",
+                   between(truth[ref(v, 2)], truth[ref(v + 1, 2)]), cov) for v in range(3)]
+    edges.append(Edge(ref(5), ref(3, 2), "inter_robot", between(truth[ref(5)], truth[ref(3, 2)]),
+                      cov))
+    results = []
+    for seed in range(3):
+        order = np.random.default_rng(seed).permutation(len(edges))
+        graph = PoseGraph()
+        graph.set_prior(ref(0), truth[ref(0)])
+        for i in order[:4]:
+            graph.add_edge(edges[i])
+        graph.optimize()  # some edges must wait: robot 2 has no start yet
+        graph.set_prior(ref(0, 2), truth[ref(0, 2)])
+        for i in order[4:]:
+            graph.add_edge(edges[i])
+            graph.add_edge(edges[i])  # duplicates change nothing
+        graph.optimize()
+        assert not graph.pending
+        results.append((sorted(graph.accepted), graph.final_estimate()))
+    for keys, estimate in results[1:]:
+        assert keys == results[0][0]
+        for r in estimate:
+            assert estimate[r] == pytest.approx(results[0][1][r], abs=1e-6)
+    for r, pose in truth.items():
+        assert results[0][1][r][:2] == pytest.approx(pose[:2], abs=1e-3)
+
+
+def test_inter_robot_edge_never_places_a_vertex():
+    graph = PoseGraph()
+    graph.set_prior(ref(0), (0.0, 0.0, 0.0))
+    graph.add_edge(Edge(ref(0), ref(0, 2), "inter_robot", (5.0, 0.0, 0.0), np.eye(3)))
+    graph.optimize()
+    assert not graph.has_vertex(ref(0, 2))
+    assert len(graph.pending) == 1

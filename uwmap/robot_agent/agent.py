@@ -1,0 +1,273 @@
+"""One robot's step: frame -> edges -> loop search -> received messages -> optimize -> send.
+
+Pure: the process feeds it a step's frame, the envelopes delivered and the shaper's backlog,
+and gets back the envelopes to hand the modem. Order within a step (repeatable in lockstep):
+
+1. received messages, sorted by (sender, sequence number): Start places a peer's first
+   vertex, Update adds an edge, Image is kept until its vertex is placed;
+2. the own frame: incremental edge (or skip / bridge, see ``frontend``), then one iSAM2
+   update so that the new vertex has an estimate;
+3. loop search for the new vertex and registration of the candidates;
+4. received images whose vertex is placed, registered against nearby own frames;
+5. one iSAM2 update (gating loop and inter-robot edges), Updates for the own edges that
+   were accepted, broadcast to every peer; then the outbox: graph first, images after.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+
+import numpy as np
+
+from uwmap.common.errors import WireError
+from uwmap.common.wire import BacklogReport, Envelope
+from uwmap.robot_agent import updates as U
+from uwmap.robot_agent.codec import MessageCodec, check_jpeg, encode_jpeg
+from uwmap.robot_agent.frontend import Frontend, PrepareFn, Proposal, RegisterFn
+from uwmap.robot_agent.graph import Edge, PoseGraph
+from uwmap.robot_agent.loop_search import search_radius_px
+from uwmap.robot_agent.messages import ImageMessage, StartMessage, UpdateMessage, VertexRef
+from uwmap.robot_agent.outbox import ChannelState, Outbox
+from uwmap.robot_agent.state import AgentState
+from uwmap.robot_agent.strategy import ExchangeStrategy
+
+LOOP_MIN_GAP = 5  # frames this close along the own path are neighbours, not loops
+LOOP_CANDIDATES = 2  # registrations per new frame against older own frames
+IMAGE_CANDIDATES = 3  # registrations of a received image against own frames
+IMAGE_MAX_WAIT_STEPS = 60  # a received image whose vertex is not placed by then is dropped
+
+
+class RobotAgent:
+    """The robot agent's logic over an ``AgentState``."""
+
+    def __init__(
+        self,
+        robot: int,
+        *,
+        robot_ids: Iterable[int],
+        start_pose: tuple[float, float, float],
+        scales: dict[int, float],
+        frame_shape: tuple[int, int],
+        strategy: ExchangeStrategy,
+        default_capacity_bytes_per_step: float,
+        jpeg_quality: int = 30,
+        compact_updates: bool = False,
+        prepare: PrepareFn | None = None,
+        register: RegisterFn | None = None,
+    ) -> None:
+        peers = sorted(set(robot_ids) - {robot})
+        self.codec = MessageCodec(
+            robot_ids=[robot, *peers], frame_shape=frame_shape, compact_updates=compact_updates
+        )
+        self.frame_shape = tuple(frame_shape)
+        self.jpeg_quality = jpeg_quality
+        self.start_pose = start_pose
+        self.footprint_px = float(frame_shape[1]) * scales.get(robot, 1.0)
+        self.state = AgentState(
+            robot=robot,
+            peers=peers,
+            graph=PoseGraph(),
+            frontend=Frontend(robot, scales=dict(scales), prepare=prepare, register=register),
+            strategy=strategy,
+            outbox=Outbox(
+                robot, peers, default_capacity_bytes_per_step=default_capacity_bytes_per_step
+            ),
+        )
+        self.state.graph.set_prior(VertexRef(robot, 0), start_pose)
+
+    # --- one step -----------------------------------------------------------------
+
+    def step(
+        self,
+        step: int,
+        *,
+        frame: tuple[int, float, np.ndarray] | None,
+        received: Iterable[bytes],
+        backlog: BacklogReport | None,
+    ) -> list[Envelope]:
+        """Handle one step; ``frame`` is (own vertex, mission time, image) if there is one."""
+        s = self.state
+        t0 = time.perf_counter()
+        regs0 = s.frontend.counters.registrations
+        isam_ms = 0.0
+        s.step = step
+        s.counters.steps += 1
+        if not s.started:
+            self._queue_start()
+        if backlog is not None:
+            s.outbox.set_channels(
+                {c.peer: ChannelState(c.queued_bytes, c.capacity_bytes_per_step)
+                 for c in backlog.channels}
+            )
+        self._receive(received)
+
+        new_vertex: VertexRef | None = None
+        if frame is not None:
+            vertex, time_s, image = frame
+            new_vertex = self._own_frame(vertex, time_s, image)
+        t = time.perf_counter()
+        accepted = s.graph.optimize()
+        isam_ms += (time.perf_counter() - t) * 1e3
+
+        t = time.perf_counter()
+        own_ids, own_xy = s.graph.positions(s.robot)
+        s.index.update(own_ids, own_xy)
+        loop_ms = (time.perf_counter() - t) * 1e3
+        if new_vertex is not None and s.graph.has_vertex(new_vertex):
+            loop_ms += self._loop_closures(new_vertex)
+        self._register_received_images(step)
+
+        t = time.perf_counter()
+        accepted += s.graph.optimize()
+        isam_ms += (time.perf_counter() - t) * 1e3
+        self._broadcast(accepted)
+        out = s.outbox.step(self._pick_images)
+
+        s.times.step_ms.append((time.perf_counter() - t0) * 1e3)
+        s.times.isam2_ms.append(isam_ms)
+        s.times.loop_search_ms.append(loop_ms)
+        s.times.registrations.append(s.frontend.counters.registrations - regs0)
+        return out
+
+    # --- sending ------------------------------------------------------------------
+
+    def _queue_start(self) -> None:
+        s = self.state
+        s.started = True
+        if s.strategy.sends_updates:
+            scale = s.frontend.scale_of(s.robot)
+            s.outbox.queue_graph(self.codec.encode(U.start_of(s.robot, self.start_pose, scale)))
+
+    def _broadcast(self, accepted: list[Edge]) -> None:
+        """Updates for the edges this agent found and its graph accepted, to every peer."""
+        s = self.state
+        for edge in accepted:
+            similarity = s.found.get(edge.key)
+            if similarity is None:
+                continue  # a peer's edge: its sender broadcasts it
+            s.counters.found_edges[edge.kind] += 1
+            if edge.kind == "inter_robot":
+                image_ref = edge.to_ref
+                if image_ref not in s.useful_images:
+                    s.useful_images.add(image_ref)
+                    s.counters.images_useful += 1
+            if s.strategy.sends_updates:
+                s.outbox.queue_graph(self.codec.encode(U.update_of(edge, similarity)))
+
+    def _pick_images(self, peer: int, max_images: int) -> list[bytes]:
+        s = self.state
+        payloads = []
+        for vertex in s.strategy.choose(s.robot, peer, s.graph, max_images):
+            ref = VertexRef(s.robot, vertex)
+            image = s.frontend.frames.get(ref)
+            if image is None:
+                continue
+            jpeg = encode_jpeg(image, self.jpeg_quality)
+            payloads.append(self.codec.encode(ImageMessage(ref, jpeg)))
+            s.sent_images.add(ref)
+        return payloads
+
+    # --- receiving ----------------------------------------------------------------
+
+    def _receive(self, received: Iterable[bytes]) -> None:
+        s = self.state
+        envelopes = []
+        for data in received:
+            try:
+                envelope = Envelope.decode(data)
+            except WireError as exc:
+                s.counters.bad_messages[exc.reason] += 1
+                continue
+            if envelope.dst != s.robot:
+                s.counters.bad_messages["wrong_destination"] += 1
+            elif envelope.src not in s.peers:
+                s.counters.bad_messages["unknown_sender"] += 1
+            else:
+                envelopes.append(envelope)
+        envelopes.sort(key=lambda e: (e.src, e.seq))
+        for envelope in envelopes:
+            try:
+                self._handle(envelope.src, self.codec.decode(envelope.payload))
+            except WireError as exc:
+                s.counters.bad_messages[exc.reason] += 1
+
+    def _handle(self, sender: int, message: object) -> None:
+        s = self.state
+        if isinstance(message, StartMessage):
+            if message.robot != sender:
+                raise WireError("not_sender", f"start of robot {message.robot} from {sender}")
+            ref, pose_xyt, _scale = U.start_pose(message)
+            s.counters.starts_received += 1
+            s.graph.set_prior(ref, pose_xyt)
+        elif isinstance(message, UpdateMessage):
+            if not message.is_similarity():
+                raise WireError("not_similarity", "update is not a 2-D similarity")
+            scale = s.frontend.scale_of(message.from_ref.robot)
+            s.counters.updates_received += 1
+            s.graph.add_edge(U.edge_of(message, reference_scale=scale))
+        elif isinstance(message, ImageMessage):
+            if message.ref.robot != sender:
+                raise WireError("not_sender", f"image of robot {message.ref.robot} from {sender}")
+            if message.ref in s.frontend.frames:
+                return  # a repeat changes nothing
+            image = check_jpeg(message.jpeg, self.frame_shape)
+            s.counters.images_received += 1
+            s.frontend.add_frame(message.ref, image)
+            s.pending_images[message.ref] = s.step
+
+    # --- registration -------------------------------------------------------------
+
+    def _own_frame(self, vertex: int, time_s: float, image: np.ndarray) -> VertexRef:
+        s = self.state
+        s.counters.frames += 1
+        s.frame_times_s[vertex] = time_s
+        proposal, failures = s.frontend.own_frame(vertex, image)
+        for reason in failures:
+            s.graph.counters.rejected[reason] += 1
+        self._propose(proposal)
+        return VertexRef(s.robot, vertex)
+
+    def _propose(self, proposal: Proposal) -> None:
+        s = self.state
+        if proposal.edge is None:
+            if proposal.reason not in ("first", ""):
+                s.graph.counters.rejected[proposal.reason] += 1
+            return
+        if s.graph.add_edge(proposal.edge) and proposal.measurement is not None:
+            s.found[proposal.edge.key] = proposal.measurement
+
+    def _loop_closures(self, ref: VertexRef) -> float:
+        """Register the new frame against older own frames that may overlap it; returns
+        the time spent in the spatial search (ms)."""
+        s = self.state
+        t = time.perf_counter()
+        xy = s.graph.estimate(ref)[:2]
+        recent = range(ref.vertex - LOOP_MIN_GAP, ref.vertex + 1)
+        candidates = s.index.near(
+            xy, search_radius_px(self.footprint_px, 0.0), exclude=recent,
+            max_count=LOOP_CANDIDATES,
+        )
+        ms = (time.perf_counter() - t) * 1e3
+        references = [VertexRef(s.robot, v) for v in candidates]
+        for proposal in s.frontend.register_many(references, ref, "loop"):
+            self._propose(proposal)
+        return ms
+
+    def _register_received_images(self, step: int) -> None:
+        s = self.state
+        for ref in sorted(s.pending_images):
+            estimate = s.graph.estimate(ref)
+            if estimate is None:
+                if step - s.pending_images[ref] > IMAGE_MAX_WAIT_STEPS:
+                    del s.pending_images[ref]
+                    s.counters.images_expired += 1
+                continue
+            del s.pending_images[ref]
+            candidates = s.index.near(
+                estimate[:2], search_radius_px(self.footprint_px, 0.0),
+                max_count=IMAGE_CANDIDATES, min_separation=2,
+            )
+            references = [VertexRef(s.robot, v) for v in candidates]
+            for proposal in s.frontend.register_many(references, ref, "inter_robot"):
+                self._propose(proposal)

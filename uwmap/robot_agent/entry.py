@@ -1,0 +1,31 @@
+"""``uwmap agent --mission FILE --robot N --out DIR``: one robot of a mission."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from uwmap.common.cli_args import (
+    add_connection_args,
+    add_mission_args,
+    connection_from_args,
+    mission_from_args,
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The agent's flags: the mission, which robot, where to write, and Zenoh's."""
+    add_mission_args(parser)
+    parser.add_argument("--robot", type=int, required=True, metavar="N", help="robot id")
+    parser.add_argument(
+        "--out", type=Path, default=Path("."), metavar="DIR",
+        help="run folder; the agent writes into DIR/robot_N/ (default: .)",
+    )
+    add_connection_args(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the agent until the mission ends."""
+    from uwmap.robot_agent.process import main  # heavy imports (gtsam, cv2) only when run
+
+    return main(mission_from_args(args), args.robot, args.out, connection_from_args(args))

@@ -1,0 +1,177 @@
+"""From frames to edges: incremental, loop and inter-robot registrations.
+
+The frontend keeps every frame it may register again (its own, and the peers' images it
+received), prepares them on demand through a small cache, and turns registrations into
+``graph.Edge`` proposals; the graph decides what it accepts.
+
+A bad consecutive registration (untrusted, or its scale disagrees with the known
+altitudes) must not ruin the trajectory. The frontend then registers the frame against the
+one before the previous ("skip" edge k-2 -> k); if that fails too, it bridges k-1 -> k with a
+weak constant-velocity edge (the last good motion, with a large covariance), so the chain
+stays connected and loop or inter-robot edges can pull the vertex into place later.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from uwmap.robot_agent import pose as P
+from uwmap.robot_agent.graph import Edge, EdgeKind
+from uwmap.robot_agent.messages import VertexRef
+
+MAX_LOG_SCALE_ERROR = 0.25  # |measured - expected| log footprint ratio: beyond, a false match
+BRIDGE_SIGMAS = (10.0, 10.0, 0.15)  # px, px, rad: plus 30% of the motion in translation
+PREPARED_CACHE = 96  # prepared frames kept (about 0.4 MB each)
+
+PrepareFn = Callable[[np.ndarray], Any]
+RegisterFn = Callable[[Any, Any], Any]
+
+
+def _real_registration() -> tuple[PrepareFn, RegisterFn]:
+    from uwmap.robot_agent import registration
+
+    return registration.prepare_frame, registration.register
+
+
+def edge_from_registration(
+    reg: Any, *, reference_scale: float
+) -> tuple[tuple[float, float, float], np.ndarray, float]:
+    """The one adapter from ``registration.register(reference, moving)`` to the graph.
+
+    The registration says ``p_reference = scale R(rotation) p_moving + (dx, dy)`` in frame
+    pixels from the frame centres, i.e. the moving camera's pose in the reference camera's
+    pixel frame: exactly the Pose2 edge reference -> moving once the translation is in world
+    pixels (see ``pose.relative_pose_from_similarity``). Returns (measurement x, y, theta),
+    its 3x3 covariance, and the measured log-scale (kept only for the consistency check).
+    """
+    rel = P.relative_pose_from_similarity(
+        reg.dx_px, reg.dy_px, reg.rotation_rad, reference_scale=reference_scale
+    )
+    cov = P.tangent_covariance(reg.covariance, reference_scale=reference_scale)
+    return (rel.x(), rel.y(), rel.theta()), cov, math.log(max(reg.scale, 1e-9))
+
+
+@dataclass
+class FrontendCounters:
+    registrations: int = 0
+    untrusted: int = 0
+    scale_inconsistent: int = 0
+    skip_edges: int = 0
+    bridge_edges: int = 0
+
+
+@dataclass
+class Proposal:
+    """What one registration attempt gave: an edge, or the reason there is none."""
+
+    edge: Edge | None
+    reason: str = ""
+    measurement: tuple[float, float, float, float, np.ndarray] | None = field(
+        default=None, repr=False
+    )  # (dx, dy, rotation, log_scale, 4x4 covariance) as registered, for the Update
+
+
+class Frontend:
+    """Frames of one agent and the registrations between them (pure: no I/O)."""
+
+    def __init__(
+        self,
+        robot: int,
+        *,
+        scales: dict[int, float] | None = None,
+        prepare: PrepareFn | None = None,
+        register: RegisterFn | None = None,
+    ) -> None:
+        self.robot = robot
+        self.scales = scales if scales is not None else {}  # robot -> footprint scale
+        if prepare is None or register is None:
+            prepare, register = _real_registration()
+        self._prepare, self._register = prepare, register
+        self.frames: dict[VertexRef, np.ndarray] = {}  # raw uint8, own and received
+        self._prepared: OrderedDict[VertexRef, Any] = OrderedDict()
+        self._last_motion: tuple[float, float, float] | None = None
+        self.counters = FrontendCounters()
+
+    def scale_of(self, robot: int) -> float:
+        return self.scales.get(robot, 1.0)
+
+    def add_frame(self, ref: VertexRef, image: np.ndarray) -> None:
+        """Keep a frame (own, or a received image) for later registrations."""
+        self.frames[ref] = image
+
+    def prepared(self, ref: VertexRef) -> Any:
+        """The prepared frame of ``ref``, from the cache or computed now."""
+        if ref in self._prepared:
+            self._prepared.move_to_end(ref)
+            return self._prepared[ref]
+        prepared = self._prepare(self.frames[ref])
+        self._prepared[ref] = prepared
+        if len(self._prepared) > PREPARED_CACHE:
+            self._prepared.popitem(last=False)
+        return prepared
+
+    def register_pair(self, reference: VertexRef, moving: VertexRef, kind: EdgeKind) -> Proposal:
+        """Register ``moving`` onto ``reference``: an edge reference -> moving, or why not."""
+        self.counters.registrations += 1
+        reg = self._register(self.prepared(reference), self.prepared(moving))
+        if not reg.trusted:
+            self.counters.untrusted += 1
+            return Proposal(None, "untrusted")
+        s_ref, s_mov = self.scale_of(reference.robot), self.scale_of(moving.robot)
+        measurement, cov, log_scale = edge_from_registration(reg, reference_scale=s_ref)
+        if abs(log_scale - math.log(s_mov / s_ref)) > MAX_LOG_SCALE_ERROR:
+            self.counters.scale_inconsistent += 1
+            return Proposal(None, "scale_inconsistent")
+        raw = (reg.dx_px, reg.dy_px, reg.rotation_rad, log_scale, np.asarray(reg.covariance))
+        return Proposal(Edge(reference, moving, kind, measurement, cov), "", raw)
+
+    def own_frame(self, vertex: int, image: np.ndarray) -> tuple[Proposal, list[str]]:
+        """Store own frame ``vertex`` and link it to the chain: incremental, else skip,
+        else bridge. Returns the edge proposal (none for vertex 0) and the reasons of the
+        registrations that failed on the way."""
+        ref = VertexRef(self.robot, vertex)
+        self.add_frame(ref, image)
+        failures: list[str] = []
+        prev = VertexRef(self.robot, vertex - 1)
+        if vertex == 0 or prev not in self.frames:
+            return Proposal(None, "first"), failures
+        proposal = self.register_pair(prev, ref, "incremental")
+        if proposal.edge is not None:
+            self._last_motion = proposal.edge.measurement
+            return proposal, failures
+        failures.append(proposal.reason)
+        before = VertexRef(self.robot, vertex - 2)
+        if before in self.frames:
+            proposal = self.register_pair(before, ref, "skip")
+            if proposal.edge is not None:
+                self.counters.skip_edges += 1
+                return proposal, failures
+            failures.append(proposal.reason)
+        self.counters.bridge_edges += 1
+        return self._bridge(prev, ref), failures
+
+    def _bridge(self, prev: VertexRef, ref: VertexRef) -> Proposal:
+        """A weak constant-velocity edge prev -> ref (the last good motion, or none)."""
+        motion = self._last_motion or (0.0, 0.0, 0.0)
+        travel = math.hypot(motion[0], motion[1])
+        sx, sy, st = BRIDGE_SIGMAS
+        cov = np.diag([(sx + 0.3 * travel) ** 2, (sy + 0.3 * travel) ** 2, st**2])
+        edge = Edge(prev, ref, "bridge", motion, cov)
+        s_ref = self.scale_of(prev.robot)
+        cov4 = np.zeros((4, 4))
+        cov4[:3, :3] = np.diag([cov[0, 0] / s_ref**2, cov[1, 1] / s_ref**2, cov[2, 2]])
+        cov4[3, 3] = 1.0  # scale unobserved
+        raw = (motion[0] / s_ref, motion[1] / s_ref, motion[2], 0.0, cov4)
+        return Proposal(edge, "", raw)
+
+    def register_many(
+        self, references: Iterable[VertexRef], moving: VertexRef, kind: EdgeKind
+    ) -> list[Proposal]:
+        """Register ``moving`` onto each reference (loop or inter-robot candidates)."""
+        return [self.register_pair(reference, moving, kind) for reference in references]

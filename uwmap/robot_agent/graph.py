@@ -1,0 +1,327 @@
+"""The joint pose graph G+: own and peers' vertices, edges by key, optimized by iSAM2.
+
+Vertices are ``VertexRef`` (robot, index) with ``pose_world_from_frame`` estimates (see
+``pose``). Every insertion is idempotent (an edge is keyed by its two vertices, a prior by
+its vertex; a repeat changes nothing) and arrival order does not matter: an edge waits in
+``pending`` until it can be placed. Rules, applied by ``optimize``:
+
+- A vertex gets its first estimate from a prior (a robot's known start pose) or from a
+  same-robot edge whose other end is already estimated (a "tree" edge, not gated).
+  Inter-robot edges never place a vertex: they wait until both ends are estimated.
+- An edge between two estimated vertices is a backbone edge (kinds incremental, skip and
+  bridge, made by the robot's frontend: accepted as is) or a loop / inter-robot edge (a
+  received same-robot edge that is not consecutive counts as a loop): gated by the Mahalanobis
+  distance between its measurement and the current estimate, and given a robust (Cauchy)
+  kernel in the optimizer, so that a wrong edge that passes the gate cannot bend the map.
+
+Optimization is incremental: each call hands iSAM2 only the new factors. If iSAM2 fails on
+an ill-conditioned system, the graph is re-solved in batch (Levenberg-Marquardt) and iSAM2
+restarted from that solution.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Literal
+
+import gtsam
+import numpy as np
+
+from uwmap.robot_agent.estimates import EstimateTable, vertex_key
+from uwmap.robot_agent.messages import VertexRef
+
+EdgeKind = Literal["incremental", "skip", "bridge", "loop", "inter_robot"]
+CHI2_3DOF_999 = 16.27  # 99.9% quantile of chi-square with 3 degrees of freedom
+PRIOR_SIGMAS = (0.5, 0.5, 0.005)  # known start pose: px, px, rad
+MIN_SIGMAS = (0.25, 0.25, 0.002)  # floor on edge noise: keeps long chains well-conditioned
+ROBUST_K = 3.0  # Cauchy kernel width in sigmas, for loop and inter-robot edges
+
+
+def ref_of_key(key: int) -> VertexRef:
+    return VertexRef(key >> 32, key & 0xFFFFFFFF)
+
+
+def classify(from_ref: VertexRef, to_ref: VertexRef) -> EdgeKind:
+    """The kind of an edge from its two vertices (a received edge carries no kind)."""
+    if from_ref.robot != to_ref.robot:
+        return "inter_robot"
+    return "incremental" if to_ref.vertex == from_ref.vertex + 1 else "loop"
+
+
+@dataclass(frozen=True, eq=False)
+class Edge:
+    """``to_ref`` seen from ``from_ref``: Pose2 (x_px, y_px, theta_rad) of
+    ``pose_from^-1 * pose_to`` with its 3x3 covariance over Pose2's tangent."""
+
+    from_ref: VertexRef
+    to_ref: VertexRef
+    kind: EdgeKind
+    measurement: tuple[float, float, float]
+    covariance: np.ndarray
+
+    @property
+    def key(self) -> tuple[VertexRef, VertexRef]:
+        return (self.from_ref, self.to_ref)
+
+    @property
+    def gated(self) -> bool:
+        """Loop and inter-robot edges are checked against the estimate; the backbone not."""
+        return self.kind in ("loop", "inter_robot")
+
+    def same_as(self, other: Edge) -> bool:
+        return (
+            self.key == other.key
+            and np.allclose(self.measurement, other.measurement, rtol=0, atol=1e-9)
+            and np.allclose(self.covariance, other.covariance, rtol=0, atol=1e-12)
+        )
+
+
+@dataclass
+class GraphCounters:
+    accepted: Counter = field(default_factory=Counter)  # by edge kind
+    rejected: Counter = field(default_factory=Counter)  # by reason
+    duplicates: int = 0
+    conflicts: int = 0  # same key, other values: the first one is kept
+    optimizer_restarts: int = 0
+
+
+class PoseGraph:
+    """The joint graph of one agent (pure: no I/O)."""
+
+    def __init__(
+        self,
+        *,
+        gate_chi2: float = CHI2_3DOF_999,
+        robust_k: float = ROBUST_K,
+        prior_sigmas: tuple[float, float, float] = PRIOR_SIGMAS,
+        min_sigmas: tuple[float, float, float] = MIN_SIGMAS,
+    ) -> None:
+        self.gate_chi2 = gate_chi2
+        self.robust_k = robust_k
+        self.prior_sigmas = prior_sigmas
+        self.min_variances = np.square(min_sigmas)
+        self.priors: dict[VertexRef, tuple[float, float, float]] = {}
+        self.accepted: dict[tuple[VertexRef, VertexRef], Edge] = {}
+        self.rejected: dict[tuple[VertexRef, VertexRef], str] = {}
+        self.pending: dict[tuple[VertexRef, VertexRef], Edge] = {}
+        self.counters = GraphCounters()
+        self._new_priors: list[VertexRef] = []
+        self._isam = gtsam.ISAM2()
+        self._factors = gtsam.NonlinearFactorGraph()  # every factor given to iSAM2
+        self._initial: dict[VertexRef, gtsam.Pose2] = {}  # first estimate of every vertex
+        self._marginals: dict[VertexRef, np.ndarray] = {}  # at insertion (conservative)
+        self._estimate = EstimateTable()
+
+    # --- insertion ------------------------------------------------------------------
+
+    def set_prior(self, ref: VertexRef, pose_xyt: tuple[float, float, float]) -> bool:
+        """Place ``ref`` at a known pose (a robot's start); False if it was already set."""
+        if ref in self.priors:
+            self.counters.duplicates += 1
+            return False
+        self.priors[ref] = tuple(float(v) for v in pose_xyt)  # type: ignore[assignment]
+        self._new_priors.append(ref)
+        return True
+
+    def add_edge(self, edge: Edge) -> bool:
+        """Queue ``edge`` for the next ``optimize``; False if its key is already known."""
+        known = self.accepted.get(edge.key) or self.pending.get(edge.key)
+        if known is not None or edge.key in self.rejected:
+            if known is not None and not known.same_as(edge):
+                self.counters.conflicts += 1
+            else:
+                self.counters.duplicates += 1
+            return False
+        self.pending[edge.key] = edge
+        return True
+
+    def reject(self, edge: Edge, reason: str) -> None:
+        """Record an edge refused before it reached the graph (e.g. an untrusted match)."""
+        self.rejected.setdefault(edge.key, reason)
+        self.counters.rejected[reason] += 1
+
+    # --- queries --------------------------------------------------------------------
+
+    def has_vertex(self, ref: VertexRef) -> bool:
+        return ref in self._estimate
+
+    def estimate(self, ref: VertexRef) -> np.ndarray | None:
+        """(x_px, y_px, theta_rad) of ``ref``, or None if it is not placed yet."""
+        return self._estimate.get(ref)
+
+    def vertices(self) -> list[VertexRef]:
+        return self._estimate.refs()
+
+    def positions(self, robot: int) -> tuple[list[int], np.ndarray]:
+        """Indices and (n, 2) estimated positions of ``robot``'s placed vertices."""
+        return self._estimate.positions(robot)
+
+    # --- optimization ---------------------------------------------------------------
+
+    def optimize(self) -> list[Edge]:
+        """Place what can be placed, gate, and run one incremental update.
+        Returns the edges accepted in this call."""
+        factors, values, accepted, to_gate = self._place()
+        if factors.size():
+            self._update(factors, values)
+        factors = gtsam.NonlinearFactorGraph()
+        for edge in to_gate:
+            reason = self._gate(edge)
+            if reason:
+                self.rejected[edge.key] = reason
+                self.counters.rejected[reason] += 1
+            else:
+                factors.add(self._factor(edge))
+                accepted.append(edge)
+        for edge in accepted:
+            self.accepted[edge.key] = edge
+            self.counters.accepted[edge.kind] += 1
+        if factors.size():
+            self._update(factors, gtsam.Values())
+        return accepted
+
+    def _place(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, list[Edge], list[Edge]]:
+        """Priors, tree edges and consecutive edges into factors; gated edges set aside."""
+        factors, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        placed: set[VertexRef] = set()  # in this call, not yet in the estimate
+
+        def known(ref: VertexRef) -> bool:
+            return ref in self._estimate or ref in placed
+
+        def place(ref: VertexRef, pose: gtsam.Pose2) -> None:
+            placed.add(ref)
+            self._initial[ref] = pose
+            values.insert(vertex_key(ref), pose)
+
+        for ref in self._new_priors:
+            pose = gtsam.Pose2(*self.priors[ref])
+            noise = gtsam.noiseModel.Diagonal.Sigmas(np.array(self.prior_sigmas))
+            factors.add(gtsam.PriorFactorPose2(vertex_key(ref), pose, noise))
+            if not known(ref):
+                place(ref, pose)
+        self._new_priors.clear()
+
+        accepted: list[Edge] = []
+        to_gate: list[Edge] = []
+        progress = True
+        while progress:  # a placed vertex may release edges that waited for it
+            progress = False
+            for key in sorted(self.pending):
+                edge = self.pending[key]
+                a, b = edge.from_ref, edge.to_ref
+                a_known, b_known = known(a), known(b)
+                if a_known and b_known:
+                    if edge.gated:
+                        to_gate.append(edge)
+                        del self.pending[key]
+                        continue
+                elif a.robot == b.robot and (a_known or b_known):
+                    rel = gtsam.Pose2(*edge.measurement)
+                    if a_known:
+                        place(b, self._pose_of(a).compose(rel))
+                    else:
+                        place(a, self._pose_of(b).compose(rel.inverse()))
+                else:
+                    continue
+                factors.add(self._factor(edge))
+                accepted.append(edge)
+                del self.pending[key]
+                progress = True
+        return factors, values, accepted, to_gate
+
+    def _pose_of(self, ref: VertexRef) -> gtsam.Pose2:
+        if ref in self._estimate:
+            return gtsam.Pose2(*self._estimate.get(ref))
+        return self._initial[ref]
+
+    def noise_covariance(self, covariance: np.ndarray) -> np.ndarray:
+        """The covariance the optimizer uses for an edge: symmetric, with the noise floor."""
+        cov = 0.5 * (covariance + covariance.T)
+        w, vec = np.linalg.eigh(cov)
+        # floor the spread: numerical safety for iSAM2, and no edge is better than this
+        w = np.maximum(w, self.min_variances.min())
+        cov = (vec * w) @ vec.T
+        cov[np.diag_indices(3)] = np.maximum(np.diag(cov), self.min_variances)
+        return cov
+
+    def _noise(self, covariance: np.ndarray) -> gtsam.noiseModel.Base:
+        return gtsam.noiseModel.Gaussian.Covariance(self.noise_covariance(covariance))
+
+    def _factor(self, edge: Edge, robust: bool | None = None) -> gtsam.NonlinearFactor:
+        noise = self._noise(edge.covariance)
+        if edge.gated if robust is None else robust:
+            kernel = gtsam.noiseModel.mEstimator.Cauchy.Create(self.robust_k)
+            noise = gtsam.noiseModel.Robust.Create(kernel, noise)
+        return gtsam.BetweenFactorPose2(
+            vertex_key(edge.from_ref), vertex_key(edge.to_ref), gtsam.Pose2(*edge.measurement),
+            noise,
+        )
+
+    def _gate(self, edge: Edge) -> str:
+        """'' if ``edge`` agrees with the current estimate, else the reason to reject it."""
+        pose_a, pose_b = self._pose_of(edge.from_ref), self._pose_of(edge.to_ref)
+        predicted = pose_a.between(pose_b)
+        error = gtsam.Pose2.Logmap(gtsam.Pose2(*edge.measurement).between(predicted))
+        # Spread of the predicted relative pose from the vertices' marginals (taken when each
+        # was placed, so no smaller than now; their correlation is ignored: a looser gate).
+        adj = predicted.inverse().AdjointMap()
+        spread = (
+            adj @ self._marginals[edge.from_ref] @ adj.T + self._marginals[edge.to_ref]
+        )
+        innovation = self.noise_covariance(edge.covariance) + spread
+        d2 = float(error @ np.linalg.solve(innovation, error))
+        return "" if d2 <= self.gate_chi2 else "mahalanobis"
+
+    def _update(self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
+        new_refs = [ref_of_key(k) for k in values.keys()]  # noqa: SIM118 (gtsam.Values)
+        for i in range(factors.size()):
+            self._factors.add(factors.at(i))
+        try:
+            self._isam.update(factors, values)
+            estimate = self._isam.calculateEstimate()
+        except RuntimeError:
+            estimate = self._restart()
+        self._estimate.add(new_refs)
+        self._store(estimate)
+        for ref in new_refs:
+            self._marginals[ref] = self._marginal(ref)
+
+    def _marginal(self, ref: VertexRef) -> np.ndarray:
+        try:
+            return np.asarray(self._isam.marginalCovariance(vertex_key(ref)))
+        except RuntimeError:
+            return np.diag([1e6, 1e6, 10.0])  # unknown: accept anything the kernel can take
+
+    def _restart(self) -> gtsam.Values:
+        """Batch solve of every factor so far, then a fresh iSAM2 from the solution."""
+        self.counters.optimizer_restarts += 1
+        initial = gtsam.Values()
+        for ref, pose in self._initial.items():
+            initial.insert(vertex_key(ref), self._pose_of(ref) if ref in self._estimate else pose)
+        params = gtsam.LevenbergMarquardtParams()
+        solution = gtsam.LevenbergMarquardtOptimizer(self._factors, initial, params).optimize()
+        self._isam = gtsam.ISAM2()
+        self._isam.update(self._factors, solution)
+        return self._isam.calculateEstimate()
+
+    def _store(self, estimate: gtsam.Values) -> None:
+        self._estimate.set_from_values(estimate)
+
+    def final_estimate(self) -> dict[VertexRef, np.ndarray]:
+        """A batch Levenberg-Marquardt solve from the current estimate (for the outputs:
+        a converged answer that does not depend on the order the edges came in)."""
+        if not len(self._estimate):
+            return {}
+        initial = gtsam.Values()
+        for ref, xyt in self._estimate.as_dict().items():
+            initial.insert(vertex_key(ref), gtsam.Pose2(*xyt))
+        params = gtsam.LevenbergMarquardtParams()
+        params.setRelativeErrorTol(1e-10)
+        params.setAbsoluteErrorTol(1e-10)
+        try:
+            solution = gtsam.LevenbergMarquardtOptimizer(self._factors, initial, params).optimize()
+        except RuntimeError:
+            return self._estimate.as_dict()
+        self._store(solution)
+        return self._estimate.as_dict()

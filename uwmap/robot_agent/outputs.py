@@ -1,0 +1,132 @@
+"""What an agent leaves in its run folder at the end of the mission.
+
+Into ``<out>/robot_<N>/`` (the folder the launcher reads):
+
+- ``graph.g2o``: the final graph as VERTEX_SE2 / EDGE_SE2 (x_px, y_px, theta_rad), a ``FIX``
+  line for each vertex placed by a known start pose. Vertex id = robot * 1_000_000 + index.
+  Scale is dropped: it is not a graph variable (see ``pose``). The information matrix is
+  the inverse of the covariance the optimizer used (after the noise floor), upper triangle
+  I11 I12 I13 I22 I23 I33. Rejected edges are not written.
+- ``trajectory_robot_<owner>.tum``: for every robot whose vertices this agent holds, its
+  estimates as ``timestamp x y z qx qy qz qw``; timestamp = mission time of the frame
+  (step * step_s, step = the owner's start step + vertex index), z = 0, the quaternion is
+  the heading about z (the mission's direction-of-travel heading, not the camera angle).
+- ``counters.json``: edges by kind, rejected edges by reason, images sent / received /
+  useful, bad messages by reason, bytes sent, and timings.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from uwmap.common.tum import write_tum
+from uwmap.robot_agent import pose as P
+from uwmap.robot_agent.agent import RobotAgent
+from uwmap.robot_agent.messages import VertexRef
+
+G2O_ID_STRIDE = 1_000_000
+
+
+def robot_dir(out_dir: Path, robot: int) -> Path:
+    """Where agent ``robot`` writes (the launcher reads the same folder)."""
+    return Path(out_dir) / f"robot_{robot}"
+
+
+def g2o_id(ref: VertexRef) -> int:
+    return ref.robot * G2O_ID_STRIDE + ref.vertex
+
+
+def write_g2o(path: Path, agent: RobotAgent, estimate: dict[VertexRef, np.ndarray]) -> None:
+    graph = agent.state.graph
+    lines = []
+    for ref in sorted(estimate):
+        x, y, theta = estimate[ref]
+        lines.append(f"VERTEX_SE2 {g2o_id(ref)} {x:.6f} {y:.6f} {theta:.9f}")
+    for ref in sorted(graph.priors):
+        if ref in estimate:
+            lines.append(f"FIX {g2o_id(ref)}")
+    for key in sorted(graph.accepted):
+        edge = graph.accepted[key]
+        info = np.linalg.inv(graph.noise_covariance(edge.covariance))
+        upper = " ".join(f"{info[i, j]:.9g}" for i, j in zip(*np.triu_indices(3), strict=True))
+        dx, dy, dtheta = edge.measurement
+        lines.append(
+            f"EDGE_SE2 {g2o_id(edge.from_ref)} {g2o_id(edge.to_ref)} "
+            f"{dx:.6f} {dy:.6f} {dtheta:.9f} {upper}"
+        )
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def counters_of(agent: RobotAgent) -> dict:
+    """Every counter of the agent, as plain JSON values."""
+    s = agent.state
+    g, f, o, c = s.graph.counters, s.frontend.counters, s.outbox.counters, s.counters
+    times = s.times
+    received_inter = {
+        e.to_ref for e in s.graph.accepted.values() if e.kind == "inter_robot"
+    } | {e.from_ref for e in s.graph.accepted.values() if e.kind == "inter_robot"}
+
+    def mean(values: list[float]) -> float | None:
+        return float(np.mean(values)) if values else None
+
+    return {
+        "robot": s.robot,
+        "steps": c.steps,
+        "frames": c.frames,
+        "vertices_held": len(s.graph.vertices()),
+        "edges_by_kind": dict(g.accepted),
+        "edges_found_by_kind": dict(c.found_edges),
+        "inter_robot_edges_found": c.found_edges.get("inter_robot", 0),
+        "rejected_edges_by_reason": dict(g.rejected),
+        "edges_pending": len(s.graph.pending),
+        "duplicate_messages": g.duplicates,
+        "conflicting_edges": g.conflicts,
+        "optimizer_restarts": g.optimizer_restarts,
+        "registrations": f.registrations,
+        "skip_edges": f.skip_edges,
+        "bridge_edges": f.bridge_edges,
+        "images_sent": o.images_sent,
+        "images_sent_useful": len(s.sent_images & received_inter),
+        "images_received": c.images_received,
+        "images_useful": c.images_useful,
+        "images_expired": c.images_expired,
+        "starts_received": c.starts_received,
+        "updates_received": c.updates_received,
+        "bad_messages_by_reason": dict(c.bad_messages),
+        "graph_messages_sent": o.graph_messages_sent,
+        "envelopes_sent": o.envelopes_sent,
+        "bytes_sent": o.bytes_sent,
+        "bytes_sent_by_peer": {str(k): v for k, v in sorted(o.bytes_by_peer.items())},
+        "ms_per_step_mean": mean(times.step_ms),
+        "ms_per_step_p95": float(np.percentile(times.step_ms, 95)) if times.step_ms else None,
+        "isam2_ms_mean": mean(times.isam2_ms),
+        "registrations_per_step": mean([float(r) for r in times.registrations]),
+    }
+
+
+def write_outputs(
+    out_dir: Path, agent: RobotAgent, *, start_steps: dict[int, int], step_s: float
+) -> Path:
+    """Write the final graph, trajectories and counters; returns the folder."""
+    folder = robot_dir(out_dir, agent.state.robot)
+    folder.mkdir(parents=True, exist_ok=True)
+    estimate = agent.state.graph.final_estimate()
+    write_g2o(folder / "graph.g2o", agent, estimate)
+    for robot in sorted({ref.robot for ref in estimate}):
+        rows = [
+            (
+                (start_steps.get(robot, 0) + ref.vertex) * step_s,
+                float(xyt[0]),
+                float(xyt[1]),
+                P.heading_from_camera_angle(float(xyt[2])),
+            )
+            for ref, xyt in estimate.items()
+            if ref.robot == robot
+        ]
+        write_tum(folder / f"trajectory_robot_{robot}.tum", rows)
+    counters = counters_of(agent)
+    (folder / "counters.json").write_text(json.dumps(counters, indent=2) + "\n", encoding="utf-8")
+    return folder

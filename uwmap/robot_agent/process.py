@@ -1,0 +1,217 @@
+"""The robot agent as a process: Zenoh in, ``RobotAgent`` in the middle, Zenoh out.
+
+Zenoh callbacks only put samples on a queue; everything else runs in the main thread.
+The step protocol (docs/step-protocol.md, the agent's part is step 3): at step k the agent
+waits for its frame (if its path has one at k) and, in lockstep, for the shaper's
+``BacklogReport(k)`` and the envelopes it announces, bounded by ``clock.done_timeout_s``;
+then it handles them, hands its modem what fits and reports ``DoneReport(k, tx_total)``.
+On the final tick it writes its outputs and returns 0. A silent peer never blocks it (only
+the source and the shaper are waited for), and every bad input is counted and dropped.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from uwmap.common.errors import WireError
+from uwmap.common.keys import MissionKeys
+from uwmap.common.mission import Mission
+from uwmap.common.session import ConnectionOptions, open_session, stop_on_signals
+from uwmap.common.wire import BacklogReport, CameraFrame, ClockTick, DoneReport, Envelope
+from uwmap.robot_agent import pose as P
+from uwmap.robot_agent.agent import RobotAgent
+from uwmap.robot_agent.outputs import write_outputs
+from uwmap.robot_agent.strategy import make_strategy
+
+POLL_S = 0.05
+
+
+def own_start_pose(mission: Mission, robot: int) -> tuple[float, float, float]:
+    """The robot's known start pose (x_px, y_px, camera angle) from its mission path: the one
+    place that knows where a path begins."""
+    path = _paths(mission)[robot]
+    first = path.pose(0)
+    return (first.x_px, first.y_px, P.camera_angle_from_heading(first.heading_rad))
+
+
+def _paths(mission: Mission) -> dict:
+    from uwmap.mosaic_source.paths import team_paths
+
+    paths = team_paths(
+        mission.robots,
+        width_px=mission.scene.width_px,
+        height_px=mission.scene.height_px,
+        frame_px=mission.camera.frame_px,
+    )
+    return {path.robot: path for path in paths}
+
+
+def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAgent:
+    """The agent of ``robot`` as the mission describes it (``registration`` may replace the
+    prepare / register functions, for tests)."""
+    mission.robot(robot)  # raises MissionError naming the robots if it is not one of them
+    frame_px = mission.camera.frame_px
+    return RobotAgent(
+        robot,
+        robot_ids=mission.robot_ids,
+        start_pose=own_start_pose(mission, robot),
+        scales={r.id: r.path.altitude for r in mission.robots},
+        frame_shape=(frame_px, frame_px),
+        strategy=make_strategy(mission.strategy),
+        default_capacity_bytes_per_step=mission.link.rate_bps / 8.0 * mission.clock.step_s,
+        jpeg_quality=mission.strategy.jpeg_quality,
+        compact_updates=mission.strategy.update_encoding == "compact",
+        **registration,  # type: ignore[arg-type]
+    )
+
+
+@dataclass
+class StepLoop:
+    """Collects one step's inputs and runs the agent when they are complete (no Zenoh)."""
+
+    agent: RobotAgent
+    vertex_at: Callable[[int], int | None]
+    lockstep: bool
+    timeout_s: float
+    publish_tx: Callable[[Envelope], None]
+    publish_done: Callable[[DoneReport], None]
+    tick: ClockTick | None = None
+    tick_wall: float = 0.0
+    frame: CameraFrame | None = None
+    backlog: BacklogReport | None = None
+    rx: deque[bytes] = field(default_factory=deque)
+    done_step: int = -1
+    timeouts: int = 0
+    finished: bool = False
+
+    def bad(self, reason: str) -> None:
+        self.agent.state.counters.bad_messages[reason] += 1
+
+    def on_clock(self, data: bytes) -> None:
+        tick = ClockTick.decode(data)
+        if self.tick is not None and self.done_step < self.tick.step and tick.step > self.tick.step:
+            self._run()  # the clock moved on: finish the step with what arrived
+        if tick.final:
+            self.finished = True
+            return
+        if tick.step > self.done_step:
+            self.tick, self.tick_wall = tick, time.monotonic()
+
+    def on_frame(self, data: bytes) -> None:
+        frame = CameraFrame.decode(data)
+        if frame.robot != self.agent.state.robot:
+            raise WireError("wrong_robot", f"frame of robot {frame.robot}")
+        if frame.image.shape != self.agent.frame_shape:
+            raise WireError("wrong_frame_size", f"frame {frame.image.shape}")
+        if frame.step <= self.done_step or self.vertex_at(frame.step) is None:
+            raise WireError("unexpected_frame", f"frame of step {frame.step}")
+        self.frame = frame
+
+    def on_backlog(self, data: bytes) -> None:
+        report = BacklogReport.decode(data)
+        if report.robot == self.agent.state.robot and report.step > self.done_step:
+            self.backlog = report
+
+    def on_rx(self, data: bytes) -> None:
+        self.rx.append(data)
+
+    def poll(self) -> None:
+        """Run the current step if everything it waits for is there (or waited too long)."""
+        if self.tick is None or self.tick.step <= self.done_step:
+            return
+        k = self.tick.step
+        have_frame = self.vertex_at(k) is None or (self.frame is not None and self.frame.step == k)
+        have_link = not self.lockstep or (
+            self.backlog is not None
+            and self.backlog.step == k
+            and len(self.rx) >= self.backlog.delivered
+        )
+        if have_frame and have_link:
+            self._run()
+        elif time.monotonic() - self.tick_wall > self.timeout_s:
+            self.timeouts += 1
+            self._run()
+
+    def _run(self) -> None:
+        assert self.tick is not None
+        k = self.tick.step
+        frame = None
+        if self.frame is not None and self.frame.step == k:
+            vertex = self.vertex_at(k)
+            frame = (vertex, self.frame.mission_time_s, self.frame.image)
+        backlog = self.backlog if self.backlog is not None and self.backlog.step == k else None
+        count = backlog.delivered if (backlog is not None and self.lockstep) else len(self.rx)
+        received = [self.rx.popleft() for _ in range(min(count, len(self.rx)))]
+        for envelope in self.agent.step(k, frame=frame, received=received, backlog=backlog):
+            self.publish_tx(envelope)
+        self.publish_done(DoneReport(self.agent.state.robot, k, self.agent.state.outbox.tx_total))
+        self.done_step = k
+        self.frame = None
+
+
+def main(
+    mission: Mission,
+    robot: int,
+    out_dir: Path,
+    connection: ConnectionOptions,
+    *,
+    stop: threading.Event | None = None,
+) -> int:
+    """Run agent ``robot`` until the mission's final tick (returns 0) or a signal (130);
+    the outputs are written either way."""
+    stop = stop if stop is not None else stop_on_signals()
+    agent = build_agent(mission, robot)
+    path = _paths(mission)[robot]
+    start_steps = {r.id: r.path.start_step for r in mission.robots}
+    keys = MissionKeys(mission.name)
+    inbox: queue.Queue[tuple[str, bytes]] = queue.Queue()
+
+    def enqueue(kind: str) -> Callable:
+        return lambda sample: inbox.put((kind, sample.payload.to_bytes()))
+
+    with open_session(connection) as session:
+        tx = session.declare_publisher(keys.modem_tx(robot))
+        done = session.declare_publisher(keys.agent_done(robot))
+        loop = StepLoop(
+            agent,
+            path.vertex_at,
+            lockstep=mission.clock.mode == "lockstep",
+            timeout_s=mission.clock.done_timeout_s,
+            publish_tx=lambda e: tx.put(e.encode()),
+            publish_done=lambda d: done.put(d.encode()),
+        )
+        handlers = {
+            "clock": loop.on_clock, "camera": loop.on_frame,
+            "backlog": loop.on_backlog, "rx": loop.on_rx,
+        }
+        subscribers = [
+            session.declare_subscriber(keys.clock, enqueue("clock")),
+            session.declare_subscriber(keys.camera(robot), enqueue("camera")),
+            session.declare_subscriber(keys.modem_rx(robot), enqueue("rx")),
+            session.declare_subscriber(keys.modem_backlog(robot), enqueue("backlog")),
+        ]
+        token = session.liveliness().declare_token(keys.alive(f"agent/{robot}"))
+        try:
+            while not stop.is_set() and not loop.finished:
+                try:
+                    kind, data = inbox.get(timeout=POLL_S)
+                    try:
+                        handlers[kind](data)
+                    except WireError as exc:
+                        loop.bad(f"{kind}:{exc.reason}")
+                except queue.Empty:
+                    pass
+                loop.poll()
+        finally:
+            token.undeclare()
+            for subscriber in subscribers:
+                subscriber.undeclare()
+        # stopped by a signal: the outputs so far are still worth keeping
+        write_outputs(out_dir, agent, start_steps=start_steps, step_s=mission.clock.step_s)
+    return 0 if loop.finished else 130

@@ -1,0 +1,123 @@
+"""Exchange strategies: which own images a robot sends to each peer, step by step.
+
+All share the small ``ExchangeStrategy`` protocol, so a better one plugs in by name:
+
+- ``none``: nothing at all, not even graph Updates (single-robot maps).
+- ``full``: every own image to every peer (the link is expected to be unlimited).
+- ``multi``: the seed paper's Algorithm 1, exactly: per peer j and per step, among the own
+  vertices not yet sent to j (the set S_j), the one whose estimated position is nearest to
+  any of j's vertex estimates, if that distance is below ``d_max_px``; it joins S_j.
+
+A strategy is asked once per peer per step, and only when the outbox has room for an image
+to that peer, so that a chosen image is handed to the modem in the same step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Protocol
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from uwmap.common.mission import StrategyConfig
+
+
+class GraphView(Protocol):
+    """What a strategy may look at: the current estimates of the joint graph."""
+
+    def positions(self, robot: int) -> tuple[list[int], np.ndarray]: ...
+
+
+class ExchangeStrategy(Protocol):
+    """Decides, per peer and step, which own vertices' images to send."""
+
+    name: str
+    sends_updates: bool
+
+    def choose(self, robot: int, peer: int, view: GraphView, max_images: int) -> list[int]:
+        """Own vertex indices to send to ``peer`` now (at most ``max_images``); the
+        strategy records them as sent."""
+        ...
+
+
+class NoExchange:
+    """Sends nothing: no images and no Updates."""
+
+    name = "none"
+    sends_updates = False
+
+    def choose(self, robot: int, peer: int, view: GraphView, max_images: int) -> list[int]:
+        return []
+
+
+class FullExchange:
+    """Every own image to every peer, oldest first."""
+
+    name = "full"
+    sends_updates = True
+
+    def __init__(self) -> None:
+        self.sent: dict[int, set[int]] = {}
+
+    def choose(self, robot: int, peer: int, view: GraphView, max_images: int) -> list[int]:
+        sent = self.sent.setdefault(peer, set())
+        own_ids, _ = view.positions(robot)
+        chosen = [v for v in own_ids if v not in sent][: max(max_images, 0)]
+        sent.update(chosen)
+        return chosen
+
+
+class NearestToPeer:
+    """Algorithm 1 of the seed paper (see the module docstring)."""
+
+    name = "multi"
+    sends_updates = True
+
+    def __init__(self, d_max_px: float) -> None:
+        self.d_max_px = d_max_px
+        self.sent: dict[int, set[int]] = {}  # S_j per peer j
+
+    def choose(self, robot: int, peer: int, view: GraphView, max_images: int) -> list[int]:
+        if max_images <= 0:
+            return []
+        sent = self.sent.setdefault(peer, set())
+        best = select_nearest(view.positions(robot), view.positions(peer), sent, self.d_max_px)
+        if best is None:
+            return []
+        sent.add(best)
+        return [best]
+
+
+def select_nearest(
+    own: tuple[Sequence[int], np.ndarray],
+    peer: tuple[Sequence[int], np.ndarray],
+    sent: set[int],
+    d_max_px: float,
+) -> int | None:
+    """v* of Algorithm 1: the own vertex not in ``sent`` whose position is nearest to any of
+    the peer's, if nearer than ``d_max_px``; ties go to the first in own order (strict <)."""
+    own_ids, own_xy = own
+    _, peer_xy = peer
+    if len(peer_xy) == 0:
+        return None
+    rows = [i for i, v in enumerate(own_ids) if v not in sent]
+    if not rows:
+        return None
+    # d(v_i) = min over v_j of dist(pose(v_i), pose(v_j)), for every unsent v_i at once
+    d, _ = cKDTree(np.asarray(peer_xy)).query(np.asarray(own_xy)[rows], k=1)
+    best = int(np.argmin(d))  # first minimum, as the strict "<" of the loop keeps it
+    if not d[best] < d_max_px:
+        return None
+    return int(own_ids[rows[best]])
+
+
+def make_strategy(config: StrategyConfig) -> ExchangeStrategy:
+    """The strategy a mission asks for."""
+    if config.name == "none":
+        return NoExchange()
+    if config.name == "full":
+        return FullExchange()
+    if config.name == "multi":
+        return NearestToPeer(config.d_max_px)
+    raise ValueError(f"unknown strategy {config.name!r}")
