@@ -1,0 +1,317 @@
+"""``RerunViewer``: the ``Viewer`` Protocol logged to a Rerun recording stream.
+
+Each process holds its own ``rr.RecordingStream`` (not the global one) with the mission's
+application id and the run's recording id, teeing to any of: a spawned or running viewer
+(gRPC) and ``.rrd`` files. Images go once as JPEG (``rr.EncodedImage``); afterwards only
+their transforms move.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+import rerun as rr
+
+from uwmap.common import viewer_blueprint as bp
+from uwmap.common.viewer import APPLICATION_ID, Edge, LogLevel, TilePose, rerun_executable
+
+if TYPE_CHECKING:
+    from uwmap.robot_agent.messages import VertexRef
+
+DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
+SCENE_JPEG_QUALITY = 85
+POSE_ARROW_PX = 96.0
+# A tile whose pose moved less than this is not logged again (saves work after small
+# re-optimizations; well below a screen pixel at the whole-scene zoom).
+MOVE_TOLERANCE_PX = 0.25
+MOVE_TOLERANCE_RAD = 0.002
+MOVE_TOLERANCE_SCALE = 1e-4
+
+
+def tile_transform(pose: TilePose, frame_px: int) -> tuple[list[float], list[float], float]:
+    """(translation, quat_xyzw, scale) placing a frame_px image at ``pose`` in the world.
+
+    The one place the frame convention meets Rerun. ``mosaic_source/camera.py``: frame pixel
+    index (u, v) with centre c = (N - 1) / 2 lands at (x, y) + s R(theta) (u - c, v - c),
+    R(a) = [[cos a, -sin a], [sin a, cos a]], theta turning world +x towards +y. Rerun puts
+    pixel (u, v) at image coordinates (u + 0.5, v + 0.5), so an image point q lands at
+    (x, y) + s R(theta) (q - N / 2) = t + s R(theta) q with t = (x, y) - s R(theta) (N / 2).
+    A rotation about +z by theta is that same R in Rerun's 2D view (y down): verified by
+    rendering (docs/viewer.md).
+    """
+    x, y, theta, scale = pose
+    half = frame_px / 2.0
+    cos, sin = math.cos(theta), math.sin(theta)
+    tx = x - scale * (cos * half - sin * half)
+    ty = y - scale * (sin * half + cos * half)
+    quat_xyzw = [0.0, 0.0, math.sin(theta / 2.0), math.cos(theta / 2.0)]
+    return [tx, ty, 0.0], quat_xyzw, scale
+
+
+def _moved(last: TilePose, pose: TilePose) -> bool:
+    dtheta = abs(math.remainder(pose[2] - last[2], 2.0 * math.pi))
+    return (
+        abs(pose[0] - last[0]) > MOVE_TOLERANCE_PX
+        or abs(pose[1] - last[1]) > MOVE_TOLERANCE_PX
+        or dtheta > MOVE_TOLERANCE_RAD
+        or abs(pose[3] - last[3]) > MOVE_TOLERANCE_SCALE
+    )
+
+
+def _ref_keys(refs: Iterable[VertexRef], count: int) -> np.ndarray:
+    """One int64 per vertex reference (robot in the high 32 bits), for numpy lookups."""
+    return np.fromiter((ref.robot << 32 | ref.vertex for ref in refs), np.int64, count)
+
+
+class RerunViewer:
+    """Logs the live map of one process into the run's shared recording."""
+
+    def __init__(
+        self,
+        recording_id: str,
+        *,
+        process: str,
+        spawn: bool = False,
+        url: str | None = None,
+        save_paths: Sequence[Path] = (),
+        recording_name: str | None = None,
+    ) -> None:
+        self.process = process
+        self.recording_id = recording_id
+        self._rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+        sinks: list[rr.GrpcSink | rr.FileSink] = []
+        if url is None and spawn:
+            # reuses a viewer already listening on the port (every process may ask)
+            rr.spawn(connect=False, executable_path=rerun_executable(), recording=self._rec)
+            url = DEFAULT_URL
+        if url is not None:
+            sinks.append(rr.GrpcSink(url))
+        for path in save_paths:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(rr.FileSink(str(path)))
+        self._rec.set_sinks(*sinks)
+        if recording_name:
+            self._rec.send_recording_name(recording_name)
+        self._tile_frame_px: dict[tuple[int, VertexRef], int] = {}
+        self._tile_pose: dict[tuple[int, VertexRef], TilePose] = {}  # last logged
+        self._pending_pose: dict[tuple[int, VertexRef], TilePose] = {}  # before its image
+        self._channels: set[tuple[int, int]] = set()
+        self._closed = False
+
+    # --- time ------------------------------------------------------------------------
+
+    def set_step(self, step: int, mission_time_s: float) -> None:
+        self._rec.set_time("step", sequence=step)
+        self._rec.set_time("mission_time", duration=mission_time_s)
+
+    # --- the source ------------------------------------------------------------------
+
+    def log_scene(self, image_gray: np.ndarray, downsample: int = 8) -> None:
+        height, width = image_gray.shape[:2]
+        small = cv2.resize(
+            np.clip(image_gray, 0, 255).astype(np.uint8),
+            (max(1, width // downsample), max(1, height // downsample)),
+            interpolation=cv2.INTER_AREA,
+        )
+        ok, jpeg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, SCENE_JPEG_QUALITY])
+        if not ok:
+            raise ValueError("the scene could not be JPEG-encoded")
+        sx, sy = width / small.shape[1], height / small.shape[0]
+        # world (0, 0) is the CENTRE of the top-left scene pixel: its corner is at -0.5
+        self._rec.log(
+            bp.SCENE,
+            rr.EncodedImage(
+                contents=jpeg.tobytes(),
+                media_type="image/jpeg",
+                opacity=bp.SCENE_OPACITY,
+                draw_order=bp.SCENE_DRAW_ORDER,
+            ),
+            rr.Transform3D(translation=[-0.5, -0.5, 0.0], scale=[sx, sy, 1.0]),
+            static=True,
+        )
+
+    # --- an agent's map --------------------------------------------------------------
+
+    def log_tile(
+        self,
+        robot: int,
+        owner_ref: VertexRef,
+        jpeg_bytes: bytes,
+        frame_px: int,
+        pose: TilePose | None = None,
+    ) -> None:
+        key = (robot, owner_ref)
+        if key in self._tile_frame_px:
+            return  # an image is logged once; later only its transform
+        self._tile_frame_px[key] = frame_px
+        path = bp.tile_path(robot, owner_ref.robot, owner_ref.vertex)
+        order = bp.TILE_DRAW_ORDER + 1e-3 * len(self._tile_frame_px)
+        self._rec.log(
+            path,
+            rr.EncodedImage(contents=jpeg_bytes, media_type="image/jpeg", draw_order=order),
+        )
+        pose = pose if pose is not None else self._pending_pose.pop(key, None)
+        if pose is not None:
+            self._log_tile_transform(path, key, pose, frame_px)
+
+    def move_tiles(self, robot: int, poses: Mapping[VertexRef, TilePose]) -> None:
+        for ref, pose in poses.items():
+            key = (robot, ref)
+            frame_px = self._tile_frame_px.get(key)
+            if frame_px is None:
+                self._pending_pose[key] = pose  # its image may come later
+                continue
+            last = self._tile_pose.get(key)
+            if last is None or _moved(last, pose):
+                path = bp.tile_path(robot, ref.robot, ref.vertex)
+                self._log_tile_transform(path, key, pose, frame_px)
+
+    def _log_tile_transform(
+        self, path: str, key: tuple[int, VertexRef], pose: TilePose, frame_px: int
+    ) -> None:
+        translation, quat_xyzw, scale = tile_transform(pose, frame_px)
+        # from_fields writes only these three components (the constructor clears the rest)
+        self._rec.log(
+            path,
+            rr.Transform3D.from_fields(
+                translation=translation,
+                quaternion=rr.Quaternion(xyzw=quat_xyzw),
+                scale=[scale, scale, 1.0],
+            ),
+        )
+        self._tile_pose[key] = pose
+
+    def log_graph(
+        self,
+        robot: int,
+        vertices: Mapping[VertexRef, tuple[float, float]],
+        edges: Sequence[Edge],
+    ) -> None:
+        # vectorised: a graph of ~1000 edges is logged every step (hashing VertexRefs is slow)
+        xy = np.asarray(list(vertices.values()), dtype=np.float32).reshape(-1, 2)
+        keys = _ref_keys(vertices, len(xy))
+        palette = np.asarray(bp.ROBOT_COLORS, dtype=np.uint8)
+        self._rec.log(
+            bp.graph_path(robot, "vertices"),
+            rr.Points2D(
+                xy,
+                colors=palette[((keys >> 32) - 1) % len(palette)],
+                radii=rr.Radius.ui_points(2.0),
+                draw_order=bp.GRAPH_DRAW_ORDER,
+            ),
+        )
+        order = np.argsort(keys)
+        sorted_keys = keys[order]
+        known = np.ones(len(edges), dtype=bool)
+        index = []
+        for end in (0, 1):
+            end_keys = _ref_keys((edge[end] for edge in edges), len(edges))
+            slot = np.searchsorted(sorted_keys, end_keys).clip(0, max(len(keys) - 1, 0))
+            if len(keys):
+                known &= sorted_keys[slot] == end_keys
+                index.append(order[slot])
+            else:
+                known[:] = False
+                index.append(slot)
+        kinds = np.asarray([edge[2] for edge in edges], dtype=object)
+        for kind in bp.EDGE_KINDS:
+            chosen = known & (kinds == kind)
+            strips = np.stack([xy[index[0][chosen]], xy[index[1][chosen]]], axis=1)  # (M, 2, 2)
+            self._rec.log(
+                bp.graph_path(robot, kind),
+                rr.LineStrips2D(
+                    strips,
+                    colors=bp.EDGE_COLORS[kind],
+                    radii=rr.Radius.ui_points(1.0 if kind == "incremental" else 1.5),
+                    draw_order=bp.GRAPH_DRAW_ORDER,
+                ),
+            )
+
+    def log_pose(self, robot: int, x_px: float, y_px: float, heading_rad: float) -> None:
+        # heading as in mosaic_source/paths.py: from +x towards +y (y down)
+        vector = [POSE_ARROW_PX * math.cos(heading_rad), POSE_ARROW_PX * math.sin(heading_rad)]
+        self._rec.log(
+            bp.pose_path(robot),
+            rr.Arrows2D(
+                origins=[[x_px, y_px]],
+                vectors=[vector],
+                colors=bp.robot_color(robot),
+                radii=rr.Radius.ui_points(3.0),
+                labels=f"robot {robot}",
+                draw_order=bp.POSE_DRAW_ORDER,
+            ),
+        )
+
+    def log_peer_trajectories(self, robot: int, trajectories: Mapping[int, np.ndarray]) -> None:
+        for peer, trajectory in trajectories.items():
+            self._rec.log(
+                bp.peer_path(robot, peer),
+                rr.LineStrips2D(
+                    [np.asarray(trajectory, dtype=np.float32).reshape(-1, 2)],
+                    colors=bp.robot_color(peer),
+                    radii=rr.Radius.ui_points(1.5),
+                    draw_order=bp.GRAPH_DRAW_ORDER,
+                ),
+            )
+
+    def log_truth(self, robot: int, trajectory: np.ndarray) -> None:
+        self._rec.log(
+            bp.truth_path(robot),
+            rr.LineStrips2D(
+                [np.asarray(trajectory, dtype=np.float32).reshape(-1, 2)],
+                colors=bp.TRUTH_COLOR,
+                radii=rr.Radius.ui_points(1.0),
+                draw_order=bp.TRUTH_DRAW_ORDER,
+            ),
+        )
+
+    # --- the shaper ------------------------------------------------------------------
+
+    def log_link(
+        self, channel: tuple[int, int], bytes_step: float, capacity: float, backlog: float
+    ) -> None:
+        a, b = sorted(channel)
+        if (a, b) not in self._channels:  # series styles once, as static data
+            self._channels.add((a, b))
+            color = bp.ROBOT_COLORS[len(self._channels) % len(bp.ROBOT_COLORS)]
+            name = f"{a}-{b}"
+            self._rec.log(
+                bp.link_path("bytes", channel),
+                rr.SeriesLines(colors=color, names=name),
+                static=True,
+            )
+            self._rec.log(
+                bp.link_path("capacity", channel),
+                rr.SeriesLines(colors=bp.CAPACITY_COLOR, names=f"capacity {name}", widths=1.0),
+                static=True,
+            )
+            self._rec.log(
+                bp.link_path("backlog", channel),
+                rr.SeriesLines(colors=color, names=name),
+                static=True,
+            )
+        self._rec.log(bp.link_path("bytes", channel), rr.Scalars(bytes_step))
+        self._rec.log(bp.link_path("capacity", channel), rr.Scalars(capacity))
+        self._rec.log(bp.link_path("backlog", channel), rr.Scalars(backlog))
+
+    # --- everyone --------------------------------------------------------------------
+
+    def log_event(self, text: str, level: LogLevel = "INFO") -> None:
+        self._rec.log(bp.event_path(self.process), rr.TextLog(text, level=level))
+
+    def send_blueprint(
+        self, robot_ids: Sequence[int], scene_size_px: tuple[int, int] | None = None
+    ) -> None:
+        self._rec.send_blueprint(bp.default_blueprint(robot_ids, scene_size_px))
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._rec.flush()
+        self._rec.disconnect()  # drops the sinks: a file sink writes its footer
