@@ -11,6 +11,8 @@ Into ``<out>/robot_<N>/`` (the folder the launcher reads):
   estimates as ``timestamp x y z qx qy qz qw``; timestamp = mission time of the frame
   (step * step_s, step = the owner's start step + vertex index), z = 0, the quaternion is
   the heading about z (the mission's direction-of-travel heading, not the camera angle).
+- ``mosaic.png``: every image the agent holds (its own frames and the peers' images it
+  received) placed at its final estimate, at a quarter of the scene's resolution.
 - ``counters.json``: edges by kind, rejected edges by reason, images sent / received /
   useful, bad messages by reason, bytes sent, and timings.
 """
@@ -20,12 +22,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from uwmap.common.tum import write_tum
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.agent import RobotAgent
 from uwmap.robot_agent.messages import VertexRef
+from uwmap.robot_agent.mosaic import render_mosaic
 
 G2O_ID_STRIDE = 1_000_000
 
@@ -65,9 +69,9 @@ def counters_of(agent: RobotAgent) -> dict:
     s = agent.state
     g, f, o, c = s.graph.counters, s.frontend.counters, s.outbox.counters, s.counters
     times = s.times
-    received_inter = {
-        e.to_ref for e in s.graph.accepted.values() if e.kind == "inter_robot"
-    } | {e.from_ref for e in s.graph.accepted.values() if e.kind == "inter_robot"}
+    received_inter = {e.to_ref for e in s.graph.accepted.values() if e.kind == "inter_robot"} | {
+        e.from_ref for e in s.graph.accepted.values() if e.kind == "inter_robot"
+    }
 
     def mean(values: list[float]) -> float | None:
         return float(np.mean(values)) if values else None
@@ -127,6 +131,9 @@ def write_outputs(
             if ref.robot == robot
         ]
         write_tum(folder / f"trajectory_robot_{robot}.tum", rows)
+    frontend = agent.state.frontend
+    mosaic = render_mosaic(frontend.frames, estimate, scales=frontend.scales)
+    cv2.imwrite(str(folder / "mosaic.png"), mosaic)
     counters = counters_of(agent)
     (folder / "counters.json").write_text(json.dumps(counters, indent=2) + "\n", encoding="utf-8")
     return folder
