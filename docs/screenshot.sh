@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
-# Screenshot of the Rerun viewer on a run's recording -> docs/viewer.png.
+# Screenshot of the Rerun viewer on a run's recording -> docs/viewer.jpg.
 #
-#   docs/screenshot.sh [RUN_DIR [OUT.png [STEP]]]
+#   docs/screenshot.sh [RUN_DIR [OUT.jpg|OUT.png [STEP]]]
 #
 # With RUN_DIR, shows RUN_DIR/recording.rrd (merged first if needed) at STEP (default: the
 # last). Without, first logs a synthetic mission (the paper mission's scene and paths,
 # frames from the real camera, estimates = truth + drift) through RerunViewer, one viewer
-# per process name, into a temporary run folder, and merges it.
+# per process name, into a temporary run folder, and merges it. The docs' picture is of a
+# real run: `uwmap run --out DIR` (the default mission), then `docs/screenshot.sh DIR`.
+# The viewer saves PNG; an OUT ending in .jpg is converted (JPEG quality 85, ~0.4 MB).
 #
 # Needs a Vulkan driver, software is fine: Debian `apt-get install -y mesa-vulkan-drivers`
 # (lavapipe). No X server: the viewer runs headless (rerun.experimental.ViewerClient).
@@ -14,7 +16,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 RUN_DIR=${1:-}
-OUT=${2:-docs/viewer.png}
+OUT=${2:-docs/viewer.jpg}
 STEP=${3:-}
 export PATH="$(dirname "$PY"):$PATH" # the viewer is the wheel's `rerun` binary
 export XDG_RUNTIME_DIR=${XDG_RUNTIME_DIR:-$(mktemp -d)}
@@ -153,8 +155,14 @@ try:
     else:
         viewer.set_time("step", sequence=10**9, play_state="paused")
     time.sleep(8)  # software rendering decodes the JPEG tiles over a few frames
-    viewer.save_screenshot(str(out))
+    png = out if out.suffix.lower() == ".png" else out.with_suffix(".tmp.png")
+    viewer.save_screenshot(str(png))
 finally:
     viewer.quit()
+if png != out:
+    import cv2
+
+    cv2.imwrite(str(out), cv2.imread(str(png)), [cv2.IMWRITE_JPEG_QUALITY, 85])
+    png.unlink()
 print(out)
 EOF

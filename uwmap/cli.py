@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "experiment": ("uwmap.launch.experiment_cmd", "run none, full and multi: the seed's Table I"),
     "shaper": ("uwmap.link_shaper.entry", "the acoustic channel: shape robot-to-robot traffic"),
     "agent": ("uwmap.robot_agent.entry", "one robot: registration, pose graph, exchange strategy"),
+    "view": ("uwmap.launch.recording", "open a run's Rerun recording"),
 }
 
 

@@ -72,11 +72,13 @@ def run_processes(
     out_dir: Path,
     *,
     viewer_args: list[str] | None = None,
+    recording_dir: Path | None = None,
     show_progress: bool = True,
 ) -> RunOutcome:
     """Start source, shaper and one agent per robot, wait for the mission to end, and
     return the recorded truth. A failing child stops the others and raises UwmapError
-    after printing its last log lines."""
+    after printing its last log lines. Every child gets ``viewer_args`` and, with a
+    ``recording_dir``, writes its part of the Rerun recording to ``<dir>/<child>.rrd``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     mission_path = out_dir / "mission.toml"
     mission_path.write_text(mission_to_toml(mission), encoding="utf-8")
@@ -87,6 +89,13 @@ def run_processes(
         mode="peer", connect=(endpoint,), listen=("tcp/127.0.0.1:0",), multicast_scouting=False
     ).to_args()
     common = ["--mission", str(mission_path), *child_connection, *(viewer_args or [])]
+
+    def save(name: str) -> list[str]:
+        """The child's part of the recording, in the run folder."""
+        if recording_dir is None:
+            return []
+        return ["--viewer-save", str(recording_dir / f"{name}.rrd")]
+
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     group = ProcessGroup(out_dir / "logs")
     truth: dict[tuple[int, int], TruthPose] = {}
@@ -109,11 +118,21 @@ def run_processes(
             keys.truth("*"), lambda s: inbox.put(("truth", s.payload.to_bytes()))
         )
         try:
-            group.start("shaper", uwmap_argv("shaper", *common, "--out", str(out_dir)))
+            group.start(
+                "shaper", uwmap_argv("shaper", *common, *save("shaper"), "--out", str(out_dir))
+            )
             for robot in mission.robot_ids:
                 group.start(
                     f"agent_{robot}",
-                    uwmap_argv("agent", *common, "--robot", str(robot), "--out", str(out_dir)),
+                    uwmap_argv(
+                        "agent",
+                        *common,
+                        *save(f"agent_{robot}"),
+                        "--robot",
+                        str(robot),
+                        "--out",
+                        str(out_dir),
+                    ),
                 )
             wanted = {keys.alive("shaper")} | {keys.alive(f"agent/{r}") for r in mission.robot_ids}
             deadline = time.monotonic() + STARTUP_TIMEOUT_S
@@ -125,7 +144,7 @@ def run_processes(
                         f"processes did not come up in {STARTUP_TIMEOUT_S:.0f} s: {missing}"
                     )
                 _drain(inbox, alive, truth, timeout_s=0.05)
-            group.start("source", uwmap_argv("source", *common))
+            group.start("source", uwmap_argv("source", *common, *save("source")))
             while True:
                 _check_children(group)
                 for tick in _drain(inbox, alive, truth, timeout_s=0.1):

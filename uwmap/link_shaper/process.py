@@ -20,7 +20,9 @@ from uwmap.common.errors import WireError
 from uwmap.common.keys import MissionKeys
 from uwmap.common.mission import Mission
 from uwmap.common.session import ConnectionOptions, open_session, stop_on_signals
+from uwmap.common.viewer import NullViewer, Viewer
 from uwmap.common.wire import ClockTick, DoneReport, TruthPose
+from uwmap.link_shaper.accounting import KIND_PAIR
 from uwmap.link_shaper.factory import shaper_from_link_config
 from uwmap.link_shaper.gate import StepGate
 from uwmap.link_shaper.output import write_accounting
@@ -32,6 +34,28 @@ _POLL_S = 0.05  # how often the loop looks at the stop flag and the gate's timeo
 _DRAIN = 4096  # samples handled between looks at the pending ticks
 
 
+def log_stats(viewer: Viewer, report: StatsReport) -> None:
+    """One step of the link in the viewer: airtime against capacity and the queue of every
+    robot-to-robot channel, and an event for what was refused, dropped or lost."""
+    viewer.set_step(report.step, report.mission_time_s)
+    for row in report.channels:
+        if row.kind == KIND_PAIR:  # the shared and unrouted rows are no channel between two
+            viewer.log_link((row.a, row.b), row.sent_bytes, row.capacity_bytes, row.queued_bytes)
+        for outcome in ("dropped", "lost"):
+            msgs = getattr(row, f"{outcome}_msgs")
+            if msgs:
+                viewer.log_event(
+                    f"link {row.channel}: {msgs} message(s) {outcome} "
+                    f"({getattr(row, f'{outcome}_bytes')} B)",
+                    "WARN",
+                )
+    for refusal in report.refusals:
+        viewer.log_event(
+            f"link: {refusal.msgs} message(s) refused ({refusal.bytes} B): {refusal.reason}",
+            "WARN",
+        )
+
+
 def _robot_in(key: str, leaf_from_end: int) -> int | None:
     part = key.split("/")[-leaf_from_end]
     return int(part) if part.isdigit() else None
@@ -40,7 +64,10 @@ def _robot_in(key: str, leaf_from_end: int) -> int | None:
 class _Loop:
     """The main loop's state: pending ticks, the gate, what has been published."""
 
-    def __init__(self, mission: Mission, session: zenoh.Session, shaper: LinkShaper) -> None:
+    def __init__(
+        self, mission: Mission, session: zenoh.Session, shaper: LinkShaper, viewer: Viewer
+    ) -> None:
+        self.viewer = viewer
         self.keys = MissionKeys(mission.name)
         self.lockstep = mission.clock.mode == "lockstep"
         self.timeout_s = mission.clock.done_timeout_s
@@ -53,10 +80,14 @@ class _Loop:
         self.bad_control: dict[str, int] = {}
         block = zenoh.CongestionControl.BLOCK  # never let Zenoh drop what we account for
         robots = shaper.topology.robots
-        self.rx = {r: session.declare_publisher(self.keys.modem_rx(r), congestion_control=block)
-                   for r in robots}
-        self.backlog = {r: session.declare_publisher(self.keys.modem_backlog(r),
-                                                     congestion_control=block) for r in robots}
+        self.rx = {
+            r: session.declare_publisher(self.keys.modem_rx(r), congestion_control=block)
+            for r in robots
+        }
+        self.backlog = {
+            r: session.declare_publisher(self.keys.modem_backlog(r), congestion_control=block)
+            for r in robots
+        }
         self.stats = session.declare_publisher(self.keys.modem_stats, congestion_control=block)
 
     def handle(self, kind: str, key: str, data: bytes) -> None:
@@ -75,8 +106,9 @@ class _Loop:
                 pose = TruthPose.decode(data)
                 self.shaper.set_position(pose.robot, pose.x_px, pose.y_px)
         except WireError as exc:
-            self.bad_control[f"{kind}:{exc.reason}"] = self.bad_control.get(
-                f"{kind}:{exc.reason}", 0) + 1
+            self.bad_control[f"{kind}:{exc.reason}"] = (
+                self.bad_control.get(f"{kind}:{exc.reason}", 0) + 1
+            )
 
     def run_ready_ticks(self) -> None:
         """Process every pending tick whose wait is over."""
@@ -88,8 +120,11 @@ class _Loop:
                     if time.monotonic() - since < self.timeout_s:
                         return
                     for m in missing:
-                        log.warning("%s within %.0f s; going on without it",
-                                    m.describe(tick.step), self.timeout_s)
+                        log.warning(
+                            "%s within %.0f s; going on without it",
+                            m.describe(tick.step),
+                            self.timeout_s,
+                        )
                     self.gate.give_up([m.robot for m in missing])
             self.pending.popleft()
             self._process(tick)
@@ -106,18 +141,25 @@ class _Loop:
         assert output.stats is not None
         self.stats.put(output.stats.encode())
         self.reports.append(output.stats)
+        log_stats(self.viewer, output.stats)
         self.gate.processed(tick.step)
         self.last_step = tick.step
         self.finished = tick.final
 
 
 def main(
-    mission: Mission, connection: ConnectionOptions, out_dir: Path | None = None,
-    *, stop: threading.Event | None = None,
+    mission: Mission,
+    connection: ConnectionOptions,
+    out_dir: Path | None = None,
+    *,
+    stop: threading.Event | None = None,
+    viewer: Viewer | None = None,
 ) -> int:
     """Shape the mission's robot-to-robot traffic until the final tick or SIGINT/SIGTERM;
-    then write the accounting into ``out_dir`` (if given). Returns the exit code."""
+    then write the accounting into ``out_dir`` (if given). Returns the exit code. Each
+    step's link use goes to ``viewer``."""
     stop = stop if stop is not None else stop_on_signals()
+    viewer = viewer if viewer is not None else NullViewer()
     shaper = shaper_from_link_config(mission.link, mission.robot_ids, mission.clock.step_s)
     inbox: queue.SimpleQueue[tuple[str, str, bytes]] = queue.SimpleQueue()
     keys = MissionKeys(mission.name)
@@ -125,10 +167,11 @@ def main(
     def subscribe(session: zenoh.Session, key: str, kind: str) -> zenoh.Subscriber:
         def callback(sample: zenoh.Sample) -> None:
             inbox.put((kind, str(sample.key_expr), sample.payload.to_bytes()))
+
         return session.declare_subscriber(key, callback)
 
     with open_session(connection) as session:
-        loop = _Loop(mission, session, shaper)
+        loop = _Loop(mission, session, shaper, viewer)
         subscribers = [
             subscribe(session, keys.clock, "clock"),
             subscribe(session, keys.modem_tx_all, "tx"),

@@ -10,6 +10,7 @@ from uwmap.common.cli_args import (
     connection_from_args,
     mission_from_args,
 )
+from uwmap.common.viewer import add_viewer_args, viewer_from_args
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -23,6 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(default: every agent/<robot> and shaper; '' waits for none)",
     )
     add_connection_args(parser)
+    add_viewer_args(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -32,4 +34,9 @@ def run(args: argparse.Namespace) -> int:
     participants = None
     if args.wait_for is not None:
         participants = [name.strip() for name in args.wait_for.split(",") if name.strip()]
-    return main(mission_from_args(args), connection_from_args(args), participants=participants)
+    mission = mission_from_args(args)
+    viewer = viewer_from_args(args, mission=mission.name, process="source", recording_dir=None)
+    try:
+        return main(mission, connection_from_args(args), participants=participants, viewer=viewer)
+    finally:
+        viewer.close()

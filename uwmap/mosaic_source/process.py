@@ -23,11 +23,15 @@ from uwmap.common.errors import UwmapError, WireError
 from uwmap.common.keys import MissionKeys
 from uwmap.common.mission import Mission
 from uwmap.common.session import ConnectionOptions, open_session, stop_on_signals
+from uwmap.common.viewer import NullViewer, Viewer
 from uwmap.common.wire import CameraFrame, ClockTick, DoneReport, TruthPose
 from uwmap.mosaic_source.camera import Camera, camera_from_config
 from uwmap.mosaic_source.clock import DoneTracker, Presence, RealtimePacer
 from uwmap.mosaic_source.paths import RobotPath, mission_steps, team_paths
 from uwmap.mosaic_source.scene_cache import scene_from_config
+
+SCENE_DOWNSAMPLE = 4  # the backdrop: 1104 x 828 px for the default scene
+TRUTH_EVERY = 10  # steps between truth trajectory logs (and at the end)
 
 
 class SourceError(UwmapError):
@@ -45,8 +49,11 @@ def main(
     *,
     participants: Sequence[str] | None = None,
     stop: threading.Event | None = None,
+    viewer: Viewer | None = None,
 ) -> int:
-    """Run the mission clock to its end; 0 when done or stopped by SIGINT/SIGTERM."""
+    """Run the mission clock to its end; 0 when done or stopped by SIGINT/SIGTERM. The
+    scene and the robots' true trajectories go to ``viewer`` (display only)."""
+    viewer = viewer if viewer is not None else NullViewer()
     scene = scene_from_config(mission.scene, frame_px=mission.camera.frame_px)
     paths = team_paths(
         mission.robots,
@@ -104,6 +111,11 @@ def main(
             for frame, truth in frames:
                 frame_pubs[frame.robot].put(frame.encode())
                 truth_pubs[truth.robot].put(truth.encode())
+            # while the agents work on this step (lockstep waits for them next)
+            if step == 0:
+                viewer.log_scene(scene, downsample=SCENE_DOWNSAMPLE)
+            if step % TRUTH_EVERY == 0 or step == steps - 1:
+                log_truth(viewer, paths, step, time_s)
             if clock.mode == "lockstep":
                 missing = tracker.wait(step, clock.done_timeout_s, stop)
                 if missing and not stop.is_set():
@@ -115,6 +127,8 @@ def main(
             elif not pacer.wait_for(step + 1, stop):
                 break
             step += 1
+        if step > 0 and step < steps:  # stopped early: the truth up to where it got
+            log_truth(viewer, paths, step - 1, (step - 1) * clock.step_s)
         # a stopped mission is closed too, so every process can finish its work
         clock_pub.put(ClockTick(step, step * clock.step_s, final=True).encode())
         if bad_reports:
@@ -122,6 +136,15 @@ def main(
         print(f"source: closed at step {step}", file=sys.stderr)
         del token, done_sub, alive_sub
     return 0
+
+
+def log_truth(viewer: Viewer, paths: list[RobotPath], step: int, time_s: float) -> None:
+    """Each robot's true trajectory up to ``step`` (robots not started yet: nothing)."""
+    viewer.set_step(step, time_s)
+    for path in paths:
+        flown = min(step - path.start_step + 1, path.frames)
+        if flown > 0:
+            viewer.log_truth(path.robot, path.xy_px[:flown])
 
 
 def _render_step(

@@ -11,6 +11,7 @@ from uwmap.common.cli_args import (
     connection_from_args,
     mission_from_args,
 )
+from uwmap.common.viewer import add_viewer_args, viewer_from_args
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -18,14 +19,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_mission_args(parser)
     parser.add_argument("--robot", type=int, required=True, metavar="N", help="robot id")
     parser.add_argument(
-        "--out", type=Path, default=Path("."), metavar="DIR",
+        "--out",
+        type=Path,
+        default=Path("."),
+        metavar="DIR",
         help="run folder; the agent writes into DIR/robot_N/ (default: .)",
     )
     add_connection_args(parser)
+    add_viewer_args(parser)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the agent until the mission ends."""
+    """Run the agent until the mission ends, logging its live map if asked."""
     from uwmap.robot_agent.process import main  # heavy imports (gtsam, cv2) only when run
 
-    return main(mission_from_args(args), args.robot, args.out, connection_from_args(args))
+    mission = mission_from_args(args)
+    # the launcher names each part file (--viewer-save); by hand, nothing unless asked
+    viewer = viewer_from_args(
+        args, mission=mission.name, process=f"agent_{args.robot}", recording_dir=None
+    )
+    try:
+        return main(mission, args.robot, args.out, connection_from_args(args), viewer=viewer)
+    finally:
+        viewer.close()  # the .rrd gets its footer even if the agent fails

@@ -23,11 +23,13 @@ from uwmap.common.errors import WireError
 from uwmap.common.keys import MissionKeys
 from uwmap.common.mission import Mission
 from uwmap.common.session import ConnectionOptions, open_session, stop_on_signals
+from uwmap.common.viewer import NullViewer, Viewer
 from uwmap.common.wire import BacklogReport, CameraFrame, ClockTick, DoneReport, Envelope
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.agent import RobotAgent
 from uwmap.robot_agent.outputs import write_outputs
 from uwmap.robot_agent.strategy import make_strategy
+from uwmap.robot_agent.view import AgentView
 
 POLL_S = 0.05
 
@@ -81,6 +83,9 @@ class StepLoop:
     timeout_s: float
     publish_tx: Callable[[Envelope], None]
     publish_done: Callable[[DoneReport], None]
+    # after the done report (so the viewer's work overlaps the others' next step):
+    # (step, mission time, received envelopes, sent envelopes)
+    on_step: Callable[[int, float, list[bytes], list[Envelope]], None] | None = None
     tick: ClockTick | None = None
     tick_wall: float = 0.0
     frame: CameraFrame | None = None
@@ -148,9 +153,12 @@ class StepLoop:
         backlog = self.backlog if self.backlog is not None and self.backlog.step == k else None
         count = backlog.delivered if (backlog is not None and self.lockstep) else len(self.rx)
         received = [self.rx.popleft() for _ in range(min(count, len(self.rx)))]
-        for envelope in self.agent.step(k, frame=frame, received=received, backlog=backlog):
+        sent = self.agent.step(k, frame=frame, received=received, backlog=backlog)
+        for envelope in sent:
             self.publish_tx(envelope)
         self.publish_done(DoneReport(self.agent.state.robot, k, self.agent.state.outbox.tx_total))
+        if self.on_step is not None:
+            self.on_step(k, self.tick.mission_time_s, received, sent)
         self.done_step = k
         self.frame = None
 
@@ -162,11 +170,14 @@ def main(
     connection: ConnectionOptions,
     *,
     stop: threading.Event | None = None,
+    viewer: Viewer | None = None,
 ) -> int:
     """Run agent ``robot`` until the mission's final tick (returns 0) or a signal (130);
-    the outputs are written either way."""
+    the outputs are written either way, and the live map goes to ``viewer``."""
     stop = stop if stop is not None else stop_on_signals()
+    viewer = viewer if viewer is not None else NullViewer()
     agent = build_agent(mission, robot)
+    view = AgentView(viewer, agent)
     path = _paths(mission)[robot]
     start_steps = {r.id: r.path.start_step for r in mission.robots}
     keys = MissionKeys(mission.name)
@@ -185,10 +196,13 @@ def main(
             timeout_s=mission.clock.done_timeout_s,
             publish_tx=lambda e: tx.put(e.encode()),
             publish_done=lambda d: done.put(d.encode()),
+            on_step=view.after_step,
         )
         handlers = {
-            "clock": loop.on_clock, "camera": loop.on_frame,
-            "backlog": loop.on_backlog, "rx": loop.on_rx,
+            "clock": loop.on_clock,
+            "camera": loop.on_frame,
+            "backlog": loop.on_backlog,
+            "rx": loop.on_rx,
         }
         subscribers = [
             session.declare_subscriber(keys.clock, enqueue("clock")),
@@ -197,6 +211,7 @@ def main(
             session.declare_subscriber(keys.modem_backlog(robot), enqueue("backlog")),
         ]
         token = session.liveliness().declare_token(keys.alive(f"agent/{robot}"))
+        view.start()
         try:
             while not stop.is_set() and not loop.finished:
                 try:
@@ -214,4 +229,5 @@ def main(
                 subscriber.undeclare()
         # stopped by a signal: the outputs so far are still worth keeping
         write_outputs(out_dir, agent, start_steps=start_steps, step_s=mission.clock.step_s)
+    view.finish()  # the final solve of write_outputs, on the map
     return 0 if loop.finished else 130
