@@ -19,7 +19,7 @@ from uwmap.common.errors import UwmapError
 # name -> (module with add_arguments/run, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "mission": ("uwmap.launch.mission_cmd", "show a resolved mission"),
-    "source": ("uwmap.mosaic_source.entry", "the world: scene, robot paths, camera frames, mission clock"),
+    "source": ("uwmap.mosaic_source.entry", "the world: scene, paths, camera frames, clock"),
     "scene": ("uwmap.mosaic_source.scene_cmd", "draw the scene with every robot's path"),
     "run": ("uwmap.launch.run_cmd", "run a mission: every process, evaluated, with a report"),
     "experiment": ("uwmap.launch.experiment_cmd", "run none, full and multi: the seed's Table I"),

@@ -1,0 +1,465 @@
+"""Benchmark of the spectral registration against its Python peers, on one core.
+
+    python bench/registration.py --json bench/results/registration.json
+
+Pairs of 128x128 frames are cut from three textures (`generated`, `sand_photo`, `gravel`) with a
+known similarity, under two conditions (`clean`; `noisy`: Gaussian noise of 5% of the frame's
+std, then JPEG quality 30). The same pairs go through every method. Prints a table and writes
+results[method][texture][condition] = {trans_rms_px, rot_rms_deg, scale_rms_pct, success_rate,
+ms_prepared, ms_cold, nees_ratio, false_accept_rate}, null where a figure does not apply.
+"""
+
+from __future__ import annotations
+
+import os
+
+# Single-threaded, set before numpy is imported.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO / ".." / "shared" / "data"
+sys.path.insert(0, str(REPO))  # run from a source tree without installing
+
+from uwmap.robot_agent.registration import prepare_frame, register  # noqa: E402
+
+cv2.setNumThreads(1)
+
+FRAME_PX = 128
+MAX_SHIFT_PX = 40.0
+SCALE_RANGE = (0.85, 1.15)
+NOISE_FRACTION = 0.05
+JPEG_QUALITY = 30
+# A pair is a success when (ours: trusted and) within all of these.
+SUCCESS_TRANS_PX = 2.0
+SUCCESS_ROT_DEG = 1.0
+SUCCESS_SCALE_PCT = 2.0
+DEFINITIONS = {
+    "success": (
+        f"|translation error| < {SUCCESS_TRANS_PX} px and |rotation error| < "
+        f"{SUCCESS_ROT_DEG} deg and |scale error| < {SUCCESS_SCALE_PCT} %; for ours also "
+        "trusted; translation-only peers: the translation test only, on pure-translation pairs"
+    ),
+    "trans_rms_px, rot_rms_deg, scale_rms_pct": "RMS over the successful pairs",
+    "scale error": "100 * (scale_estimated / scale_true - 1)",
+    "ms_prepared": "median over pairs of register() on two prepared frames (median of repeats)",
+    "ms_cold": "median over pairs of prepare_frame() on both raw frames plus register()",
+    "ms_one_new_frame": "(details) prepare_frame() on the moving frame only, plus register()",
+    "nees_ratio": "mean over trusted pairs of e' C^-1 e / 4, e = (dx, dy, rot, log scale) error",
+    "false_accept_rate": "trusted results among random pairs whose footprints do not overlap",
+    "pairs": "similarity pairs: shift +-40 px, rotation +-180 deg, scale 0.85..1.15",
+    "convention": "p_reference = scale R(rot) p_moving + (dx, dy), pixels from frame centres",
+}
+
+
+# ---------------------------------------------------------------- textures and pair factory
+
+
+def generated_texture(seed: int = 0, size: int = 1024) -> np.ndarray:
+    """Procedural sea-floor stand-in: sinuous sand ripples, grain and a few blobs (float32)."""
+    rng = np.random.default_rng(seed)
+    y, x = np.mgrid[0:size, 0:size].astype(np.float32)
+
+    def smooth_noise(sigma: float) -> np.ndarray:
+        n = cv2.GaussianBlur(rng.standard_normal((size, size)).astype(np.float32), (0, 0), sigma)
+        return n / n.std()
+
+    # Ripples: wavelength ~26 px, crests bent by a slow displacement field.
+    bend = 25.0 * smooth_noise(60.0)
+    direction = 0.35
+    phase = (x * np.cos(direction) + y * np.sin(direction) + bend) * (2 * np.pi / 26.0)
+    ripples = np.sin(phase) * (0.6 + 0.4 * smooth_noise(90.0))
+    grain = smooth_noise(1.2)
+    patches = smooth_noise(12.0)
+    img = 0.8 * ripples + 0.45 * grain + 0.5 * patches
+    for _ in range(40):  # stones and algae
+        cx, cy = rng.uniform(0, size, 2)
+        r = rng.uniform(4, 22)
+        img += rng.choice([-1.5, 1.2]) * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * r * r))
+    img = (img - img.mean()) / img.std()
+    return np.clip(128 + 28 * img, 0, 255).astype(np.float32)
+
+
+def load_textures(seed: int) -> dict[str, np.ndarray]:
+    """The three textures of the benchmark, as float32 grey images."""
+    sand = cv2.imread(str(DATA / "seabed_sand_1920x1080.png"), cv2.IMREAD_GRAYSCALE)
+    if sand is None:
+        raise SystemExit(f"cannot read {DATA / 'seabed_sand_1920x1080.png'}")
+    import skimage.data
+
+    return {
+        "generated": generated_texture(seed),
+        "sand_photo": sand.astype(np.float32),
+        "gravel": skimage.data.gravel().astype(np.float32),
+    }
+
+
+def render(texture: np.ndarray, centre: np.ndarray, heading: float, scale: float) -> np.ndarray:
+    """Frame whose centred pixel q sees texture point centre + scale R(heading) q.
+
+    Lanczos-4, so that the truth itself is right to ~0.02 px (cubic is off by up to 0.05 px
+    on gravel, coherently over an axis-aligned frame).
+    """
+    c, s = np.cos(heading), np.sin(heading)
+    a = scale * np.array([[c, -s], [s, c]])
+    mid = (FRAME_PX - 1) / 2
+    t = centre - a @ np.array([mid, mid])
+    m = np.hstack([a, t[:, None]])
+    return cv2.warpAffine(
+        texture,
+        m,
+        (FRAME_PX, FRAME_PX),
+        flags=cv2.INTER_LANCZOS4 | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_REFLECT,
+    )
+
+
+@dataclass(frozen=True)
+class Pair:
+    reference: np.ndarray
+    moving: np.ndarray
+    truth: tuple[float, float, float, float]  # dx_px, dy_px, rotation_rad, scale
+
+
+def _half_diagonal(scale: float) -> float:
+    return scale * FRAME_PX / np.sqrt(2)
+
+
+def random_pair(texture: np.ndarray, rng: np.random.Generator, translation_only: bool) -> Pair:
+    """Reference at a random place and heading; moving at a random similarity from it."""
+    rows, cols = texture.shape
+    margin = _half_diagonal(SCALE_RANGE[1]) + MAX_SHIFT_PX * np.sqrt(2) + 2
+    centre = np.array([rng.uniform(margin, cols - margin), rng.uniform(margin, rows - margin)])
+    dx, dy = rng.uniform(-MAX_SHIFT_PX, MAX_SHIFT_PX, 2)
+    if translation_only:
+        heading, rot, scale = 0.0, 0.0, 1.0
+    else:
+        heading = rng.uniform(-np.pi, np.pi)
+        rot = rng.uniform(-np.pi, np.pi)
+        scale = rng.uniform(*SCALE_RANGE)
+    c, s = np.cos(heading), np.sin(heading)
+    centre_moving = centre + np.array([c * dx - s * dy, s * dx + c * dy])
+    return Pair(
+        render(texture, centre, heading, 1.0),
+        render(texture, centre_moving, heading + rot, scale),
+        (float(dx), float(dy), float(rot), float(scale)),
+    )
+
+
+def disjoint_pair(texture: np.ndarray, rng: np.random.Generator) -> Pair:
+    """Two frames whose footprints cannot overlap (centres further apart than both radii)."""
+    rows, cols = texture.shape
+    margin = _half_diagonal(SCALE_RANGE[1]) + 2
+    while True:
+        scales = rng.uniform(*SCALE_RANGE, 2)
+        centres = rng.uniform([margin, margin], [cols - margin, rows - margin], (2, 2))
+        if np.hypot(*(centres[0] - centres[1])) > _half_diagonal(scales[0] + scales[1]) + 4:
+            break
+    headings = rng.uniform(-np.pi, np.pi, 2)
+    return Pair(
+        render(texture, centres[0], headings[0], scales[0]),
+        render(texture, centres[1], headings[1], scales[1]),
+        (np.nan, np.nan, np.nan, np.nan),
+    )
+
+
+def apply_condition(frame: np.ndarray, condition: str, rng: np.random.Generator) -> np.ndarray:
+    """uint8 frame as a camera (clean) or a robot's received JPEG (noisy) would give it."""
+    if condition == "noisy":
+        frame = frame + rng.normal(0, NOISE_FRACTION * frame.std(), frame.shape)
+    img = np.clip(np.rint(frame), 0, 255).astype(np.uint8)
+    if condition == "noisy":
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+    return img
+
+
+def make_pairs(texture: np.ndarray, condition: str, n: int, seed: int, kind: str) -> list[Pair]:
+    """n pairs of `kind` (similarity, translation, disjoint) under `condition`, deterministic."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        if kind == "disjoint":
+            p = disjoint_pair(texture, rng)
+        else:
+            p = random_pair(texture, rng, translation_only=kind == "translation")
+        out.append(
+            Pair(
+                apply_condition(p.reference, condition, rng),
+                apply_condition(p.moving, condition, rng),
+                p.truth,
+            )
+        )
+    return out
+
+
+# ---------------------------------------------------------------- methods
+
+
+@dataclass(frozen=True)
+class Estimate:
+    dx: float
+    dy: float
+    rot: float | None  # None for translation-only methods
+    scale: float | None
+    trusted: bool | None = None
+    covariance: np.ndarray | None = None
+
+
+def run_ours(ref: np.ndarray, mov: np.ndarray) -> Estimate:
+    r = register(prepare_frame(ref), prepare_frame(mov))
+    return Estimate(r.dx_px, r.dy_px, r.rotation_rad, r.scale, r.trusted, r.covariance)
+
+
+_HANNING = cv2.createHanningWindow((FRAME_PX, FRAME_PX), cv2.CV_64F)
+
+
+def run_cv2(ref: np.ndarray, mov: np.ndarray) -> Estimate:
+    (sx, sy), _ = cv2.phaseCorrelate(ref.astype(np.float64), mov.astype(np.float64), _HANNING)
+    return Estimate(-sx, -sy, None, None)  # cv2 reports the shift of ref relative to mov
+
+
+def run_skimage(ref: np.ndarray, mov: np.ndarray) -> Estimate:
+    from skimage.registration import phase_cross_correlation
+
+    shift, _, _ = phase_cross_correlation(ref, mov, upsample_factor=20)
+    return Estimate(float(shift[1]), float(shift[0]), None, None)  # (row, col)
+
+
+def run_imreg(ref: np.ndarray, mov: np.ndarray) -> Estimate:
+    import imreg_dft
+
+    r = imreg_dft.similarity(ref.astype(np.float64), mov.astype(np.float64))
+    # imreg_dft: tvec is (row, col) and its angle (degrees) turns the other way; its scale is
+    # ours (checked on known pairs).
+    return Estimate(
+        float(r["tvec"][1]), float(r["tvec"][0]), -np.radians(r["angle"]), float(r["scale"])
+    )
+
+
+# ---------------------------------------------------------------- scoring
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def _timed(fn: Callable[[], object], repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)) * 1e3
+
+
+def score(pairs: list[Pair], estimates: list[Estimate], ours: bool) -> dict:
+    """Accuracy figures of one method on one set of pairs (see DEFINITIONS)."""
+    rows = []
+    for p, e in zip(pairs, estimates, strict=True):
+        dx, dy, rot, scale = p.truth
+        et = np.hypot(e.dx - dx, e.dy - dy)
+        er = float(np.degrees(_wrap(np.array(e.rot - rot)))) if e.rot is not None else 0.0
+        es = 100 * (e.scale / scale - 1) if e.scale is not None else 0.0
+        ok = et < SUCCESS_TRANS_PX and abs(er) < SUCCESS_ROT_DEG and abs(es) < SUCCESS_SCALE_PCT
+        if ours:
+            ok = ok and bool(e.trusted)
+        rows.append((ok, e.dx - dx, e.dy - dy, er, es))
+    a = np.array(rows, dtype=np.float64)
+    good = a[a[:, 0] > 0]
+    out = {"success_rate": float(a[:, 0].mean()), "n_pairs": len(pairs)}
+    if len(good):
+        out["trans_rms_px"] = float(np.sqrt(np.mean(good[:, 1] ** 2 + good[:, 2] ** 2)))
+        out["trans_bias_px"] = [float(good[:, 1].mean()), float(good[:, 2].mean())]
+        if estimates[0].rot is not None:
+            out["rot_rms_deg"] = float(np.sqrt(np.mean(good[:, 3] ** 2)))
+            out["rot_bias_deg"] = float(good[:, 3].mean())
+            out["scale_rms_pct"] = float(np.sqrt(np.mean(good[:, 4] ** 2)))
+            out["scale_bias_pct"] = float(good[:, 4].mean())
+    if ours:
+        nees = []
+        for p, e in zip(pairs, estimates, strict=True):
+            if e.trusted:
+                dx, dy, rot, scale = p.truth
+                err = np.array(
+                    [e.dx - dx, e.dy - dy, _wrap(np.array(e.rot - rot)), np.log(e.scale / scale)]
+                )
+                nees.append(float(err @ np.linalg.solve(e.covariance, err)) / 4)
+        if nees:
+            out["nees_ratio"] = float(np.mean(nees))
+            out["nees_ratio_median"] = float(np.median(nees))
+    return out
+
+
+def time_ours(pairs: list[Pair], repeats: int) -> dict:
+    prepared = [(prepare_frame(p.reference), prepare_frame(p.moving)) for p in pairs]
+    warm = [_timed(lambda a=a, b=b: register(a, b), 1) for a, b in prepared[:5]]
+    del warm
+    reg = [_timed(lambda a=a, b=b: register(a, b), repeats) for a, b in prepared]
+    cold = [
+        _timed(lambda p=p: register(prepare_frame(p.reference), prepare_frame(p.moving)), repeats)
+        for p in pairs
+    ]
+    # The agent's usual case: the new frame is raw, its partner already prepared.
+    one_new = [
+        _timed(lambda a=a, p=p: register(a, prepare_frame(p.moving)), repeats)
+        for (a, _), p in zip(prepared, pairs, strict=True)
+    ]
+    prep = [_timed(lambda p=p: prepare_frame(p.reference), repeats) for p in pairs]
+    return {
+        "ms_prepared": float(np.median(reg)),
+        "ms_prepared_mean": float(np.mean(reg)),
+        "ms_prepared_p95": float(np.percentile(reg, 95)),
+        "ms_cold": float(np.median(cold)),
+        "ms_one_new_frame": float(np.median(one_new)),
+        "ms_prepare_frame": float(np.median(prep)),
+    }
+
+
+def time_peer(fn: Callable, pairs: list[Pair], repeats: int) -> tuple[list[Estimate], float]:
+    estimates, times = [], []
+    for p in pairs:
+        estimates.append(fn(p.reference, p.moving))
+        times.append(_timed(lambda p=p: fn(p.reference, p.moving), repeats))
+    return estimates, float(np.median(times))
+
+
+def false_accept_rate(pairs: list[Pair]) -> float:
+    return float(np.mean([run_ours(p.reference, p.moving).trusted for p in pairs]))
+
+
+# ---------------------------------------------------------------- main
+
+FIGURES = (
+    "trans_rms_px", "rot_rms_deg", "scale_rms_pct", "success_rate",
+    "ms_prepared", "ms_cold", "nees_ratio", "false_accept_rate",
+)  # fmt: skip
+METHODS = ("ours", "imreg_dft", "cv2_phasecorrelate", "skimage_pcc")
+
+
+def _blank() -> dict:
+    return dict.fromkeys(FIGURES)
+
+
+def run(args: argparse.Namespace) -> dict:
+    textures = load_textures(args.seed)
+    results = {m: {} for m in METHODS}
+    details = {m: {} for m in METHODS}
+    for ti, (tname, tex) in enumerate(textures.items()):
+        for m in METHODS:
+            results[m][tname], details[m][tname] = {}, {}
+        for ci, cond in enumerate(("clean", "noisy")):
+            seed = args.seed * 1000 + 10 * ti + ci
+            sim = make_pairs(tex, cond, args.pairs, seed, "similarity")
+            trans = make_pairs(tex, cond, args.pairs, seed + 500, "translation")
+            t0 = time.perf_counter()
+            ours_sim = [run_ours(p.reference, p.moving) for p in sim]
+            ours_trans = [run_ours(p.reference, p.moving) for p in trans]
+            s = score(sim, ours_sim, ours=True)
+            s.update(time_ours(sim, args.repeats))
+            if args.false_pairs:
+                s["false_accept_rate"] = false_accept_rate(
+                    make_pairs(tex, cond, args.false_pairs, seed + 700, "disjoint")
+                )
+            s["on_translation_pairs"] = score(trans, ours_trans, ours=True)
+            peers = {}
+            for name, fn, pairs in (
+                ("cv2_phasecorrelate", run_cv2, trans),
+                ("skimage_pcc", run_skimage, trans),
+                ("imreg_dft", run_imreg, sim if not args.no_imreg else []),
+            ):
+                if not pairs:
+                    continue
+                try:
+                    est, ms = time_peer(fn, pairs, args.repeats if name != "imreg_dft" else 1)
+                except Exception as exc:  # a peer that cannot run is recorded, not fatal
+                    peers[name] = {"error": f"{type(exc).__name__}: {exc}"}
+                    continue
+                ps = score(pairs, est, ours=False)
+                ps["ms_cold"] = ms
+                peers[name] = ps
+            for name, fig in [("ours", s), *peers.items()]:
+                row = _blank()
+                row.update({k: fig.get(k) for k in FIGURES})
+                results[name][tname][cond] = row
+                details[name][tname][cond] = fig
+            print(f"  {tname}/{cond}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return {
+        "results": results,
+        "details": details,
+        "definitions": DEFINITIONS,
+        "config": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+    }
+
+
+def _fmt(v: object, spec: str) -> str:
+    if v is None:
+        width = "".join(ch for ch in spec.split(".")[0] if ch.isdigit())
+        return "-".rjust(int(width or 0))
+    return format(v, spec)
+
+
+def print_table(out: dict) -> None:
+    res, det = out["results"], out["details"]
+    head = (
+        f"{'method':<19}{'texture':<11}{'cond':<6}{'trans_px':>9}{'rot_deg':>8}"
+        f"{'scale_%':>8}{'success':>8}{'ms_prep':>8}{'ms_cold':>8}{'nees/4':>7}{'FA':>7}"
+    )
+    print(head)
+    print("-" * len(head))
+    for m in METHODS:
+        for t, conds in res[m].items():
+            for c, r in conds.items():
+                print(
+                    f"{m:<19}{t:<11}{c:<6}{_fmt(r['trans_rms_px'], '9.3f')}"
+                    f"{_fmt(r['rot_rms_deg'], '8.3f')}{_fmt(r['scale_rms_pct'], '8.3f')}"
+                    f"{_fmt(r['success_rate'], '8.3f')}{_fmt(r['ms_prepared'], '8.2f')}"
+                    f"{_fmt(r['ms_cold'], '8.2f')}{_fmt(r['nees_ratio'], '7.2f')}"
+                    f"{_fmt(r['false_accept_rate'], '7.3f')}"
+                )
+    print("\nours on the peers' pure-translation pairs (trans_rms_px / success_rate):")
+    for t, conds in det["ours"].items():
+        for c, d in conds.items():
+            tp = d["on_translation_pairs"]
+            print(
+                f"  {t:<11}{c:<6}{_fmt(tp.get('trans_rms_px'), '.3f'):>7} / "
+                f"{tp['success_rate']:.3f}   ms_prepared mean {d['ms_prepared_mean']:.2f}, "
+                f"p95 {d['ms_prepared_p95']:.2f}, prepare_frame {d['ms_prepare_frame']:.2f}, "
+                f"nees/4 median {_fmt(d.get('nees_ratio_median'), '.2f')}, bias t "
+                f"{np.round(d.get('trans_bias_px', [np.nan] * 2), 3).tolist()} px, rot "
+                f"{_fmt(d.get('rot_bias_deg'), '.3f')} deg, scale "
+                f"{_fmt(d.get('scale_bias_pct'), '.3f')} %"
+            )
+    print("\nsuccess: " + DEFINITIONS["success"])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--json", type=Path, help="write the figures here")
+    ap.add_argument("--pairs", type=int, default=200, help="pairs per texture and condition")
+    ap.add_argument("--false-pairs", type=int, default=1000, help="non-overlapping pairs")
+    ap.add_argument("--repeats", type=int, default=5, help="timing repeats per pair")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--no-imreg", action="store_true", help="skip imreg_dft (slow)")
+    args = ap.parse_args()
+    out = run(args)
+    print_table(out)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(out, indent=1))
+        print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()

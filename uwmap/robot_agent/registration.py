@@ -1,0 +1,172 @@
+"""Spectral (Fourier-Mellin) registration of two grey frames, with a calibrated covariance.
+
+Convention (written once, here). `register(reference, moving)` returns the similarity T that
+maps moving-frame pixels onto reference-frame pixels. With pixel coordinates (x = column to the
+right, y = row downwards) measured from each frame's centre ((cols-1)/2, (rows-1)/2):
+
+    p_reference = scale * R(rotation_rad) @ p_moving + (dx_px, dy_px)
+    R(a) = [[cos a, -sin a], [sin a, cos a]]
+
+So (dx_px, dy_px) is where the moving frame's centre lies in the reference frame, rotation_rad
+is the moving frame's heading relative to the reference (positive turns +x towards +y, which is
+clockwise on a screen whose y axis points down), and scale is the ratio of footprints
+(moving / reference: > 1 when the moving camera sees more ground, e.g. flies higher).
+This is the pose of the moving camera in the reference camera's pixel frame.
+cv2.getRotationMatrix2D(centre, angle_deg, s) has the opposite sign: its linear part is
+s R(-radians(angle_deg)). So with reference = a frame and moving = that frame passed through
+cv2.warpAffine with it, register() gives rotation_rad = +radians(angle_deg) and scale = 1/s
+(tests/test_registration.py checks this).
+
+Method: improved Fourier-Mellin (iFMI). Band-pass and window each frame, FFT, resample the band
+of the magnitude spectrum that carries signal on a log-polar grid, normalise each radius,
+correlate along angle and log-radius for rotation and scale (`registration_frame`,
+`registration_search`); try the strongest rotation peaks with and without half a turn by
+translation phase correlation, undoing rotation and scale first; then polish all four
+parameters by Gauss-Newton on the overlap, which is unbiased at sub-pixel level and gives the
+shape of the error surface for the covariance (`registration_refine`), calibrated by
+Monte-Carlo (`registration_calibration`). An untrusted first answer triggers an exhaustive
+rotation search at quarter resolution before the pair is given up.
+
+Constant frames are accepted by `prepare_frame` and always give an untrusted match.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from uwmap.robot_agent import registration_calibration as calib
+from uwmap.robot_agent import spectral
+from uwmap.robot_agent.registration_frame import (
+    PreparedFrame,
+    RegistrationInputError,
+    prepare_frame,
+)
+from uwmap.robot_agent.registration_refine import (
+    ITERATIONS_FROM_COARSE,
+    Level,
+    Refined,
+    refine,
+)
+from uwmap.robot_agent.registration_search import (
+    exhaustive_start,
+    rotation_scale_surface,
+    spectral_start,
+)
+
+__all__ = ["PreparedFrame", "Registration", "RegistrationInputError", "prepare_frame", "register"]
+
+# A match is trusted only if the aligned overlap covers at least this fraction of the frame
+# (chosen: below it the few pixels left cannot tell a match from chance) ...
+MIN_OVERLAP_FRACTION = 0.15
+# ... and its scale lies in this range (the spectral search covers 0.8..1.25).
+SCALE_RANGE = (0.7, 1.45)
+UNTRUSTED_VARIANCE = (1e6, 1e6, 10.0, 1.0)  # (px^2, px^2, rad^2, log-scale^2)
+
+
+@dataclass(frozen=True)
+class Registration:
+    """The similarity mapping the moving frame onto the reference (see the module docstring).
+
+    covariance is 4x4 over (dx_px, dy_px, rotation_rad, log(scale)), symmetric positive
+    definite, calibrated by Monte-Carlo; quality is the normalised cross-correlation of the
+    aligned overlap (0..1); reason says why when trusted is False (empty when trusted).
+    An untrusted result keeps the best estimate found (for diagnostics) but carries the huge
+    covariance diag(UNTRUSTED_VARIANCE), so an edge made from it by mistake weighs nothing.
+    """
+
+    dx_px: float
+    dy_px: float
+    rotation_rad: float
+    scale: float
+    covariance: np.ndarray
+    quality: float
+    trusted: bool
+    reason: str = ""
+
+
+def _rejected(reason: str, quality: float = 0.0) -> Registration:
+    return Registration(
+        dx_px=0.0,
+        dy_px=0.0,
+        rotation_rad=0.0,
+        scale=1.0,
+        covariance=np.diag(UNTRUSTED_VARIANCE),
+        quality=quality,
+        trusted=False,
+        reason=reason,
+    )
+
+
+def _levels(ref: PreparedFrame, mov: PreparedFrame) -> list[Level]:
+    geo = spectral.geometry(ref.shape)
+    half_geo = spectral.geometry(geo.half_shape)
+    return [
+        Level(ref.half, mov.half, half_geo, 0.5),
+        Level(ref.image, mov.image, geo, 1.0),
+    ]
+
+
+def _verdict(fit: Refined) -> str:
+    """Why a fit is not trusted, or "" when it is."""
+    scale = float(np.exp(fit.log_scale))
+    if not np.all(np.isfinite(fit.covariance_raw)):
+        return "singular fit"
+    if fit.overlap_fraction < MIN_OVERLAP_FRACTION:
+        return f"overlap {fit.overlap_fraction:.2f} < {MIN_OVERLAP_FRACTION}"
+    if fit.ncc < calib.MIN_NCC:
+        return f"ncc {fit.ncc:.2f} < {calib.MIN_NCC}"
+    if not fit.converged:
+        return "refinement did not converge"
+    if not SCALE_RANGE[0] <= scale <= SCALE_RANGE[1]:
+        return f"scale {scale:.2f} outside {SCALE_RANGE}"
+    return ""
+
+
+def register(reference: PreparedFrame, moving: PreparedFrame) -> Registration:
+    """Similarity mapping `moving` onto `reference`, with covariance, quality and trust.
+
+    p_reference = scale R(rotation_rad) p_moving + (dx_px, dy_px), pixels from frame centres
+    (module docstring). Raises RegistrationInputError only when the shapes differ; any other
+    pair gives a Registration, untrusted (with its reason) when it cannot be relied on.
+    """
+    if reference.shape != moving.shape:
+        raise RegistrationInputError("shape_mismatch", f"{reference.shape} vs {moving.shape}")
+    if reference.featureless or moving.featureless:
+        return _rejected("featureless frame")
+    levels = _levels(reference, moving)
+    surface = rotation_scale_surface(reference, moving)
+
+    # 1. Spectral start (log-polar peaks, 180-degree twins, phase correlation), then polish.
+    fit = refine(levels, spectral_start(reference, moving, surface))
+    reason = _verdict(fit)
+
+    # 2. Soft texture and JPEG can hide the true rotation among the log-polar side lobes: if
+    #    the first answer is not trusted, search every rotation before giving up.
+    if reason:
+        start = exhaustive_start(reference, moving, surface)
+        fit2 = refine(levels, start, ITERATIONS_FROM_COARSE)
+        reason2 = _verdict(fit2)
+        if not reason2 or fit2.ncc > fit.ncc:
+            fit, reason = fit2, reason2
+    if reason == "singular fit":
+        return _rejected(reason, max(fit.ncc, 0.0))
+    if reason:
+        cov = np.diag(UNTRUSTED_VARIANCE)
+    else:
+        # Calibrate (per-parameter factors from Monte-Carlo); symmetric positive definite.
+        d = np.asarray(calib.COVARIANCE_STD_SCALE)
+        cov = fit.covariance_raw * np.outer(d, d)
+        w, vec = np.linalg.eigh(0.5 * (cov + cov.T))
+        cov = (vec * np.maximum(w, 1e-12)) @ vec.T
+    return Registration(
+        dx_px=fit.dx_px,
+        dy_px=fit.dy_px,
+        rotation_rad=fit.rotation_rad,
+        scale=float(np.exp(fit.log_scale)),
+        covariance=cov,
+        quality=max(fit.ncc, 0.0),
+        trusted=not reason,
+        reason=reason,
+    )

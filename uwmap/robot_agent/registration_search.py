@@ -1,0 +1,172 @@
+"""The spectral stage: from two prepared frames to a starting similarity for the refinement.
+
+Rotation and scale come from the correlation of the log-polar magnitudes, which cannot tell a
+rotation from the same plus half a turn, and on soft sand often ranks a side lobe first
+(the notes: 90 and 180 degree ambiguities). So each of the strongest rotation peaks is tried
+with and without half a turn by translation phase correlation, and the highest translation peak
+decides. `exhaustive_start` is the fallback when that answer is not trusted.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import cv2
+import numpy as np
+import scipy.fft as sfft
+
+from uwmap.robot_agent import spectral
+from uwmap.robot_agent.registration_frame import PreparedFrame
+from uwmap.robot_agent.registration_refine import sampling_affine
+
+N_ROTATION_PEAKS = 3  # each tried at rot and rot + pi
+EXHAUSTIVE_ROTATIONS_PER_HALF_TURN = 64  # fallback search: 2.8 degree steps, and + pi
+EXHAUSTIVE_SCALES = (0.9, 1.0, 1.11)  # with the log-polar one; +-5% is inside the basin
+EXHAUSTIVE_KEEP = 4  # fallback hypotheses re-scored at half resolution
+
+Start = tuple[float, float, float, float]  # dx_px, dy_px, rotation_rad, log-scale
+
+
+def rotation_scale_surface(ref: PreparedFrame, mov: PreparedFrame) -> np.ndarray:
+    """Log-polar correlation over (log-scale shift, rotation mod pi), shape (2S+1, N_ANGLES).
+
+    surface[s, k] = sum over radii r of ref(r, phi + k) * mov(r + s, phi), restricted to the
+    band both frames carry: it peaks at the pair's (log-scale, rotation) because the moving
+    magnitude spectrum is the reference's turned and stretched, |M(rho, phi)| =
+    |R(rho / scale, phi + rotation)|.
+    """
+    geo = spectral.geometry(ref.shape)
+    shift = spectral.MAX_LOG_SCALE_SHIFT
+    r_band = min(ref.band_radius, mov.band_radius)
+    hi = min(int(np.searchsorted(geo.lp_radii, r_band, side="right")), spectral.N_RADII - shift)
+    lo = shift + 1
+    rows = np.arange(lo, max(hi, lo + 4))
+    shifts = np.arange(-shift, shift + 1)
+    a = ref.lp_spectrum[rows]
+    b = mov.lp_spectrum[rows[None, :] + shifts[:, None]]
+    cross = np.einsum("rk,srk->sk", a, b.conj())
+    return sfft.irfft(cross, n=spectral.N_ANGLES, axis=1, workers=1)
+
+
+def _column_estimate(surface: np.ndarray, k: int, log_step: float) -> tuple[float, float]:
+    """(rotation mod pi, log-scale) of the best scale in column k, sub-sample in both axes."""
+    n, shift = spectral.N_ANGLES, spectral.MAX_LOG_SCALE_SHIFT
+    s = int(np.argmax(surface[:, k]))
+    dk = spectral.peak_1d_parabolic(surface[s, k - 1], surface[s, k], surface[s, (k + 1) % n])
+    ds = 0.0
+    if 0 < s < surface.shape[0] - 1:
+        ds = spectral.peak_1d_parabolic(surface[s - 1, k], surface[s, k], surface[s + 1, k])
+    return np.pi * (k + dk) / n, (s - shift + ds) * log_step
+
+
+def rotation_scale_peaks(surface: np.ndarray, log_step: float) -> list[tuple[float, float]]:
+    """The N_ROTATION_PEAKS strongest local maxima of the surface over rotation."""
+    profile = surface.max(axis=0)
+    ring = np.concatenate((profile[-1:], profile, profile[:1]))  # rotation is periodic
+    order = np.flatnonzero((profile > ring[:-2]) & (profile >= ring[2:]))
+    order = order[np.argsort(profile[order])[::-1][:N_ROTATION_PEAKS]]
+    return [_column_estimate(surface, int(k), log_step) for k in order]
+
+
+def translation_peaks(
+    ref_spectrum: np.ndarray,
+    moving: np.ndarray,
+    geo: spectral.Geometry,
+    hypotheses: list[tuple[float, float]],
+    weight: np.ndarray,
+    keep: int = 1,
+    flips: bool = True,
+) -> list[tuple[float, float, float, float, float]]:
+    """Phase-correlate `moving`, undone by each (rotation, log-scale), against the reference.
+
+    Each hypothesis is also tried turned by half a turn (if `flips`): that is a flip of the
+    same resampled image about its centre. Returns the `keep` best tries, best first, as
+    (peak, dx, dy, rotation, log-scale) with dx, dy in this level's pixels.
+    """
+    size = geo.shape[::-1]
+    warped = [
+        cv2.warpAffine(
+            moving,
+            sampling_affine(geo.shape, 0.0, 0.0, rot, log_s),
+            size,
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,  # the frame is windowed: it fades to zero
+        )
+        for rot, log_s in hypotheses
+    ]
+    if flips:
+        warped += [w[::-1, ::-1] for w in warped]
+        hypotheses = hypotheses + [(rot + np.pi, log_s) for rot, log_s in hypotheses]
+    spec = spectral.whiten(sfft.rfft2(np.stack(warped), axes=(-2, -1), workers=1))
+    surfaces = sfft.irfft2(ref_spectrum * weight * spec.conj(), s=geo.shape, workers=1)
+    heights = surfaces.reshape(len(hypotheses), -1).max(axis=1)
+    out = []
+    for i in np.argsort(heights)[::-1][:keep]:
+        # IFFT(R conj(W)) peaks at the shift t with W(p) = R(p + t): the translation of T.
+        peak, ty, tx = spectral.correlation_peak(surfaces[i])
+        out.append((peak, tx, ty, *hypotheses[i]))
+    return out
+
+
+@lru_cache(maxsize=64)
+def _weights(shape: tuple[int, int], r_band: float) -> tuple[np.ndarray, np.ndarray]:
+    """Band weights of the half- and quarter-resolution phase correlations."""
+    geo = spectral.geometry(shape)
+    half_geo = spectral.geometry(geo.half_shape)
+    q_geo = spectral.geometry(half_geo.half_shape)
+    # Normalised so that a peak reads roughly as the windowed overlap fraction.
+    w_half = spectral.band_weight(geo.half_band_weight_radius, r_band)
+    w_quarter = spectral.band_weight(2 * half_geo.half_band_weight_radius, r_band)
+    return (
+        w_half * np.float32(half_geo.pc_window.mean()),
+        w_quarter * np.float32(q_geo.pc_window.mean()),
+    )
+
+
+def _lower_geometries(shape: tuple[int, int]) -> tuple[spectral.Geometry, spectral.Geometry]:
+    half_geo = spectral.geometry(spectral.geometry(shape).half_shape)
+    return half_geo, spectral.geometry(half_geo.half_shape)
+
+
+def spectral_start(ref: PreparedFrame, mov: PreparedFrame, surface: np.ndarray) -> Start:
+    """The strongest rotation peaks, with and without half a turn, scored at quarter
+    resolution; the winner's translation measured again at half resolution."""
+    half_geo, q_geo = _lower_geometries(ref.shape)
+    w_half, w_quarter = _weights(ref.shape, min(ref.band_radius, mov.band_radius))
+    _, _, _, rot, log_s = translation_peaks(
+        ref.quarter_spectrum,
+        mov.quarter_windowed,
+        q_geo,
+        rotation_scale_peaks(surface, spectral.geometry(ref.shape).lp_log_step),
+        w_quarter,
+    )[0]
+    _, tx, ty, rot, log_s = translation_peaks(
+        ref.half_spectrum, mov.half_windowed, half_geo, [(rot, log_s)], w_half, flips=False
+    )[0]
+    return 2 * tx, 2 * ty, rot, log_s
+
+
+def exhaustive_start(ref: PreparedFrame, mov: PreparedFrame, surface: np.ndarray) -> Start:
+    """Every rotation (each with its log-polar scale and a grid of scales) at quarter
+    resolution, the best few again at half resolution."""
+    half_geo, q_geo = _lower_geometries(ref.shape)
+    w_half, w_quarter = _weights(ref.shape, min(ref.band_radius, mov.band_radius))
+    step = max(1, spectral.N_ANGLES // EXHAUSTIVE_ROTATIONS_PER_HALF_TURN)
+    log_step = spectral.geometry(ref.shape).lp_log_step
+    hyps = []
+    for k in range(0, spectral.N_ANGLES, step):
+        rot, log_s = _column_estimate(surface, k, log_step)
+        # Where the rotation was weak, so is the log-polar scale: also try a grid of scales.
+        hyps += [(rot, log_s)] + [(rot, float(np.log(x))) for x in EXHAUSTIVE_SCALES]
+    coarse = translation_peaks(
+        ref.quarter_spectrum, mov.quarter_windowed, q_geo, hyps, w_quarter, keep=EXHAUSTIVE_KEEP
+    )
+    _, tx, ty, rot, log_s = translation_peaks(
+        ref.half_spectrum,
+        mov.half_windowed,
+        half_geo,
+        [(rot, log_s) for _, _, _, rot, log_s in coarse],
+        w_half,
+        flips=False,
+    )[0]
+    return 2 * tx, 2 * ty, rot, log_s
