@@ -46,11 +46,15 @@ def main() -> int:
     mission = load_mission(args.mission)
     scene_cfg = mission.scene
     scene = cached_scene(
-        width_px=scene_cfg.width_px, height_px=scene_cfg.height_px, seed=scene_cfg.seed,
+        width_px=scene_cfg.width_px,
+        height_px=scene_cfg.height_px,
+        seed=scene_cfg.seed,
         directory=cache_dir(scene_cfg.cache_dir),
     )
     paths = team_paths(
-        mission.robots, width_px=scene_cfg.width_px, height_px=scene_cfg.height_px,
+        mission.robots,
+        width_px=scene_cfg.width_px,
+        height_px=scene_cfg.height_px,
         frame_px=mission.camera.frame_px,
     )
     camera = camera_from_config(mission.camera)
@@ -77,8 +81,9 @@ def main() -> int:
                 image = camera.render(scene, path.pose(vertex), robot=path.robot, step=k)
                 frame = (vertex, t_s, image)
             t0 = time.perf_counter()
-            out = agent.step(k, frame=frame, received=received[path.robot],
-                             backlog=backlogs.get(path.robot))
+            out = agent.step(
+                k, frame=frame, received=received[path.robot], backlog=backlogs.get(path.robot)
+            )
             if path.robot == args.robot:
                 timed.append((time.perf_counter() - t0) * 1e3)
             for envelope in out:
@@ -90,7 +95,9 @@ def main() -> int:
     estimate = agent.state.graph.final_estimate()
     errors = [
         float(np.hypot(*(estimate[VertexRef(p.robot, v)][:2] - p.xy_px[v])))
-        for p in paths for v in range(p.frames) if VertexRef(p.robot, v) in estimate
+        for p in paths
+        for v in range(p.frames)
+        if VertexRef(p.robot, v) in estimate
     ]
     figures = {
         "ms_per_step_mean": float(np.mean(timed)),

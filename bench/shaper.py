@@ -48,11 +48,20 @@ class Rig:
         for override in overrides:
             args += ["--set", override]
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "uwmap.cli", "shaper", *args, "--listen", endpoint,
-             "--no-multicast-scouting"],
+            [
+                sys.executable,
+                "-m",
+                "uwmap.cli",
+                "shaper",
+                *args,
+                "--listen",
+                endpoint,
+                "--no-multicast-scouting",
+            ],
         )
-        self.session = open_session(ConnectionOptions(connect=(endpoint,),
-                                                      multicast_scouting=False))
+        self.session = open_session(
+            ConnectionOptions(connect=(endpoint,), multicast_scouting=False)
+        )
         self.cond = threading.Condition()
         self.rx_count = 0
         self.rx_times: list[float] = []
@@ -64,13 +73,17 @@ class Rig:
             self.session.declare_subscriber(self.keys.modem_stats, self._on_stats),
         ]
         deadline = time.monotonic() + 30
-        while not any(r.ok is not None for r in self.session.liveliness().get(
-                self.keys.alive("shaper"), timeout=0.5)):
+        while not any(
+            r.ok is not None
+            for r in self.session.liveliness().get(self.keys.alive("shaper"), timeout=0.5)
+        ):
             if time.monotonic() > deadline:
                 raise RuntimeError("the shaper did not come up")
         block = zenoh.CongestionControl.BLOCK
-        self.tx = {r: self.session.declare_publisher(self.keys.modem_tx(r),
-                                                     congestion_control=block) for r in ROBOTS}
+        self.tx = {
+            r: self.session.declare_publisher(self.keys.modem_tx(r), congestion_control=block)
+            for r in ROBOTS
+        }
         self.sent = dict.fromkeys(ROBOTS, 0)
         self.step = -1
 
@@ -100,15 +113,20 @@ class Rig:
         for ``expect_rx`` deliveries in all); returns the wall time the tick went out."""
         if self.step >= 0:
             for r in ROBOTS:
-                self.session.put(self.keys.agent_done(r),
-                                 DoneReport(r, self.step, self.sent[r]).encode())
+                self.session.put(
+                    self.keys.agent_done(r), DoneReport(r, self.step, self.sent[r]).encode()
+                )
         self.step += 1
         sent_at = time.perf_counter()
         self.session.put(self.keys.clock, ClockTick(self.step, float(self.step)).encode())
         with self.cond:
             ok = self.cond.wait_for(
-                lambda: all((r, self.step) in self.backlogs for r in ROBOTS)
-                and (expect_rx is None or self.rx_count >= expect_rx), timeout=60)
+                lambda: (
+                    all((r, self.step) in self.backlogs for r in ROBOTS)
+                    and (expect_rx is None or self.rx_count >= expect_rx)
+                ),
+                timeout=60,
+            )
         if not ok:
             raise RuntimeError(f"step {self.step} did not complete")
         return sent_at
@@ -156,8 +174,13 @@ def saturation(rig: Rig, steps: int) -> tuple[float, int, float]:
                 if src != dst:
                     rig.send(src, dst, 1000)
         rig.tick()
-    rows = [row for report in rig.stats if report.step >= 1 for row in report.channels
-            if row.channel != "unrouted"]
+    rows = [
+        row
+        for report in rig.stats
+        if report.step >= 1
+        for row in report.channels
+        if row.channel != "unrouted"
+    ]
     utilisation = sum(r.sent_bytes for r in rows) / sum(r.capacity_bytes for r in rows)
     return utilisation, max(r.sent_bytes for r in rows), max(r.capacity_bytes for r in rows)
 
@@ -187,12 +210,18 @@ def main() -> int:
         "max_bytes_per_channel_step": max_bytes,
         "capacity_bytes_per_channel_step": capacity,
     }
-    print(f"msgs/s: link.unlimited = true, {args.per_step} envelopes of 100 B per lockstep "
-          f"step, median of {args.rounds} rounds of 10 steps: {sorted(round(r) for r in rates)}")
-    print("overhead: tick published -> envelope on modem/<dst>/rx, 1 message per step, "
-          f"200 steps; p90 {statistics.quantiles(latencies, n=10)[-1]:.3f} ms")
-    print("saturation: 4800 bit/s half-duplex mesh, every robot offers each peer 1000 B "
-          "per step, 60 steps")
+    print(
+        f"msgs/s: link.unlimited = true, {args.per_step} envelopes of 100 B per lockstep "
+        f"step, median of {args.rounds} rounds of 10 steps: {sorted(round(r) for r in rates)}"
+    )
+    print(
+        "overhead: tick published -> envelope on modem/<dst>/rx, 1 message per step, "
+        f"200 steps; p90 {statistics.quantiles(latencies, n=10)[-1]:.3f} ms"
+    )
+    print(
+        "saturation: 4800 bit/s half-duplex mesh, every robot offers each peer 1000 B "
+        "per step, 60 steps"
+    )
     print(json.dumps(figures, indent=2))
     if args.json:
         args.json.write_text(json.dumps(figures, indent=2) + "\n", encoding="utf-8")

@@ -111,8 +111,12 @@ def test_two_agents_and_a_shaper_make_an_inter_robot_edge(tmp_path: Path):
             wanted = {keys.alive("shaper"), keys.alive("agent/1"), keys.alive("agent/2")}
             _wait(lambda: wanted <= drain(), 60, "shaper and agents to come up", procs)
             procs["source"] = start("source", "source")
-            _wait(lambda: all(p.poll() is not None for p in procs.values()), 180,
-                  "the mission to end", procs)
+            _wait(
+                lambda: all(p.poll() is not None for p in procs.values()),
+                180,
+                "the mission to end",
+                procs,
+            )
         finally:
             for proc in procs.values():
                 if proc.poll() is None:

@@ -39,18 +39,30 @@ class FakeWorld:
         rel = a.between(b)
         trusted = math.hypot(rel.x(), rel.y()) < 100.0 and (ref_id, mov_id) not in self.bad
         return Registration(
-            dx_px=rel.x(), dy_px=rel.y(), rotation_rad=rel.theta(), scale=1.0,
-            covariance=np.diag([0.1, 0.1, 1e-4, 1e-4]), quality=1.0 if trusted else 0.1,
-            trusted=trusted, reason="" if trusted else "fake",
+            dx_px=rel.x(),
+            dy_px=rel.y(),
+            rotation_rad=rel.theta(),
+            scale=1.0,
+            covariance=np.diag([0.1, 0.1, 1e-4, 1e-4]),
+            quality=1.0 if trusted else 0.1,
+            trusted=trusted,
+            reason="" if trusted else "fake",
         )
 
 
-def make_agent(world: FakeWorld, robot: int, start: tuple[float, float, float],
-               strategy: object | None = None) -> RobotAgent:
+def make_agent(
+    world: FakeWorld, robot: int, start: tuple[float, float, float], strategy: object | None = None
+) -> RobotAgent:
     return RobotAgent(
-        robot, robot_ids=[1, 2, 3], start_pose=start, scales={1: 1.0, 2: 1.0, 3: 1.0},
-        frame_shape=FRAME, strategy=strategy or NearestToPeer(128.0),
-        default_capacity_bytes_per_step=600.0, prepare=world.prepare, register=world.register,
+        robot,
+        robot_ids=[1, 2, 3],
+        start_pose=start,
+        scales={1: 1.0, 2: 1.0, 3: 1.0},
+        frame_shape=FRAME,
+        strategy=strategy or NearestToPeer(128.0),
+        default_capacity_bytes_per_step=600.0,
+        prepare=world.prepare,
+        register=world.register,
     )
 
 
@@ -72,8 +84,7 @@ def two_robot_run(steps: int = 14) -> tuple[FakeWorld, RobotAgent, RobotAgent, l
         out = []
         for r, agent in agents.items():
             received, inbox[r] = inbox[r], []
-            out += agent.step(k, frame=(k, float(k), frames[r][k]), received=received,
-                              backlog=None)
+            out += agent.step(k, frame=(k, float(k), frames[r][k]), received=received, backlog=None)
         for envelope in out:
             inbox[envelope.dst].append(envelope.encode())
             if envelope.dst == 3:
@@ -93,8 +104,9 @@ def test_two_agents_exchange_images_and_make_inter_robot_edges():
         peer = 2 if agent.state.robot == 1 else 1
         assert agent.state.graph.has_vertex(VertexRef(peer, 12))
     # the edges found by one are in the other's graph
-    assert any(e.kind == "inter_robot" and e.from_ref.robot == 2
-               for e in a1.state.graph.accepted.values())
+    assert any(
+        e.kind == "inter_robot" and e.from_ref.robot == 2 for e in a1.state.graph.accepted.values()
+    )
 
 
 def test_updates_are_idempotent_and_order_free():
@@ -122,8 +134,9 @@ def test_none_sends_nothing_at_all():
     world = FakeWorld()
     agent = make_agent(world, 1, (100.0, 100.0, 0.0), strategy=NoExchange())
     for k, pose in enumerate(line(100, 100, 30, 0, 8)):
-        assert agent.step(k, frame=(k, float(k), world.frame(pose)), received=[],
-                          backlog=None) == []
+        assert (
+            agent.step(k, frame=(k, float(k), world.frame(pose)), received=[], backlog=None) == []
+        )
     assert agent.state.outbox.counters.bytes_sent == 0
     assert agent.state.counters.found_edges["incremental"] == 7
 
@@ -139,8 +152,9 @@ def test_a_bad_consecutive_registration_does_not_break_the_chain(bad_pairs, kind
     graph = agent.state.graph
     assert graph.counters.rejected["untrusted"] == len(bad_pairs)
     assert graph.counters.accepted[kind] == 1
-    error = max(np.hypot(*(graph.estimate(VertexRef(1, v))[:2] - np.array(path[v][:2])))
-                for v in range(10))
+    error = max(
+        np.hypot(*(graph.estimate(VertexRef(1, v))[:2] - np.array(path[v][:2]))) for v in range(10)
+    )
     assert error < 1e-3  # constant velocity bridges this straight path exactly
 
 
@@ -148,10 +162,14 @@ def test_bad_messages_are_counted_and_dropped():
     world = FakeWorld()
     agent = make_agent(world, 1, (100.0, 100.0, 0.0))
     good = Envelope(2, 1, 0, 0, b"\x02garbage").encode()
-    received = [b"", b"\x09" * 20, Envelope(2, 3, 1, 0, b"\x01").encode(), good,
-                Envelope(9, 1, 2, 0, b"\x01").encode()]
-    agent.step(0, frame=(0, 0.0, world.frame((100.0, 100.0, 0.0))), received=received,
-               backlog=None)
+    received = [
+        b"",
+        b"\x09" * 20,
+        Envelope(2, 3, 1, 0, b"\x01").encode(),
+        good,
+        Envelope(9, 1, 2, 0, b"\x01").encode(),
+    ]
+    agent.step(0, frame=(0, 0.0, world.frame((100.0, 100.0, 0.0))), received=received, backlog=None)
     bad = agent.state.counters.bad_messages
     assert sum(bad.values()) == 5
     assert bad["wrong_destination"] == 1 and bad["unknown_sender"] == 1

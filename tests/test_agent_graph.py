@@ -41,14 +41,19 @@ def test_chain_with_a_loop_reaches_the_least_squares_optimum():
 
 
 def test_square_loop_with_exact_edges_recovers_the_truth():
-    truth = [(100.0, 100.0, 0.0), (130.0, 100.0, math.pi / 2), (130.0, 130.0, math.pi),
-             (100.0, 130.0, -math.pi / 2)]
+    truth = [
+        (100.0, 100.0, 0.0),
+        (130.0, 100.0, math.pi / 2),
+        (130.0, 130.0, math.pi),
+        (100.0, 130.0, -math.pi / 2),
+    ]
     graph = PoseGraph()
     graph.set_prior(ref(0), truth[0])
     cov = np.diag([0.1, 0.1, 1e-4])
     for v in range(3):
-        graph.add_edge(Edge(ref(v), ref(v + 1), "incremental", between(truth[v], truth[v + 1]),
-                            cov))
+        graph.add_edge(
+            Edge(ref(v), ref(v + 1), "incremental", between(truth[v], truth[v + 1]), cov)
+        )
     graph.add_edge(Edge(ref(3), ref(0), "loop", between(truth[3], truth[0]), cov))
     graph.optimize()
     for v, pose in enumerate(truth):
@@ -80,12 +85,23 @@ def test_edges_wait_for_their_vertices_and_arrive_in_any_order():
     truth = {ref(v): (10.0 * v, 5.0 * v, 0.1 * v) for v in range(6)}
     truth |= {ref(v, 2): (200.0 + 10.0 * v, 0.0, -0.05 * v) for v in range(4)}
     cov = np.diag([0.2, 0.2, 1e-4])
-    edges = [Edge(ref(v), ref(v + 1), "incremental", between(truth[ref(v)], truth[ref(v + 1)]),
-                  cov) for v in range(5)]
-    edges += [Edge(ref(v, 2), ref(v + 1, 2), "incremental",
-                   between(truth[ref(v, 2)], truth[ref(v + 1, 2)]), cov) for v in range(3)]
-    edges.append(Edge(ref(5), ref(3, 2), "inter_robot", between(truth[ref(5)], truth[ref(3, 2)]),
-                      cov))
+    edges = [
+        Edge(ref(v), ref(v + 1), "incremental", between(truth[ref(v)], truth[ref(v + 1)]), cov)
+        for v in range(5)
+    ]
+    edges += [
+        Edge(
+            ref(v, 2),
+            ref(v + 1, 2),
+            "incremental",
+            between(truth[ref(v, 2)], truth[ref(v + 1, 2)]),
+            cov,
+        )
+        for v in range(3)
+    ]
+    edges.append(
+        Edge(ref(5), ref(3, 2), "inter_robot", between(truth[ref(5)], truth[ref(3, 2)]), cov)
+    )
     results = []
     for seed in range(3):
         order = np.random.default_rng(seed).permutation(len(edges))

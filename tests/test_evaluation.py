@@ -11,10 +11,7 @@ from uwmap.launch.evaluation import map_errors, team_errors, wrap_angle
 
 def synthetic_truth(robot: int, count: int) -> dict:
     t = np.arange(count)
-    return {
-        (robot, int(v)): (100.0 + 30.0 * v, 500.0 + 40.0 * math.sin(v / 7), 0.1 * v)
-        for v in t
-    }
+    return {(robot, int(v)): (100.0 + 30.0 * v, 500.0 + 40.0 * math.sin(v / 7), 0.1 * v) for v in t}
 
 
 def test_known_offsets_give_known_errors():

@@ -168,8 +168,7 @@ def test_seeded_loss_is_reproducible() -> None:
         shaper = make(seed=seed, loss={"model": model, "probability": 0.3, "loss_bad": 0.9})
         for seq in range(200):
             shaper.offer(1, env(1, 2, 30, seq=seq))
-        delivered = {Envelope.decode(e).seq for d in run_until_delivered(shaper, 12)
-                     for _, e in d}
+        delivered = {Envelope.decode(e).seq for d in run_until_delivered(shaper, 12) for _, e in d}
         return [seq for seq in range(200) if seq not in delivered]
 
     for model in ("bernoulli", "gilbert_elliott"):
@@ -193,8 +192,9 @@ def test_outage_loses_what_is_on_the_air() -> None:
 
 
 def test_outage_must_name_a_channel() -> None:
-    link = LinkConfig(topology="hub", hub_robot=1, outages=[{"robots": (2, 3), "start_s": 0,
-                                                            "end_s": 1}])
+    link = LinkConfig(
+        topology="hub", hub_robot=1, outages=[{"robots": (2, 3), "start_s": 0, "end_s": 1}]
+    )
     with pytest.raises(MissionError, match="not a channel"):
         shaper_from_link_config(link, ROBOTS, 1.0)
 
@@ -213,7 +213,11 @@ def test_unlimited_delivers_at_once_and_accounts_every_byte() -> None:
 def test_hub_relay_costs_airtime_on_both_channels() -> None:
     shaper = make(topology="hub", hub_robot=1)
     assert [r.channel for r in shaper.advance(0, 0.0).stats.channels] == [
-        "1-2", "1-3", "1-4", "unrouted"]
+        "1-2",
+        "1-3",
+        "1-4",
+        "unrouted",
+    ]
     shaper.offer(2, env(2, 3, 300))
     out1 = shaper.advance(1, 1.0)
     out2 = shaper.advance(2, 2.0)
@@ -252,14 +256,25 @@ def test_bad_envelopes_are_refused_and_counted_by_reason() -> None:
         shaper.offer(None, env(1, 2, 5)),
         shaper.offer(1, env(1, 2, 20_000)),
     ]
-    assert outcomes == ["truncated", "bad_version", "unknown_dst", "src_mismatch",
-                        "unknown_src", "oversized"]
+    assert outcomes == [
+        "truncated",
+        "bad_version",
+        "unknown_dst",
+        "src_mismatch",
+        "unknown_src",
+        "oversized",
+    ]
     stats = shaper.advance(1, 1.0).stats
     decoded = StatsReport.decode(stats.encode())
     assert decoded == stats
     assert {r.reason: r.msgs for r in decoded.refusals} == {
-        "truncated": 1, "bad_version": 1, "unknown_dst": 1, "src_mismatch": 1,
-        "unknown_src": 1, "oversized": 1}
+        "truncated": 1,
+        "bad_version": 1,
+        "unknown_dst": 1,
+        "src_mismatch": 1,
+        "unknown_src": 1,
+        "oversized": 1,
+    }
     assert row(decoded, "unrouted").refused_msgs == 5
     assert shaper.totals.refused_msgs == 6
 

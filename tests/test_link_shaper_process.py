@@ -80,10 +80,24 @@ def test_shaper_process_lockstep_deliveries_backlogs_and_sigint(tmp_path: Path) 
     mission = f"shapertest{port}"
     keys = MissionKeys(mission)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "uwmap.cli", "shaper", "--set", f"name={mission}",
-         "--set", "clock.done_timeout_s=1.0", "--listen", endpoint,
-         "--no-multicast-scouting", "--out", str(tmp_path)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "uwmap.cli",
+            "shaper",
+            "--set",
+            f"name={mission}",
+            "--set",
+            "clock.done_timeout_s=1.0",
+            "--listen",
+            endpoint,
+            "--no-multicast-scouting",
+            "--out",
+            str(tmp_path),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         inbox = Inbox()
@@ -94,8 +108,14 @@ def test_shaper_process_lockstep_deliveries_backlogs_and_sigint(tmp_path: Path) 
                 session.declare_subscriber(keys.modem_backlog("*"), inbox.on_backlog),
                 session.declare_subscriber(keys.modem_stats, inbox.on_stats),
             ]
-            wait_for(lambda: any(r.ok is not None for r in session.liveliness().get(
-                keys.alive("shaper"), timeout=0.5)), 30, "the shaper's liveliness token")
+            wait_for(
+                lambda: any(
+                    r.ok is not None
+                    for r in session.liveliness().get(keys.alive("shaper"), timeout=0.5)
+                ),
+                30,
+                "the shaper's liveliness token",
+            )
             tx = {r: session.declare_publisher(keys.modem_tx(r)) for r in (1, 2, 3, 4)}
             sent = dict.fromkeys((1, 2, 3, 4), 0)
 

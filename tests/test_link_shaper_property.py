@@ -13,22 +13,28 @@ from uwmap.link_shaper.gate import StepGate
 
 ROBOTS = [1, 2, 3, 4]
 
-links = st.fixed_dictionaries({
-    "rate_bps": st.integers(20, 2000).map(lambda capacity: 8.0 * capacity),
-    "topology": st.sampled_from(["mesh", "hub", "shared"]),
-    "duplex": st.sampled_from(["half", "full"]),
-    "frame_bytes": st.integers(16, 300),
-    "frame_overhead_bytes": st.integers(0, 20),
-    "queue_limit_bytes": st.integers(64, 5000),
-    "drop_policy": st.sampled_from(["tail", "oldest"]),
-    "loss": st.fixed_dictionaries({
-        "model": st.sampled_from(["none", "bernoulli", "gilbert_elliott"]),
-        "probability": st.floats(0, 0.5),
-    }),
-    "outages": st.lists(st.fixed_dictionaries({
-        "start_s": st.integers(0, 10), "end_s": st.integers(11, 14)}), max_size=1),
-    "seed": st.integers(0, 100),
-})
+links = st.fixed_dictionaries(
+    {
+        "rate_bps": st.integers(20, 2000).map(lambda capacity: 8.0 * capacity),
+        "topology": st.sampled_from(["mesh", "hub", "shared"]),
+        "duplex": st.sampled_from(["half", "full"]),
+        "frame_bytes": st.integers(16, 300),
+        "frame_overhead_bytes": st.integers(0, 20),
+        "queue_limit_bytes": st.integers(64, 5000),
+        "drop_policy": st.sampled_from(["tail", "oldest"]),
+        "loss": st.fixed_dictionaries(
+            {
+                "model": st.sampled_from(["none", "bernoulli", "gilbert_elliott"]),
+                "probability": st.floats(0, 0.5),
+            }
+        ),
+        "outages": st.lists(
+            st.fixed_dictionaries({"start_s": st.integers(0, 10), "end_s": st.integers(11, 14)}),
+            max_size=1,
+        ),
+        "seed": st.integers(0, 100),
+    }
+)
 offers = st.tuples(
     st.sampled_from([*ROBOTS, 9]),  # robot of the key; 9 is unknown
     st.sampled_from([*ROBOTS, 7]),  # destination; 7 is unknown
@@ -55,11 +61,14 @@ def test_capacity_is_never_exceeded_and_bytes_are_conserved(link: dict, steps: l
             raw = raw[:4] if truncate else raw[:9] + bytes([priority]) + raw[10:]
             shaper.offer(None if robot == 9 else robot, raw)
         for row in shaper.advance(k, float(k)).stats.channels:
-            transmitters = 1 if config.duplex == "half" else (
-                len(ROBOTS) if row.channel == "shared" else 2)
+            transmitters = (
+                1 if config.duplex == "half" else (len(ROBOTS) if row.channel == "shared" else 2)
+            )
             assert row.sent_bytes <= transmitters * capacity_per_transmitter
-            totals = ledger.setdefault(row.channel, dict.fromkeys(
-                ["offered", "delivered", "lost", "dropped", "refused"], 0))
+            totals = ledger.setdefault(
+                row.channel,
+                dict.fromkeys(["offered", "delivered", "lost", "dropped", "refused"], 0),
+            )
             for name in totals:
                 totals[name] += getattr(row, f"{name}_bytes")
             totals["queued"] = row.queued_bytes
@@ -67,8 +76,13 @@ def test_capacity_is_never_exceeded_and_bytes_are_conserved(link: dict, steps: l
         accounted = t["delivered"] + t["lost"] + t["dropped"] + t["refused"] + t["queued"]
         assert t["offered"] == accounted, channel
     e2e = shaper.totals
-    assert e2e.offered_bytes == (e2e.delivered_bytes + e2e.lost_bytes + e2e.dropped_bytes
-                                 + e2e.refused_bytes + shaper.queued_bytes())
+    assert e2e.offered_bytes == (
+        e2e.delivered_bytes
+        + e2e.lost_bytes
+        + e2e.dropped_bytes
+        + e2e.refused_bytes
+        + shaper.queued_bytes()
+    )
 
 
 def test_saturated_channel_uses_its_whole_capacity() -> None:
@@ -78,8 +92,11 @@ def test_saturated_channel_uses_its_whole_capacity() -> None:
     for k in range(1, 30):
         for src, dst in [(1, 2), (2, 1)]:
             shaper.offer(src, Envelope(src, dst, k, 1, bytes(1000)).encode())
-        sent.append(next(r for r in shaper.advance(k, float(k)).stats.channels
-                         if r.channel == "1-2").sent_bytes)
+        sent.append(
+            next(
+                r for r in shaper.advance(k, float(k)).stats.channels if r.channel == "1-2"
+            ).sent_bytes
+        )
     assert sent == [600] * len(sent)
 
 

@@ -14,8 +14,15 @@ from dataclasses import asdict, dataclass, fields
 # Refusal reasons, by wire code. WireError reasons of the envelope decoder come first;
 # anything else a decoder may raise is counted as "other".
 REFUSE_REASONS: tuple[str, ...] = (
-    "other", "truncated", "bad_version", "bad_priority", "bad_address",
-    "unknown_src", "src_mismatch", "unknown_dst", "oversized",
+    "other",
+    "truncated",
+    "bad_version",
+    "bad_priority",
+    "bad_address",
+    "unknown_src",
+    "src_mismatch",
+    "unknown_dst",
+    "oversized",
 )
 REASON_CODE = {reason: code for code, reason in enumerate(REFUSE_REASONS)}
 
@@ -69,9 +76,19 @@ class ChannelStats:
     refused_msgs: int = 0
 
     COUNT_FIELDS = (
-        "offered_bytes", "offered_msgs", "sent_bytes", "delivered_bytes", "delivered_msgs",
-        "queued_bytes", "queued_msgs", "dropped_bytes", "dropped_msgs", "lost_bytes",
-        "lost_msgs", "refused_bytes", "refused_msgs",
+        "offered_bytes",
+        "offered_msgs",
+        "sent_bytes",
+        "delivered_bytes",
+        "delivered_msgs",
+        "queued_bytes",
+        "queued_msgs",
+        "dropped_bytes",
+        "dropped_msgs",
+        "lost_bytes",
+        "lost_msgs",
+        "refused_bytes",
+        "refused_msgs",
     )
 
     @property
@@ -84,13 +101,28 @@ class ChannelStats:
 
     @classmethod
     def from_counters(
-        cls, counters: Counters, *, step: int, mission_time_s: float, kind: int, a: int,
-        b: int, capacity_bytes: float, queued_bytes: int, queued_msgs: int,
+        cls,
+        counters: Counters,
+        *,
+        step: int,
+        mission_time_s: float,
+        kind: int,
+        a: int,
+        b: int,
+        capacity_bytes: float,
+        queued_bytes: int,
+        queued_msgs: int,
     ) -> ChannelStats:
         flows = {f.name: getattr(counters, f.name) for f in fields(Counters)}
         return cls(
-            step=step, mission_time_s=mission_time_s, kind=kind, a=a, b=b,
-            capacity_bytes=capacity_bytes, queued_bytes=queued_bytes, queued_msgs=queued_msgs,
+            step=step,
+            mission_time_s=mission_time_s,
+            kind=kind,
+            a=a,
+            b=b,
+            capacity_bytes=capacity_bytes,
+            queued_bytes=queued_bytes,
+            queued_msgs=queued_msgs,
             **flows,
         )
 

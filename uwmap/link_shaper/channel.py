@@ -46,10 +46,20 @@ class Channel:
     """A channel among ``robots``; sizes in payload bytes, times in mission seconds."""
 
     def __init__(
-        self, *, robots: tuple[int, ...], rate_bps: float, frame_bytes: int,
-        frame_overhead_bytes: int = 0, queue_limit_bytes: int | None, duplex: str = "half",
-        drop_policy: DropPolicy = "tail", unlimited: bool = False, loss: LossModel | None = None,
-        outages: tuple[Outage, ...] = (), delay: DelayFn | None = None, start_s: float = 0.0,
+        self,
+        *,
+        robots: tuple[int, ...],
+        rate_bps: float,
+        frame_bytes: int,
+        frame_overhead_bytes: int = 0,
+        queue_limit_bytes: int | None,
+        duplex: str = "half",
+        drop_policy: DropPolicy = "tail",
+        unlimited: bool = False,
+        loss: LossModel | None = None,
+        outages: tuple[Outage, ...] = (),
+        delay: DelayFn | None = None,
+        start_s: float = 0.0,
     ) -> None:
         if duplex not in ("half", "full"):
             raise ValueError(f"duplex must be 'half' or 'full', got {duplex!r}")
@@ -72,8 +82,10 @@ class Channel:
     def _transmitter(self, senders: tuple[int, ...], start_s: float) -> _Transmitter:
         # The burst is 0: an idle line saves no airtime (never more than one frame allowed).
         bucket = TokenBucket(
-            rate_bps=self.rate_bps, burst_bytes=0,
-            max_burst_bytes=self.frame_bytes + self.overhead, start_s=start_s,
+            rate_bps=self.rate_bps,
+            burst_bytes=0,
+            max_burst_bytes=self.frame_bytes + self.overhead,
+            start_s=start_s,
         )
         return _Transmitter(bucket=bucket, senders=senders)
 

@@ -43,22 +43,37 @@ def shaper_from_link_config(
     positions: dict[int, tuple[float, float]] = {}
     delay: DelayFn | None = None
     if link.propagation_delay:
+
         def delay(sender: int, receiver: int) -> float:
             return propagation_delay_s(
-                positions.get(sender), positions.get(receiver),
-                metres_per_px=link.metres_per_px, sound_speed_m_per_s=link.sound_speed_m_per_s,
+                positions.get(sender),
+                positions.get(receiver),
+                metres_per_px=link.metres_per_px,
+                sound_speed_m_per_s=link.sound_speed_m_per_s,
             )
+
     channels = {
         key: Channel(
-            robots=key, rate_bps=link.rate_bps, frame_bytes=link.frame_bytes,
+            robots=key,
+            rate_bps=link.rate_bps,
+            frame_bytes=link.frame_bytes,
             frame_overhead_bytes=link.frame_overhead_bytes,
-            queue_limit_bytes=link.queue_limit_bytes, duplex=link.duplex,
-            drop_policy=link.drop_policy, unlimited=unlimited,
-            loss=loss.build(channel_seed(link.seed, key)), outages=outages[key], delay=delay,
+            queue_limit_bytes=link.queue_limit_bytes,
+            duplex=link.duplex,
+            drop_policy=link.drop_policy,
+            unlimited=unlimited,
+            loss=loss.build(channel_seed(link.seed, key)),
+            outages=outages[key],
+            delay=delay,
         )
         for key in topology.channels
     }
     return LinkShaper(
-        topology=topology, channels=channels, frame_bytes=link.frame_bytes,
-        rate_bps=link.rate_bps, step_s=step_s, unlimited=unlimited, positions=positions,
+        topology=topology,
+        channels=channels,
+        frame_bytes=link.frame_bytes,
+        rate_bps=link.rate_bps,
+        step_s=step_s,
+        unlimited=unlimited,
+        positions=positions,
     )

@@ -33,8 +33,10 @@ class Missing:
     def describe(self, step: int) -> str:
         if self.done_step is None or self.done_step < step - 1:
             return f"robot {self.robot} did not report step {step - 1} done"
-        return (f"robot {self.robot} reported step {step - 1} done but only "
-                f"{self.received} of its {self.expected} envelopes arrived")
+        return (
+            f"robot {self.robot} reported step {step - 1} done but only "
+            f"{self.received} of its {self.expected} envelopes arrived"
+        )
 
 
 class StepGate:
@@ -73,8 +75,11 @@ class StepGate:
                 waiting.append(Missing(robot, state.done_step, state.received, None))
             elif state.received < state.base + state.tx_total:
                 expected = state.base + state.tx_total
-                waiting.append(Missing(robot, state.done_step, state.received - state.base,
-                                       expected - state.base))
+                waiting.append(
+                    Missing(
+                        robot, state.done_step, state.received - state.base, expected - state.base
+                    )
+                )
         return waiting
 
     def processed(self, step: int) -> None:

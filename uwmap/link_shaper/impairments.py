@@ -46,11 +46,20 @@ class GilbertElliottLoss:
     """
 
     def __init__(
-        self, *, good_to_bad: float, bad_to_good: float, loss_good: float, loss_bad: float,
+        self,
+        *,
+        good_to_bad: float,
+        bad_to_good: float,
+        loss_good: float,
+        loss_bad: float,
         seed: int,
     ) -> None:
-        for name, value in [("good_to_bad", good_to_bad), ("bad_to_good", bad_to_good),
-                            ("loss_good", loss_good), ("loss_bad", loss_bad)]:
+        for name, value in [
+            ("good_to_bad", good_to_bad),
+            ("bad_to_good", bad_to_good),
+            ("loss_good", loss_good),
+            ("loss_bad", loss_bad),
+        ]:
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {value}")
         self.good_to_bad = good_to_bad
@@ -85,8 +94,11 @@ class LossSpec:
             return BernoulliLoss(probability=self.probability, seed=seed)
         if self.model == "gilbert_elliott":
             return GilbertElliottLoss(
-                good_to_bad=self.good_to_bad, bad_to_good=self.bad_to_good,
-                loss_good=self.loss_good, loss_bad=self.loss_bad, seed=seed,
+                good_to_bad=self.good_to_bad,
+                bad_to_good=self.bad_to_good,
+                loss_good=self.loss_good,
+                loss_bad=self.loss_bad,
+                seed=seed,
             )
         raise ValueError(f"unknown loss model {self.model!r}")
 
@@ -120,8 +132,11 @@ def in_outage(outages: tuple[Outage, ...], start_s: float, end_s: float) -> bool
 
 
 def propagation_delay_s(
-    a_px: tuple[float, float] | None, b_px: tuple[float, float] | None, *,
-    metres_per_px: float, sound_speed_m_per_s: float,
+    a_px: tuple[float, float] | None,
+    b_px: tuple[float, float] | None,
+    *,
+    metres_per_px: float,
+    sound_speed_m_per_s: float,
 ) -> float:
     """Acoustic travel time between two positions in scene pixels; 0 if one is unknown."""
     if a_px is None or b_px is None:

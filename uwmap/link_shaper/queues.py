@@ -91,8 +91,8 @@ class SenderQueue:
 
     def _evict_for(self, message: Message) -> list[Message]:
         assert self.limit_bytes is not None
-        victims_from = [PRIORITY_BULK] if message.priority == PRIORITY_BULK else list(
-            reversed(PRIORITIES)
+        victims_from = (
+            [PRIORITY_BULK] if message.priority == PRIORITY_BULK else list(reversed(PRIORITIES))
         )
         # Only evict when it makes room; otherwise the arrival is dropped and nothing else.
         candidates = [m for p in victims_from for m in self.classes[p] if not m.started]

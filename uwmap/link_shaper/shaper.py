@@ -41,8 +41,14 @@ class LinkShaper:
     """All channels of a mission and the end-to-end ledger."""
 
     def __init__(
-        self, *, topology: Topology, channels: dict[ChannelKey, Channel], frame_bytes: int,
-        rate_bps: float, step_s: float, unlimited: bool = False,
+        self,
+        *,
+        topology: Topology,
+        channels: dict[ChannelKey, Channel],
+        frame_bytes: int,
+        rate_bps: float,
+        step_s: float,
+        unlimited: bool = False,
         positions: dict[int, tuple[float, float]] | None = None,
     ) -> None:
         if set(channels) != set(topology.channels):
@@ -169,16 +175,33 @@ class LinkShaper:
             kind = KIND_SHARED if self.topology.kind == "shared" else KIND_PAIR
             a, b = (0, 0) if kind == KIND_SHARED else key
             queued_bytes, queued_msgs = channel.queued()
-            rows.append(ChannelStats.from_counters(
-                channel.counters, step=step, mission_time_s=t_s, kind=kind, a=a, b=b,
-                capacity_bytes=channel.capacity_bytes(interval_s),
-                queued_bytes=queued_bytes, queued_msgs=queued_msgs,
-            ))
+            rows.append(
+                ChannelStats.from_counters(
+                    channel.counters,
+                    step=step,
+                    mission_time_s=t_s,
+                    kind=kind,
+                    a=a,
+                    b=b,
+                    capacity_bytes=channel.capacity_bytes(interval_s),
+                    queued_bytes=queued_bytes,
+                    queued_msgs=queued_msgs,
+                )
+            )
             channel.counters = Counters()
-        rows.append(ChannelStats.from_counters(
-            self._unrouted, step=step, mission_time_s=t_s, kind=KIND_UNROUTED, a=0, b=0,
-            capacity_bytes=0.0, queued_bytes=0, queued_msgs=0,
-        ))
+        rows.append(
+            ChannelStats.from_counters(
+                self._unrouted,
+                step=step,
+                mission_time_s=t_s,
+                kind=KIND_UNROUTED,
+                a=0,
+                b=0,
+                capacity_bytes=0.0,
+                queued_bytes=0,
+                queued_msgs=0,
+            )
+        )
         self._unrouted = Counters()
         refusals = tuple(RefusalCount(r, m, b) for r, (m, b) in sorted(self._reasons.items()))
         self._reasons = {}

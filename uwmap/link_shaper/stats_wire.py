@@ -47,10 +47,15 @@ class StatsReport:
     _REASON = struct.Struct("<BQQ")
 
     def encode(self) -> bytes:
-        parts = [self._HEAD.pack(
-            self.step, self.mission_time_s, int(self.unlimited), len(self.channels),
-            len(self.refusals),
-        )]
+        parts = [
+            self._HEAD.pack(
+                self.step,
+                self.mission_time_s,
+                int(self.unlimited),
+                len(self.channels),
+                len(self.refusals),
+            )
+        ]
         for row in self.channels:
             counts = (getattr(row, name) for name in ChannelStats.COUNT_FIELDS)
             parts.append(self._CHANNEL.pack(row.kind, row.a, row.b, row.capacity_bytes, *counts))

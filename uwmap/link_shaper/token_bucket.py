@@ -20,7 +20,11 @@ class TokenBucket:
     """Whole-byte credit of one serial transmitter."""
 
     def __init__(
-        self, *, rate_bps: float, burst_bytes: int = 0, max_burst_bytes: int | None = None,
+        self,
+        *,
+        rate_bps: float,
+        burst_bytes: int = 0,
+        max_burst_bytes: int | None = None,
         start_s: float = 0.0,
     ) -> None:
         if not rate_bps > 0 or not math.isfinite(rate_bps):

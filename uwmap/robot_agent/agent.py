@@ -35,6 +35,7 @@ from uwmap.robot_agent.strategy import ExchangeStrategy
 LOOP_MIN_GAP = 5  # frames this close along the own path are neighbours, not loops
 LOOP_CANDIDATES = 2  # registrations per new frame against older own frames
 IMAGE_CANDIDATES = 3  # registrations of a received image against own frames
+PEER_IMAGE_CANDIDATES = 2  # registrations of a new own frame against held peer images
 IMAGE_MAX_WAIT_STEPS = 60  # a received image whose vertex is not placed by then is dropped
 
 
@@ -97,8 +98,10 @@ class RobotAgent:
             self._queue_start()
         if backlog is not None:
             s.outbox.set_channels(
-                {c.peer: ChannelState(c.queued_bytes, c.capacity_bytes_per_step)
-                 for c in backlog.channels}
+                {
+                    c.peer: ChannelState(c.queued_bytes, c.capacity_bytes_per_step)
+                    for c in backlog.channels
+                }
             )
         self._receive(received)
 
@@ -116,6 +119,7 @@ class RobotAgent:
         loop_ms = (time.perf_counter() - t) * 1e3
         if new_vertex is not None and s.graph.has_vertex(new_vertex):
             loop_ms += self._loop_closures(new_vertex)
+            self._register_against_peer_images(new_vertex)
         self._register_received_images(step)
 
         t = time.perf_counter()
@@ -245,7 +249,9 @@ class RobotAgent:
         xy = s.graph.estimate(ref)[:2]
         recent = range(ref.vertex - LOOP_MIN_GAP, ref.vertex + 1)
         candidates = s.index.near(
-            xy, search_radius_px(self.footprint_px, 0.0), exclude=recent,
+            xy,
+            search_radius_px(self.footprint_px, 0.0),
+            exclude=recent,
             max_count=LOOP_CANDIDATES,
         )
         ms = (time.perf_counter() - t) * 1e3
@@ -253,6 +259,25 @@ class RobotAgent:
         for proposal in s.frontend.register_many(references, ref, "loop"):
             self._propose(proposal)
         return ms
+
+    def _register_against_peer_images(self, ref: VertexRef) -> None:
+        """Register a new own frame against peer images received earlier that it may
+        overlap: an image keeps paying off after it arrived, as the robot comes by again."""
+        s = self.state
+        held = [
+            r
+            for r in s.frontend.frames
+            if r.robot != s.robot and r not in s.pending_images and s.graph.has_vertex(r)
+        ]
+        if not held:
+            return
+        xy = s.graph.estimate(ref)[:2]
+        positions = np.array([s.graph.estimate(r)[:2] for r in held])
+        distance = np.hypot(*(positions - xy).T)
+        radius = search_radius_px(self.footprint_px, 0.0)
+        nearest = [held[i] for i in np.argsort(distance) if distance[i] <= radius]
+        for peer_ref in nearest[:PEER_IMAGE_CANDIDATES]:
+            self._propose(s.frontend.register_pair(ref, peer_ref, "inter_robot"))
 
     def _register_received_images(self, step: int) -> None:
         s = self.state
@@ -265,8 +290,10 @@ class RobotAgent:
                 continue
             del s.pending_images[ref]
             candidates = s.index.near(
-                estimate[:2], search_radius_px(self.footprint_px, 0.0),
-                max_count=IMAGE_CANDIDATES, min_separation=2,
+                estimate[:2],
+                search_radius_px(self.footprint_px, 0.0),
+                max_count=IMAGE_CANDIDATES,
+                min_separation=2,
             )
             references = [VertexRef(s.robot, v) for v in candidates]
             for proposal in s.frontend.register_many(references, ref, "inter_robot"):

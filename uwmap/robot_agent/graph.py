@@ -254,7 +254,9 @@ class PoseGraph:
             kernel = gtsam.noiseModel.mEstimator.Cauchy.Create(self.robust_k)
             noise = gtsam.noiseModel.Robust.Create(kernel, noise)
         return gtsam.BetweenFactorPose2(
-            vertex_key(edge.from_ref), vertex_key(edge.to_ref), gtsam.Pose2(*edge.measurement),
+            vertex_key(edge.from_ref),
+            vertex_key(edge.to_ref),
+            gtsam.Pose2(*edge.measurement),
             noise,
         )
 
@@ -266,9 +268,7 @@ class PoseGraph:
         # Spread of the predicted relative pose from the vertices' marginals (taken when each
         # was placed, so no smaller than now; their correlation is ignored: a looser gate).
         adj = predicted.inverse().AdjointMap()
-        spread = (
-            adj @ self._marginals[edge.from_ref] @ adj.T + self._marginals[edge.to_ref]
-        )
+        spread = adj @ self._marginals[edge.from_ref] @ adj.T + self._marginals[edge.to_ref]
         innovation = self.noise_covariance(edge.covariance) + spread
         d2 = float(error @ np.linalg.solve(innovation, error))
         return "" if d2 <= self.gate_chi2 else "mahalanobis"

@@ -24,7 +24,12 @@ def update_of(edge: Edge, similarity: Similarity) -> UpdateMessage:
     """The Update that tells peers about ``edge``, registered as ``similarity``."""
     dx, dy, rot, log_scale, cov4 = similarity
     return similarity_update(
-        edge.from_ref, edge.to_ref, dx_px=dx, dy_px=dy, rotation_rad=rot, log_scale=log_scale,
+        edge.from_ref,
+        edge.to_ref,
+        dx_px=dx,
+        dy_px=dy,
+        rotation_rad=rot,
+        log_scale=log_scale,
         covariance=cov4,
     )
 
