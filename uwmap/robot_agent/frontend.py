@@ -26,6 +26,12 @@ from uwmap.robot_agent.graph import Edge, EdgeKind
 from uwmap.robot_agent.messages import VertexRef
 
 MAX_LOG_SCALE_ERROR = 0.25  # |measured - expected| log footprint ratio: beyond, a false match
+# The altitudes are known, so the expected scale is too: a match whose scale misses it by
+# more than this many of its own sigmas is a false match that happens to correlate. On the
+# default mission 99.9 % of true consecutive pairs lie within 5.2 sigma; the one false
+# accept among 1577 pairs lay at 30 sigma.
+SCALE_GATE_SIGMAS = 8.0
+SCALE_GATE_FLOOR = 0.01  # log-scale; covers a registration bias the sigma does not model
 BRIDGE_SIGMAS = (10.0, 10.0, 0.15)  # px, px, rad: plus 30% of the motion in translation
 PREPARED_CACHE = 96  # prepared frames kept (about 0.4 MB each)
 
@@ -125,7 +131,11 @@ class Frontend:
             return Proposal(None, "untrusted")
         s_ref, s_mov = self.scale_of(reference.robot), self.scale_of(moving.robot)
         measurement, cov, log_scale = edge_from_registration(reg, reference_scale=s_ref)
-        if abs(log_scale - math.log(s_mov / s_ref)) > MAX_LOG_SCALE_ERROR:
+        scale_error = abs(log_scale - math.log(s_mov / s_ref))
+        scale_sigma = math.sqrt(max(float(reg.covariance[3][3]), 0.0))
+        if scale_error > min(
+            MAX_LOG_SCALE_ERROR, SCALE_GATE_SIGMAS * scale_sigma + SCALE_GATE_FLOOR
+        ):
             self.counters.scale_inconsistent += 1
             return Proposal(None, "scale_inconsistent")
         raw = (reg.dx_px, reg.dy_px, reg.rotation_rad, log_scale, np.asarray(reg.covariance))
