@@ -107,3 +107,13 @@ def stop_on_signals() -> threading.Event:
     signal.signal(signal.SIGINT, _handler)
     signal.signal(signal.SIGTERM, _handler)
     return stop
+
+
+def declare_lossless_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher that blocks rather than drops when Zenoh's queues are full: every
+    message between our processes is counted somewhere, so none may vanish on the way."""
+    return session.declare_publisher(
+        key,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        reliability=zenoh.Reliability.RELIABLE,
+    )

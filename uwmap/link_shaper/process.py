@@ -19,7 +19,12 @@ import zenoh
 from uwmap.common.errors import WireError
 from uwmap.common.keys import MissionKeys
 from uwmap.common.mission import Mission
-from uwmap.common.session import ConnectionOptions, open_session, stop_on_signals
+from uwmap.common.session import (
+    ConnectionOptions,
+    declare_lossless_publisher,
+    open_session,
+    stop_on_signals,
+)
 from uwmap.common.viewer import NullViewer, Viewer
 from uwmap.common.wire import ClockTick, DoneReport, TruthPose
 from uwmap.link_shaper.accounting import KIND_PAIR
@@ -78,17 +83,11 @@ class _Loop:
         self.finished = False
         self.reports: list[StatsReport] = []
         self.bad_control: dict[str, int] = {}
-        block = zenoh.CongestionControl.BLOCK  # never let Zenoh drop what we account for
         robots = shaper.topology.robots
-        self.rx = {
-            r: session.declare_publisher(self.keys.modem_rx(r), congestion_control=block)
-            for r in robots
-        }
-        self.backlog = {
-            r: session.declare_publisher(self.keys.modem_backlog(r), congestion_control=block)
-            for r in robots
-        }
-        self.stats = session.declare_publisher(self.keys.modem_stats, congestion_control=block)
+        publish = declare_lossless_publisher  # never let Zenoh drop what we account for
+        self.rx = {r: publish(session, self.keys.modem_rx(r)) for r in robots}
+        self.backlog = {r: publish(session, self.keys.modem_backlog(r)) for r in robots}
+        self.stats = publish(session, self.keys.modem_stats)
 
     def handle(self, kind: str, key: str, data: bytes) -> None:
         """One sample from a subscriber."""

@@ -22,7 +22,12 @@ import zenoh
 from uwmap.common.errors import UwmapError, WireError
 from uwmap.common.keys import MissionKeys
 from uwmap.common.mission import Mission
-from uwmap.common.session import ConnectionOptions, open_session, stop_on_signals
+from uwmap.common.session import (
+    ConnectionOptions,
+    declare_lossless_publisher,
+    open_session,
+    stop_on_signals,
+)
 from uwmap.common.viewer import NullViewer, Viewer
 from uwmap.common.wire import CameraFrame, ClockTick, DoneReport, TruthPose
 from uwmap.mosaic_source.camera import Camera, camera_from_config
@@ -89,9 +94,13 @@ def main(
         token = session.liveliness().declare_token(keys.alive("source"))
         done_sub = session.declare_subscriber(keys.agent_done_all, on_done)
         alive_sub = session.liveliness().declare_subscriber(keys.alive_all, on_alive, history=True)
-        clock_pub = session.declare_publisher(keys.clock)
-        frame_pubs = {p.robot: session.declare_publisher(keys.camera(p.robot)) for p in paths}
-        truth_pubs = {p.robot: session.declare_publisher(keys.truth(p.robot)) for p in paths}
+        clock_pub = declare_lossless_publisher(session, keys.clock)
+        frame_pubs = {
+            p.robot: declare_lossless_publisher(session, keys.camera(p.robot)) for p in paths
+        }
+        truth_pubs = {
+            p.robot: declare_lossless_publisher(session, keys.truth(p.robot)) for p in paths
+        }
 
         absent = presence.wait(clock.done_timeout_s, stop)
         if absent and not stop.is_set():

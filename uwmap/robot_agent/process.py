@@ -22,7 +22,12 @@ from pathlib import Path
 from uwmap.common.errors import WireError
 from uwmap.common.keys import MissionKeys
 from uwmap.common.mission import Mission
-from uwmap.common.session import ConnectionOptions, open_session, stop_on_signals
+from uwmap.common.session import (
+    ConnectionOptions,
+    declare_lossless_publisher,
+    open_session,
+    stop_on_signals,
+)
 from uwmap.common.viewer import NullViewer, Viewer
 from uwmap.common.wire import BacklogReport, CameraFrame, ClockTick, DoneReport, Envelope
 from uwmap.robot_agent import pose as P
@@ -187,8 +192,8 @@ def main(
         return lambda sample: inbox.put((kind, sample.payload.to_bytes()))
 
     with open_session(connection) as session:
-        tx = session.declare_publisher(keys.modem_tx(robot))
-        done = session.declare_publisher(keys.agent_done(robot))
+        tx = declare_lossless_publisher(session, keys.modem_tx(robot))
+        done = declare_lossless_publisher(session, keys.agent_done(robot))
         loop = StepLoop(
             agent,
             path.vertex_at,
