@@ -23,6 +23,7 @@ from uwmap.common.session import ConnectionOptions, open_session
 from uwmap.common.wire import ClockTick, TruthPose
 from uwmap.launch.children import ProcessGroup, uwmap_argv
 from uwmap.launch.progress import ProgressLine
+from uwmap.link_shaper.stats_wire import StatsReport
 
 STARTUP_TIMEOUT_S = 60.0
 SHUTDOWN_TIMEOUT_S = 120.0
@@ -96,27 +97,15 @@ def run_processes(
             return []
         return ["--viewer-save", str(recording_dir / f"{name}.rrd")]
 
-    inbox: queue.SimpleQueue = queue.SimpleQueue()
     group = ProcessGroup(out_dir / "logs")
-    truth: dict[tuple[int, int], TruthPose] = {}
+    record = MissionRecord()
     total_steps = expected_steps(mission)
     progress = ProgressLine(total_steps, f"{mission.name}/{mission.strategy.name}")
     started = time.monotonic()
     last_tick: ClockTick | None = None
 
     with open_session(hub) as session:
-        alive: set[str] = set()
-        liveliness = session.liveliness().declare_subscriber(
-            keys.alive_all,
-            lambda s: inbox.put(("alive", str(s.key_expr), str(s.kind))),
-            history=True,
-        )
-        clock = session.declare_subscriber(
-            keys.clock, lambda s: inbox.put(("clock", s.payload.to_bytes()))
-        )
-        truth_sub = session.declare_subscriber(
-            keys.truth("*"), lambda s: inbox.put(("truth", s.payload.to_bytes()))
-        )
+        subscribers = record.subscribe(session, keys)
         try:
             group.start(
                 "shaper", uwmap_argv("shaper", *common, *save("shaper"), "--out", str(out_dir))
@@ -136,26 +125,28 @@ def run_processes(
                 )
             wanted = {keys.alive("shaper")} | {keys.alive(f"agent/{r}") for r in mission.robot_ids}
             deadline = time.monotonic() + STARTUP_TIMEOUT_S
-            while not wanted <= alive:
+            while not wanted <= record.alive:
                 _check_children(group)
                 if time.monotonic() > deadline:
-                    missing = ", ".join(sorted(k.rsplit("alive/", 1)[1] for k in wanted - alive))
+                    missing = ", ".join(
+                        sorted(k.rsplit("alive/", 1)[1] for k in wanted - record.alive)
+                    )
                     raise UwmapError(
                         f"processes did not come up in {STARTUP_TIMEOUT_S:.0f} s: {missing}"
                     )
-                _drain(inbox, alive, truth, timeout_s=0.05)
+                record.drain(timeout_s=0.05)
             group.start("source", uwmap_argv("source", *common, *save("source")))
             while True:
                 _check_children(group)
-                for tick in _drain(inbox, alive, truth, timeout_s=0.1):
+                for tick in record.drain(timeout_s=0.1):
                     last_tick = tick
                     if show_progress:
-                        progress.update(tick.step, tick.mission_time_s, 0)
+                        progress.update(tick.step, tick.mission_time_s, record.link_bytes)
                 if last_tick is not None and last_tick.final:
                     break
                 source = next(c for c in group.children if c.name == "source")
                 if source.returncode == 0 and (last_tick is None or not last_tick.final):
-                    _drain(inbox, alive, truth, timeout_s=1.0)
+                    record.drain(timeout_s=1.0)
                     break
             if not group.wait({c.name for c in group.children}, SHUTDOWN_TIMEOUT_S):
                 _check_children(group)
@@ -164,17 +155,17 @@ def run_processes(
                     f"processes did not finish within {SHUTDOWN_TIMEOUT_S:.0f} s "
                     f"of the mission's end: {stuck}"
                 )
-            _drain(inbox, alive, truth, timeout_s=0.0)
+            record.drain(timeout_s=0.0)
         except BaseException:
             group.stop()
             raise
         finally:
             if show_progress:
                 progress.finish()
-            del liveliness, clock, truth_sub
+            del subscribers
     wall_s = time.monotonic() - started
     steps = last_tick.step if last_tick is not None else 0
-    return RunOutcome(out_dir, truth, steps, steps * mission.clock.step_s, wall_s)
+    return RunOutcome(out_dir, record.truth, steps, steps * mission.clock.step_s, wall_s)
 
 
 def expected_steps(mission: Mission) -> int:
@@ -183,34 +174,60 @@ def expected_steps(mission: Mission) -> int:
     return min(last, mission.clock.max_steps) if mission.clock.max_steps else last
 
 
-def _drain(
-    inbox: queue.SimpleQueue,
-    alive: set[str],
-    truth: dict[tuple[int, int], TruthPose],
-    timeout_s: float,
-) -> list[ClockTick]:
-    """Handle what arrived; return the clock ticks in order."""
-    ticks = []
-    try:
-        item = inbox.get(timeout=timeout_s) if timeout_s > 0 else inbox.get_nowait()
-    except queue.Empty:
-        return ticks
-    while True:
-        kind = item[0]
+class MissionRecord:
+    """What the launcher hears during a run: who is alive, the truth, the clock, and the
+    bytes the link has carried (for the progress line)."""
+
+    def __init__(self) -> None:
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.alive: set[str] = set()
+        self.truth: dict[tuple[int, int], TruthPose] = {}
+        self.link_bytes = 0
+
+    def subscribe(self, session: object, keys: MissionKeys) -> list:
+        """Subscribers that feed the inbox; keep them alive for the run."""
+        put = self.inbox.put
+        return [
+            session.liveliness().declare_subscriber(
+                keys.alive_all,
+                lambda s: put(("alive", str(s.key_expr), str(s.kind))),
+                history=True,
+            ),
+            session.declare_subscriber(keys.clock, lambda s: put(("clock", s.payload.to_bytes()))),
+            session.declare_subscriber(
+                keys.truth("*"), lambda s: put(("truth", s.payload.to_bytes()))
+            ),
+            session.declare_subscriber(
+                keys.modem_stats, lambda s: put(("stats", s.payload.to_bytes()))
+            ),
+        ]
+
+    def drain(self, timeout_s: float) -> list[ClockTick]:
+        """Handle what arrived (waiting up to ``timeout_s`` for the first); the clock ticks."""
+        ticks = []
         try:
-            if kind == "alive":
-                (alive.add if item[2].endswith("PUT") else alive.discard)(item[1])
-            elif kind == "clock":
-                ticks.append(ClockTick.decode(item[1]))
-            elif kind == "truth":
-                pose = TruthPose.decode(item[1])
-                truth[(pose.robot, pose.vertex)] = pose
-        except WireError as error:
-            print(f"uwmap run: ignored a bad {kind} message: {error}", file=sys.stderr)
-        try:
-            item = inbox.get_nowait()
+            item = self.inbox.get(timeout=timeout_s) if timeout_s > 0 else self.inbox.get_nowait()
         except queue.Empty:
             return ticks
+        while True:
+            kind = item[0]
+            try:
+                if kind == "alive":
+                    (self.alive.add if item[2].endswith("PUT") else self.alive.discard)(item[1])
+                elif kind == "clock":
+                    ticks.append(ClockTick.decode(item[1]))
+                elif kind == "truth":
+                    pose = TruthPose.decode(item[1])
+                    self.truth[(pose.robot, pose.vertex)] = pose
+                elif kind == "stats":
+                    report = StatsReport.decode(item[1])
+                    self.link_bytes += sum(row.sent_bytes for row in report.channels)
+            except WireError as error:
+                print(f"uwmap run: ignored a bad {kind} message: {error}", file=sys.stderr)
+            try:
+                item = self.inbox.get_nowait()
+            except queue.Empty:
+                return ticks
 
 
 def _check_children(group: ProcessGroup) -> None:
