@@ -20,12 +20,13 @@ class ProgressLine:
 
     def update(self, step: int, mission_s: float, link_bytes: int) -> None:
         wall_s = max(time.monotonic() - self.started, 1e-9)
-        fraction = min(1.0, (step + 1) / self.total_steps)
+        done = min(step + 1, self.total_steps)  # the final tick comes after the last step
+        fraction = done / self.total_steps
         width = 24
         filled = int(round(width * fraction))
         bar = "#" * filled + "." * (width - filled)
         text = (
-            f"{self.label} [{bar}] step {step + 1}/{self.total_steps}  "
+            f"{self.label} [{bar}] step {done}/{self.total_steps}  "
             f"{mission_s / wall_s:5.1f} mission-s/wall-s  link {link_bytes / 1000:8.1f} kB"
         )
         if self.interactive:
