@@ -53,8 +53,10 @@ DEFINITIONS = {
     ),
     "trans_rms_px, rot_rms_deg, scale_rms_pct": "RMS over the successful pairs",
     "scale error": "100 * (scale_estimated / scale_true - 1)",
-    "ms_prepared": "median over pairs of register() on two prepared frames (median of repeats)",
-    "ms_cold": "median over pairs of prepare_frame() on both raw frames plus register()",
+    "ms_prepared": (
+        "median over pairs of register() on two prepared frames (CPU time, fastest of repeats)"
+    ),
+    "ms_cold": "median over pairs of prepare_frame() on both raw frames plus register() (same)",
     "ms_one_new_frame": "(details) prepare_frame() on the moving frame only, plus register()",
     "nees_ratio": "mean over trusted pairs of e' C^-1 e / 4, e = (dx, dy, rot, log scale) error",
     "false_accept_rate": "trusted results among random pairs whose footprints do not overlap",
@@ -256,12 +258,14 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 
 def _timed(fn: Callable[[], object], repeats: int) -> float:
-    times = []
+    """CPU time of the fastest of `repeats` calls, in ms: the machine is shared (the lead runs
+    missions on it), and the fastest CPU-time run is the figure least disturbed by that."""
+    best = np.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times)) * 1e3
+        best = min(best, time.process_time() - t0)
+    return float(best) * 1e3
 
 
 def score(pairs: list[Pair], estimates: list[Estimate], ours: bool) -> dict:

@@ -158,8 +158,11 @@ def register(reference: PreparedFrame, moving: PreparedFrame) -> Registration:
         # Calibrate (per-parameter factors from Monte-Carlo); symmetric positive definite.
         d = np.asarray(calib.COVARIANCE_STD_SCALE)
         cov = fit.covariance_raw * np.outer(d, d)
-        w, vec = np.linalg.eigh(0.5 * (cov + cov.T))
-        cov = (vec * np.maximum(w, 1e-12)) @ vec.T
+        try:
+            np.linalg.cholesky(cov)
+        except np.linalg.LinAlgError:  # not expected (H is SPD); clamp the eigenvalues
+            w, vec = np.linalg.eigh(cov)
+            cov = (vec * np.maximum(w, 1e-12)) @ vec.T
     return Registration(
         dx_px=fit.dx_px,
         dy_px=fit.dy_px,

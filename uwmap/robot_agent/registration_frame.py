@@ -1,14 +1,16 @@
 """Validation and one-off preparation of a frame for `registration.register`.
 
 Everything a frame contributes to any registration (band-passed image at full and half
-resolution, whitened spectra at half and quarter resolution, the angle spectrum of its
-log-polar magnitude, the band that carries signal) is computed here once, so that a frame
-registered against its predecessor, loop candidates and received images pays for it once.
+resolution, whitened spectrum at quarter resolution, the angle spectrum of its log-polar
+magnitude, the band that carries signal) is computed here once, so that a frame registered
+against its predecessor, loop candidates and received images pays for it once. The
+half-resolution spectrum, which only the fallback search uses, is computed on first use.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -48,11 +50,22 @@ class PreparedFrame:
     band_radius: float  # highest ring carrying signal, in frequency bins of the short side
     image: np.ndarray = field(repr=False)  # band-passed, zero mean, unit std, float32
     half: np.ndarray = field(repr=False)  # `image` at half resolution
-    half_windowed: np.ndarray = field(repr=False)  # `half` times its phase-correlation window
-    half_spectrum: np.ndarray = field(repr=False)  # whitened rfft2 of `half_windowed`
     quarter_windowed: np.ndarray = field(repr=False)  # `image` at quarter res., windowed
     quarter_spectrum: np.ndarray = field(repr=False)  # whitened rfft2 of `quarter_windowed`
     lp_spectrum: np.ndarray = field(repr=False)  # (log-radius, angle frequency) of log-polar
+
+    # Only the fallback search (`registration_search.exhaustive_start`) works at half
+    # resolution: computed on first use. (cached_property writes the instance __dict__, so it
+    # works on a frozen dataclass.)
+    @cached_property
+    def half_windowed(self) -> np.ndarray:
+        """`half` times its phase-correlation window."""
+        return self.half * spectral.geometry(self.half.shape).pc_window
+
+    @cached_property
+    def half_spectrum(self) -> np.ndarray:
+        """Whitened rfft2 of `half_windowed`."""
+        return spectral.whiten(spectral.rfft2(self.half_windowed))
 
 
 def _validate(image: object, expected_shape: tuple[int, int] | None) -> np.ndarray:
@@ -133,7 +146,6 @@ def prepare_frame(
     lp *= (geo.lp_radii_sqrt / norm).astype(np.float32)[:, None]
 
     half = cv2.resize(g, half_geo.shape[::-1], interpolation=cv2.INTER_AREA)
-    half_windowed = half * half_geo.pc_window
     quarter = cv2.resize(half, q_geo.shape[::-1], interpolation=cv2.INTER_AREA)
     quarter_windowed = quarter * q_geo.pc_window
     return PreparedFrame(
@@ -142,8 +154,6 @@ def prepare_frame(
         band_radius=_signal_band(power, geo),
         image=g,
         half=half,
-        half_windowed=half_windowed,
-        half_spectrum=spectral.whiten(spectral.rfft2(half_windowed)),
         quarter_windowed=quarter_windowed,
         quarter_spectrum=spectral.whiten(spectral.rfft2(quarter_windowed)),
         lp_spectrum=sfft.rfft(lp, axis=1, workers=1),

@@ -17,7 +17,7 @@ import scipy.fft as sfft
 
 from uwmap.robot_agent import spectral
 from uwmap.robot_agent.registration_frame import PreparedFrame
-from uwmap.robot_agent.registration_refine import sampling_affine
+from uwmap.robot_agent.registration_warp import sampling_affine
 
 N_ROTATION_PEAKS = 3  # each tried at rot and rot + pi
 EXHAUSTIVE_ROTATIONS_PER_HALF_TURN = 64  # fallback search: 2.8 degree steps, and + pi
@@ -42,10 +42,10 @@ def rotation_scale_surface(ref: PreparedFrame, mov: PreparedFrame) -> np.ndarray
     lo = shift + 1
     rows = np.arange(lo, max(hi, lo + 4))
     shifts = np.arange(-shift, shift + 1)
-    a = ref.lp_spectrum[rows]
+    a = ref.lp_spectrum[rows].conj()
     b = mov.lp_spectrum[rows[None, :] + shifts[:, None]]
-    cross = np.einsum("rk,srk->sk", a, b.conj())
-    return sfft.irfft(cross, n=spectral.N_ANGLES, axis=1, workers=1)
+    cross = np.einsum("rk,srk->sk", a, b)  # conj(sum of ref conj(mov)), conjugated below
+    return sfft.irfft(cross.conj(), n=spectral.N_ANGLES, axis=1, workers=1)
 
 
 def _column_estimate(surface: np.ndarray, k: int, log_step: float) -> tuple[float, float]:
@@ -83,27 +83,36 @@ def translation_peaks(
     same resampled image about its centre. Returns the `keep` best tries, best first, as
     (peak, dx, dy, rotation, log-scale) with dx, dy in this level's pixels.
     """
-    size = geo.shape[::-1]
-    warped = [
+    rows, cols = geo.shape
+    n = len(hypotheses)
+    warped = np.empty((n, rows, cols), np.float32)
+    for i, (rot, log_s) in enumerate(hypotheses):
         cv2.warpAffine(
             moving,
             sampling_affine(geo.shape, 0.0, 0.0, rot, log_s),
-            size,
+            (cols, rows),
+            dst=warped[i],
             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
             borderMode=cv2.BORDER_CONSTANT,  # the frame is windowed: it fades to zero
         )
-        for rot, log_s in hypotheses
-    ]
+    spec = spectral.whiten(sfft.rfft2(warped, axes=(-2, -1), workers=1))
+    ref_weighted = ref_spectrum * weight
+    cross = np.empty((2 * n if flips else n, *spec.shape[1:]), spec.dtype)
+    np.multiply(ref_weighted, np.conjugate(spec, out=cross[:n]), out=cross[:n])
     if flips:
-        warped += [w[::-1, ::-1] for w in warped]
+        # The flip w'[p] = w[N-1-p] has spectrum e^(2 pi i k/N) conj(W): its cross-power with R
+        # is R W e^(-2 pi i k/N), whose surface is that of R W moved by one pixel in each axis.
+        np.multiply(ref_weighted, spec, out=cross[n:])
         hypotheses = hypotheses + [(rot + np.pi, log_s) for rot, log_s in hypotheses]
-    spec = spectral.whiten(sfft.rfft2(np.stack(warped), axes=(-2, -1), workers=1))
-    surfaces = sfft.irfft2(ref_spectrum * weight * spec.conj(), s=geo.shape, workers=1)
+    surfaces = sfft.irfft2(cross, s=geo.shape, workers=1)
     heights = surfaces.reshape(len(hypotheses), -1).max(axis=1)
     out = []
     for i in np.argsort(heights)[::-1][:keep]:
         # IFFT(R conj(W)) peaks at the shift t with W(p) = R(p + t): the translation of T.
         peak, ty, tx = spectral.correlation_peak(surfaces[i])
+        if i >= n:
+            ty = (ty + 1 + rows / 2) % rows - rows / 2
+            tx = (tx + 1 + cols / 2) % cols - cols / 2
         out.append((peak, tx, ty, *hypotheses[i]))
     return out
 
@@ -130,20 +139,19 @@ def _lower_geometries(shape: tuple[int, int]) -> tuple[spectral.Geometry, spectr
 
 def spectral_start(ref: PreparedFrame, mov: PreparedFrame, surface: np.ndarray) -> Start:
     """The strongest rotation peaks, with and without half a turn, scored at quarter
-    resolution; the winner's translation measured again at half resolution."""
-    half_geo, q_geo = _lower_geometries(ref.shape)
-    w_half, w_quarter = _weights(ref.shape, min(ref.band_radius, mov.band_radius))
-    _, _, _, rot, log_s = translation_peaks(
+    resolution. The winner's quarter-resolution translation (error up to ~1 px) is what the
+    refinement's half-resolution steps start from: measuring it again at half resolution
+    cost as much as those steps."""
+    _, q_geo = _lower_geometries(ref.shape)
+    _, w_quarter = _weights(ref.shape, min(ref.band_radius, mov.band_radius))
+    _, tx, ty, rot, log_s = translation_peaks(
         ref.quarter_spectrum,
         mov.quarter_windowed,
         q_geo,
         rotation_scale_peaks(surface, spectral.geometry(ref.shape).lp_log_step),
         w_quarter,
     )[0]
-    _, tx, ty, rot, log_s = translation_peaks(
-        ref.half_spectrum, mov.half_windowed, half_geo, [(rot, log_s)], w_half, flips=False
-    )[0]
-    return 2 * tx, 2 * ty, rot, log_s
+    return 4 * tx, 4 * ty, rot, log_s
 
 
 def exhaustive_start(ref: PreparedFrame, mov: PreparedFrame, surface: np.ndarray) -> Start:
