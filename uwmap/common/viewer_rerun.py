@@ -26,6 +26,7 @@ if TYPE_CHECKING:
 DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
 SCENE_JPEG_QUALITY = 85
 POSE_ARROW_PX = 96.0
+LINK_FLUSH_STEPS = 10  # the link plot may lag this many steps (half a wall second)
 # A tile whose pose moved less than this is not logged again (saves work after small
 # re-optimizations; well below a screen pixel at the whole-scene zoom).
 MOVE_TOLERANCE_PX = 0.25
@@ -101,6 +102,12 @@ class RerunViewer:
         self._tile_pose: dict[tuple[int, VertexRef], TilePose] = {}  # last logged
         self._pending_pose: dict[tuple[int, VertexRef], TilePose] = {}  # before its image
         self._channels: set[tuple[int, int]] = set()
+        # link samples wait here and go out as columns every LINK_FLUSH_STEPS steps: one
+        # call per series instead of one per sample (the shaper logs 3 per channel a step)
+        self._link_samples: dict[str, list[tuple[int, float, float]]] = {}
+        self._step = 0
+        self._mission_time_s = 0.0
+        self._link_flushed_step = 0
         self._closed = False
 
     # --- time ------------------------------------------------------------------------
@@ -108,6 +115,9 @@ class RerunViewer:
     def set_step(self, step: int, mission_time_s: float) -> None:
         self._rec.set_time("step", sequence=step)
         self._rec.set_time("mission_time", duration=mission_time_s)
+        self._step, self._mission_time_s = step, mission_time_s
+        if step - self._link_flushed_step >= LINK_FLUSH_STEPS:
+            self._flush_link()
 
     # --- the source ------------------------------------------------------------------
 
@@ -295,9 +305,26 @@ class RerunViewer:
                 rr.SeriesLines(colors=color, names=name),
                 static=True,
             )
-        self._rec.log(bp.link_path("bytes", channel), rr.Scalars(bytes_step))
-        self._rec.log(bp.link_path("capacity", channel), rr.Scalars(capacity))
-        self._rec.log(bp.link_path("backlog", channel), rr.Scalars(backlog))
+        for series, value in (("bytes", bytes_step), ("capacity", capacity), ("backlog", backlog)):
+            samples = self._link_samples.setdefault(bp.link_path(series, channel), [])
+            samples.append((self._step, self._mission_time_s, float(value)))
+
+    def _flush_link(self) -> None:
+        """Send the buffered link samples, one column batch per series."""
+        for path, samples in self._link_samples.items():
+            if not samples:
+                continue
+            steps, times, values = zip(*samples, strict=True)
+            self._rec.send_columns(
+                path,
+                indexes=[
+                    rr.TimeColumn("step", sequence=steps),
+                    rr.TimeColumn("mission_time", duration=times),
+                ],
+                columns=rr.Scalars.columns(scalars=values),
+            )
+            samples.clear()
+        self._link_flushed_step = self._step
 
     # --- everyone --------------------------------------------------------------------
 
@@ -313,5 +340,6 @@ class RerunViewer:
         if self._closed:
             return
         self._closed = True
+        self._flush_link()
         self._rec.flush()
         self._rec.disconnect()  # drops the sinks: a file sink writes its footer
