@@ -163,6 +163,7 @@ def test_two_processes_one_recording(tmp_path: Path) -> None:
 
 def test_null_viewer_matches_the_protocol() -> None:
     from uwmap.common.viewer_rerun import RerunViewer
+    from uwmap.common.viewer_thread import BackgroundViewer
 
     def public(cls: type) -> dict[str, list[str]]:
         return {
@@ -172,6 +173,7 @@ def test_null_viewer_matches_the_protocol() -> None:
         }
 
     assert public(NullViewer) == public(RerunViewer) == public(Viewer)
+    assert public(BackgroundViewer) == public(Viewer)
     assert isinstance(NullViewer(), Viewer)
 
 

@@ -219,12 +219,15 @@ def viewer_from_args(
     if not (spawn or url or save_paths):
         return NullViewer()
     from uwmap.common.viewer_rerun import RerunViewer  # rerun is heavy: only when used
+    from uwmap.common.viewer_thread import BackgroundViewer
 
-    return RerunViewer(
-        recording_id_for(mission, getattr(args, "run_id", None)),
-        process=process,
-        spawn=spawn,
-        url=url,
-        save_paths=save_paths,
-        recording_name=f"{mission} {args.run_id}" if getattr(args, "run_id", None) else mission,
+    return BackgroundViewer(
+        RerunViewer(
+            recording_id_for(mission, getattr(args, "run_id", None)),
+            process=process,
+            spawn=spawn,
+            url=url,
+            save_paths=save_paths,
+            recording_name=f"{mission} {args.run_id}" if getattr(args, "run_id", None) else mission,
+        )
     )
