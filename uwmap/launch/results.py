@@ -10,6 +10,7 @@ import numpy as np
 
 from uwmap.common.errors import UwmapError
 from uwmap.common.mission import Mission
+from uwmap.common.run_layout import robot_dir
 from uwmap.common.tum import read_tum, write_tum
 from uwmap.common.wire import TruthPose
 from uwmap.launch.evaluation import MapErrors, Poses, map_errors, team_errors, vertex_errors
@@ -20,11 +21,6 @@ from uwmap.launch.report import write_report
 from uwmap.launch.run import RunOutcome
 
 TRAJECTORY = re.compile(r"trajectory_robot_(\d+)\.tum$")
-
-
-def robot_dir(out_dir: Path, robot: int) -> Path:
-    """Where agent ``robot`` writes its outputs (the agent and the launcher agree here)."""
-    return out_dir / f"robot_{robot}"
 
 
 def truth_poses(truth: dict[tuple[int, int], TruthPose]) -> Poses:

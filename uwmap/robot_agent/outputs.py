@@ -25,6 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from uwmap.common.run_layout import robot_dir, trajectory_file
 from uwmap.common.tum import write_tum
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.agent import RobotAgent
@@ -32,11 +33,6 @@ from uwmap.robot_agent.messages import VertexRef
 from uwmap.robot_agent.mosaic import render_mosaic
 
 G2O_ID_STRIDE = 1_000_000
-
-
-def robot_dir(out_dir: Path, robot: int) -> Path:
-    """Where agent ``robot`` writes (the launcher reads the same folder)."""
-    return Path(out_dir) / f"robot_{robot}"
 
 
 def g2o_id(ref: VertexRef) -> int:
@@ -130,7 +126,7 @@ def write_outputs(
             for ref, xyt in estimate.items()
             if ref.robot == robot
         ]
-        write_tum(folder / f"trajectory_robot_{robot}.tum", rows)
+        write_tum(trajectory_file(folder, robot), rows)
     frontend = agent.state.frontend
     mosaic = render_mosaic(frontend.frames, estimate, scales=frontend.scales)
     cv2.imwrite(str(folder / "mosaic.png"), mosaic)
