@@ -102,6 +102,7 @@ class RerunViewer:
         self._tile_pose: dict[tuple[int, VertexRef], TilePose] = {}  # last logged
         self._pending_pose: dict[tuple[int, VertexRef], TilePose] = {}  # before its image
         self._channels: set[tuple[int, int]] = set()
+        self._pose_styled: set[int] = set()
         # link samples wait here and go out as columns every LINK_FLUSH_STEPS steps: one
         # call per series instead of one per sample (the shaper logs 3 per channel a step)
         self._link_samples: dict[str, list[tuple[int, float, float]]] = {}
@@ -161,13 +162,13 @@ class RerunViewer:
         self._tile_frame_px[key] = frame_px
         path = bp.tile_path(robot, owner_ref.robot, owner_ref.vertex)
         order = bp.TILE_DRAW_ORDER + 1e-3 * len(self._tile_frame_px)
-        self._rec.log(
-            path,
-            rr.EncodedImage(contents=jpeg_bytes, media_type="image/jpeg", draw_order=order),
-        )
+        image = rr.EncodedImage(contents=jpeg_bytes, media_type="image/jpeg", draw_order=order)
         pose = pose if pose is not None else self._pending_pose.pop(key, None)
-        if pose is not None:
-            self._log_tile_transform(path, key, pose, frame_px)
+        if pose is None:
+            self._rec.log(path, image)
+            return
+        self._rec.log(path, image, self._tile_transform(pose, frame_px))  # one call, one row
+        self._tile_pose[key] = pose
 
     def move_tiles(self, robot: int, poses: Mapping[VertexRef, TilePose]) -> None:
         for ref, pose in poses.items():
@@ -181,19 +182,20 @@ class RerunViewer:
                 path = bp.tile_path(robot, ref.robot, ref.vertex)
                 self._log_tile_transform(path, key, pose, frame_px)
 
+    @staticmethod
+    def _tile_transform(pose: TilePose, frame_px: int) -> rr.Transform3D:
+        translation, quat_xyzw, scale = tile_transform(pose, frame_px)
+        # from_fields writes only these three components (the constructor clears the rest)
+        return rr.Transform3D.from_fields(
+            translation=translation,
+            quaternion=rr.Quaternion(xyzw=quat_xyzw),
+            scale=[scale, scale, 1.0],
+        )
+
     def _log_tile_transform(
         self, path: str, key: tuple[int, VertexRef], pose: TilePose, frame_px: int
     ) -> None:
-        translation, quat_xyzw, scale = tile_transform(pose, frame_px)
-        # from_fields writes only these three components (the constructor clears the rest)
-        self._rec.log(
-            path,
-            rr.Transform3D.from_fields(
-                translation=translation,
-                quaternion=rr.Quaternion(xyzw=quat_xyzw),
-                scale=[scale, scale, 1.0],
-            ),
-        )
+        self._rec.log(path, self._tile_transform(pose, frame_px))
         self._tile_pose[key] = pose
 
     def log_graph(
@@ -245,17 +247,20 @@ class RerunViewer:
     def log_pose(self, robot: int, x_px: float, y_px: float, heading_rad: float) -> None:
         # heading as in mosaic_source/paths.py: from +x towards +y (y down)
         vector = [POSE_ARROW_PX * math.cos(heading_rad), POSE_ARROW_PX * math.sin(heading_rad)]
-        self._rec.log(
-            bp.pose_path(robot),
-            rr.Arrows2D(
-                origins=[[x_px, y_px]],
-                vectors=[vector],
-                colors=bp.robot_color(robot),
-                radii=rr.Radius.ui_points(3.0),
-                labels=f"robot {robot}",
-                draw_order=bp.POSE_DRAW_ORDER,
-            ),
-        )
+        path = bp.pose_path(robot)
+        if robot not in self._pose_styled:  # the style once, as static data
+            self._pose_styled.add(robot)
+            self._rec.log(
+                path,
+                rr.Arrows2D.from_fields(
+                    colors=bp.robot_color(robot),
+                    radii=rr.Radius.ui_points(3.0),
+                    labels=f"robot {robot}",
+                    draw_order=bp.POSE_DRAW_ORDER,
+                ),
+                static=True,
+            )
+        self._rec.log(path, rr.Arrows2D.from_fields(origins=[[x_px, y_px]], vectors=[vector]))
 
     def log_peer_trajectories(self, robot: int, trajectories: Mapping[int, np.ndarray]) -> None:
         for peer, trajectory in trajectories.items():
