@@ -11,11 +11,14 @@ import logging
 import queue
 import threading
 from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from uwmap.common.viewer import Edge, LogLevel, TilePose, Viewer
-from uwmap.robot_agent.messages import VertexRef
+
+if TYPE_CHECKING:
+    from uwmap.robot_agent.messages import VertexRef
 
 log = logging.getLogger("uwmap.viewer")
 _STOP = object()
