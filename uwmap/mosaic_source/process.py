@@ -113,33 +113,42 @@ def main(
             step_s=clock.step_s, speedup=clock.realtime_speedup, start_wall_s=time.monotonic()
         )
         step = 0
-        while step < steps and not stop.is_set():
-            time_s = step * clock.step_s
-            frames = _render_step(scene, paths, camera, step, time_s)
-            clock_pub.put(ClockTick(step, time_s).encode())
-            for frame, truth in frames:
-                frame_pubs[frame.robot].put(frame.encode())
-                truth_pubs[truth.robot].put(truth.encode())
-            # while the agents work on this step (lockstep waits for them next)
-            if step == 0:
-                viewer.log_scene(scene, downsample=SCENE_DOWNSAMPLE)
-            if step % TRUTH_EVERY == 0 or step == steps - 1:
-                log_truth(viewer, paths, step, time_s)
-            if clock.mode == "lockstep":
-                missing = tracker.wait(step, clock.done_timeout_s, stop)
-                if missing and not stop.is_set():
-                    names = ", ".join(f"agent {robot}" for robot in missing)
-                    raise SourceError(
-                        f"lockstep: no done report for step {step} from {names} within "
-                        f"{clock.done_timeout_s:g} s (clock.done_timeout_s)"
-                    )
-            elif not pacer.wait_for(step + 1, stop):
-                break
-            step += 1
-        if step > 0 and step < steps:  # stopped early: the truth up to where it got
-            log_truth(viewer, paths, step - 1, (step - 1) * clock.step_s)
-        # a stopped mission is closed too, so every process can finish its work
-        clock_pub.put(ClockTick(step, step * clock.step_s, final=True).encode())
+        last_published = -1
+        try:
+            while step < steps and not stop.is_set():
+                time_s = step * clock.step_s
+                frames = _render_step(scene, paths, camera, step, time_s)
+                # the truth before the tick: whoever reads it at the tick has this step's
+                for _, truth in frames:
+                    truth_pubs[truth.robot].put(truth.encode())
+                clock_pub.put(ClockTick(step, time_s).encode())
+                last_published = step
+                for frame, _ in frames:
+                    frame_pubs[frame.robot].put(frame.encode())
+                # while the agents work on this step (lockstep waits for them next)
+                if step == 0:
+                    viewer.log_scene(scene, downsample=SCENE_DOWNSAMPLE)
+                if step % TRUTH_EVERY == 0 or step == steps - 1:
+                    log_truth(viewer, paths, step, time_s)
+                if clock.mode == "lockstep":
+                    missing = tracker.wait(step, clock.done_timeout_s, stop)
+                    if missing and not stop.is_set():
+                        names = ", ".join(f"agent {robot}" for robot in missing)
+                        raise SourceError(
+                            f"lockstep: no done report for step {step} from {names} within "
+                            f"{clock.done_timeout_s:g} s (clock.done_timeout_s)"
+                        )
+                elif not pacer.wait_for(step + 1, stop):
+                    break
+                step += 1
+        finally:
+            # closed however it ends (also on an error), so every process can finish its
+            # work; the final tick comes after the last published step
+            final_step = last_published + 1
+            if 0 < final_step < steps:  # stopped early: the truth up to where it got
+                log_truth(viewer, paths, final_step - 1, (final_step - 1) * clock.step_s)
+            clock_pub.put(ClockTick(final_step, final_step * clock.step_s, final=True).encode())
+        step = final_step
         if bad_reports:
             print(f"source: malformed done reports by reason: {bad_reports}", file=sys.stderr)
         print(f"source: closed at step {step}", file=sys.stderr)
