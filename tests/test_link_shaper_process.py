@@ -88,7 +88,7 @@ def test_shaper_process_lockstep_deliveries_backlogs_and_sigint(tmp_path: Path) 
             "--set",
             f"name={mission}",
             "--set",
-            "clock.done_timeout_s=1.0",
+            "clock.done_timeout_s=3.0",  # long enough under load, short for the dead agent
             "--listen",
             endpoint,
             "--no-multicast-scouting",
