@@ -145,13 +145,25 @@ class StrategyConfig(_Section):
     update_encoding: Literal["reference", "compact"] = "reference"
 
 
+# In lockstep each wait sits behind the one before it (the shaper waits for the agents, the
+# agents for the shaper's report, the source for the agents' done reports), so the later
+# ones must be the longer: otherwise two give up at once and a step's deliveries slip.
+AGENT_WAIT_FACTOR = 2.0
+SOURCE_WAIT_FACTOR = 3.0
+
+
 class ClockConfig(_Section):
     mode: Literal["lockstep", "realtime"] = "lockstep"
     step_s: float = Field(1.0, gt=0, description="mission seconds per step")
     realtime_speedup: float = Field(
         1.0, gt=0, le=1000, description="realtime: mission s per wall s"
     )
-    done_timeout_s: float = Field(60.0, gt=0, description="lockstep: wait this long for agents")
+    done_timeout_s: float = Field(
+        60.0,
+        gt=0,
+        description="lockstep: the shaper waits this long for the agents' step; the agents "
+        "wait twice as long for the shaper, the source three times for the agents",
+    )
     max_steps: int | None = Field(None, ge=1)
 
 

@@ -21,7 +21,7 @@ import zenoh
 
 from uwmap.common.errors import UwmapError, WireError
 from uwmap.common.keys import MissionKeys
-from uwmap.common.mission import Mission
+from uwmap.common.mission import SOURCE_WAIT_FACTOR, Mission
 from uwmap.common.session import (
     ConnectionOptions,
     declare_lossless_publisher,
@@ -131,12 +131,13 @@ def main(
                 if step % TRUTH_EVERY == 0 or step == steps - 1:
                     log_truth(viewer, paths, step, time_s)
                 if clock.mode == "lockstep":
-                    missing = tracker.wait(step, clock.done_timeout_s, stop)
+                    waited_s = SOURCE_WAIT_FACTOR * clock.done_timeout_s
+                    missing = tracker.wait(step, waited_s, stop)
                     if missing and not stop.is_set():
                         names = ", ".join(f"agent {robot}" for robot in missing)
                         raise SourceError(
                             f"lockstep: no done report for step {step} from {names} within "
-                            f"{clock.done_timeout_s:g} s (clock.done_timeout_s)"
+                            f"{waited_s:g} s ({SOURCE_WAIT_FACTOR:g} x clock.done_timeout_s)"
                         )
                 elif not pacer.wait_for(step + 1, stop):
                     break

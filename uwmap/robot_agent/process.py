@@ -3,8 +3,9 @@
 Zenoh callbacks only put samples on a queue; everything else runs in the main thread.
 The step protocol (docs/step-protocol.md, the agent's part is step 3): at step k the agent
 waits for its frame (if its path has one at k) and, in lockstep, for the shaper's
-``BacklogReport(k)`` and the envelopes it announces, bounded by ``clock.done_timeout_s``;
-then it handles them, hands its modem what fits and reports ``DoneReport(k, tx_total)``.
+``BacklogReport(k)`` and the envelopes it announces, bounded by twice
+``clock.done_timeout_s`` (so the shaper gives up first); then it handles them, hands its
+modem what fits and reports ``DoneReport(k, tx_total)``.
 On the final tick it writes its outputs and returns 0. A silent peer never blocks it (only
 the source and the shaper are waited for), and every bad input is counted and dropped.
 """
@@ -21,7 +22,7 @@ from pathlib import Path
 
 from uwmap.common.errors import WireError
 from uwmap.common.keys import MissionKeys
-from uwmap.common.mission import Mission
+from uwmap.common.mission import AGENT_WAIT_FACTOR, Mission
 from uwmap.common.session import (
     ConnectionOptions,
     declare_lossless_publisher,
@@ -198,7 +199,7 @@ def main(
             agent,
             path.vertex_at,
             lockstep=mission.clock.mode == "lockstep",
-            timeout_s=mission.clock.done_timeout_s,
+            timeout_s=AGENT_WAIT_FACTOR * mission.clock.done_timeout_s,
             publish_tx=lambda e: tx.put(e.encode()),
             publish_done=lambda d: done.put(d.encode()),
             on_step=view.after_step,
