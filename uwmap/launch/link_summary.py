@@ -10,9 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from uwmap.common.errors import UwmapError
-
-STATS_FILE = "link_stats.jsonl"
-PAIR = 0  # channel kind of a robot pair, as the shaper writes it
+from uwmap.link_shaper.accounting import KIND_PAIR
+from uwmap.link_shaper.output import STATS_FILE
 
 
 @dataclass(frozen=True)
@@ -57,7 +56,7 @@ def load_link_table(out_dir: Path) -> LinkTable:
     if not path.exists():
         raise UwmapError(f"{path}: the shaper wrote no link statistics")
     rows = [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line]
-    rows = [row for row in rows if row["kind"] == PAIR]
+    rows = [row for row in rows if row["kind"] == KIND_PAIR]
     steps = sorted({row["step"] for row in rows})
     channels = sorted({(row["a"], row["b"]) for row in rows})
     step_index = {step: i for i, step in enumerate(steps)}

@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-MOSAIC_FILE = "mosaic.png"
+from uwmap.common.run_layout import MOSAIC_FILE
 
 
 def compose_mosaics(path: Path, robot_dirs: list[Path], width_px: int = 1600) -> bool:

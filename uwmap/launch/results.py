@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import numpy as np
 
 from uwmap.common.errors import UwmapError
 from uwmap.common.mission import Mission
-from uwmap.common.run_layout import robot_dir
+from uwmap.common.run_layout import robot_dir, trajectory_file, vertex_at_time
 from uwmap.common.tum import read_tum, write_tum
 from uwmap.common.wire import TruthPose
 from uwmap.launch.evaluation import MapErrors, Poses, map_errors, team_errors, vertex_errors
@@ -19,8 +18,6 @@ from uwmap.launch.mosaic_sheet import compose_mosaics
 from uwmap.launch.plots import plot_bandwidth, plot_errors
 from uwmap.launch.report import write_report
 from uwmap.launch.run import RunOutcome
-
-TRAJECTORY = re.compile(r"trajectory_robot_(\d+)\.tum$")
 
 
 def truth_poses(truth: dict[tuple[int, int], TruthPose]) -> Poses:
@@ -44,16 +41,15 @@ def load_map(out_dir: Path, holder: int, mission: Mission) -> tuple[Poses, dict]
     poses: dict[tuple[int, int], tuple[float, float, float]] = {}
     times: dict[tuple[int, int], float] = {}
     folder = robot_dir(out_dir, holder)
-    files = sorted(folder.glob("trajectory_robot_*.tum"))
+    files = {o: trajectory_file(folder, o) for o in mission.robot_ids}
+    files = {owner: path for owner, path in files.items() if path.exists()}
     if not files:
         raise UwmapError(f"{folder}: agent {holder} wrote no trajectories")
     step_s = mission.clock.step_s
-    for path in files:
-        owner = int(TRAJECTORY.search(path.name).group(1))
+    for owner, path in files.items():
         start_step = mission.robot(owner).path.start_step
         for time_s, x_px, y_px, heading_rad in read_tum(path):
-            # vertex v of a robot is its v-th frame, taken at step start_step + v
-            vertex = int(round(time_s / step_s)) - start_step
+            vertex = vertex_at_time(start_step, time_s, step_s)
             poses[(owner, vertex)] = (x_px, y_px, heading_rad)
             times[(owner, vertex)] = time_s
     return poses, times

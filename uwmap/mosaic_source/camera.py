@@ -1,18 +1,11 @@
 """The downward camera: a square grey frame cut from the scene at a robot's pose, plus what a
 real camera adds (blur, vignetting, uneven light, sensor noise).
 
-World frame: the scene image's pixel grid, x right, y down, origin at the CENTRE of the
-top-left pixel (OpenCV's convention, so no half-pixel shifts anywhere). Heading as in
-``paths.py``: radians from +x towards +y. A frame of N x N pixels with centre
-``c = (N - 1) / 2`` maps its pixel (u = column, v = row) to the world by the pose
-(x, y, heading theta, scale s) as
-
-    x_world = x + s * (cos(theta) * (u - c) - sin(theta) * (v - c))
-    y_world = y + s * (sin(theta) * (u - c) + cos(theta) * (v - c))
-
-so the frame's +u axis points along the heading (the direction of travel) and the frame
-centre is exactly the pose's (x, y). ``s`` is the footprint's scale: the frame covers
-``N * s`` world pixels (altitude 1.0 = nominal = frame_px).
+World frame and the pixel-to-world formula: ``uwmap.common.frames`` (origin at the CENTRE
+of the top-left pixel, OpenCV's convention, so no half-pixel shifts anywhere). Heading as in
+``paths.py``: radians from +x towards +y. The frame's +u axis points along the heading
+(the direction of travel) and the frame centre is exactly the pose's (x, y). ``s`` is the
+footprint's scale: the frame covers ``N * s`` world pixels (altitude 1.0 = frame_px).
 """
 
 from __future__ import annotations
@@ -22,20 +15,14 @@ import math
 import cv2
 import numpy as np
 
+from uwmap.common import frames
 from uwmap.common.mission import CameraConfig
 from uwmap.mosaic_source.paths import Pose
 
 
 def frame_to_world(pose: Pose, frame_px: int) -> np.ndarray:
     """The 2x3 affine matrix taking frame pixel (u, v, 1) to world (x, y): the formula above."""
-    c = (frame_px - 1) / 2
-    cos, sin = pose.scale * math.cos(pose.heading_rad), pose.scale * math.sin(pose.heading_rad)
-    return np.array(
-        [
-            [cos, -sin, pose.x_px - cos * c + sin * c],
-            [sin, cos, pose.y_px - sin * c - cos * c],
-        ]
-    )
+    return frames.frame_to_world(pose.x_px, pose.y_px, pose.heading_rad, pose.scale, frame_px)
 
 
 class Camera:

@@ -1,18 +1,17 @@
 """A robot's photomosaic: every image it holds, placed at its optimized pose.
 
-Pure: arrays in, an image out. The placement is the pose convention of ``pose``: frame
-pixel (u, v), measured from the frame centre c = (N - 1) / 2, lands in the world at
-``(x, y) + s * R(theta) @ (u - c, v - c)``; the canvas is the world scaled by ``zoom``.
+Pure: arrays in, an image out. A frame is placed as the camera took it
+(``uwmap.common.frames``); the canvas is the world scaled by ``zoom``.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 
 import cv2
 import numpy as np
 
+from uwmap.common.frames import frame_to_world
 from uwmap.robot_agent.messages import VertexRef
 
 
@@ -21,9 +20,7 @@ def frame_to_canvas(
 ) -> np.ndarray:
     """2x3 affine from frame pixel (u, v) to canvas pixel, for ``cv2.warpAffine``."""
     x, y, theta = pose_xyt
-    c = (frame_px - 1) / 2.0
-    a, b = zoom * scale * math.cos(theta), zoom * scale * math.sin(theta)
-    return np.array([[a, -b, zoom * x - a * c + b * c], [b, a, zoom * y - b * c - a * c]])
+    return zoom * frame_to_world(x, y, theta, scale, frame_px)
 
 
 def render_mosaic(

@@ -25,7 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from uwmap.common.run_layout import robot_dir, trajectory_file
+from uwmap.common.run_layout import MOSAIC_FILE, frame_time_s, robot_dir, trajectory_file
 from uwmap.common.tum import write_tum
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.agent import RobotAgent
@@ -118,7 +118,7 @@ def write_outputs(
     for robot in sorted({ref.robot for ref in estimate}):
         rows = [
             (
-                (start_steps.get(robot, 0) + ref.vertex) * step_s,
+                frame_time_s(start_steps.get(robot, 0), ref.vertex, step_s),
                 float(xyt[0]),
                 float(xyt[1]),
                 P.heading_from_camera_angle(float(xyt[2])),
@@ -129,7 +129,7 @@ def write_outputs(
         write_tum(trajectory_file(folder, robot), rows)
     frontend = agent.state.frontend
     mosaic = render_mosaic(frontend.frames, estimate, scales=frontend.scales)
-    cv2.imwrite(str(folder / "mosaic.png"), mosaic)
+    cv2.imwrite(str(folder / MOSAIC_FILE), mosaic)
     counters = counters_of(agent)
     (folder / "counters.json").write_text(json.dumps(counters, indent=2) + "\n", encoding="utf-8")
     return folder
