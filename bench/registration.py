@@ -32,7 +32,7 @@ REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / ".." / "shared" / "data"
 sys.path.insert(0, str(REPO))  # run from a source tree without installing
 
-from uwmap.robot_agent.registration import prepare_frame, register  # noqa: E402
+from uwmap.robot_agent.registration import Guess, prepare_frame, register  # noqa: E402
 
 cv2.setNumThreads(1)
 
@@ -45,6 +45,10 @@ JPEG_QUALITY = 30
 SUCCESS_TRANS_PX = 2.0
 SUCCESS_ROT_DEG = 1.0
 SUCCESS_SCALE_PCT = 2.0
+# The guided runs: what the translation-only peers assume (no rotation, no scale change) on
+# their pairs, and on similarity pairs a guess as rough as a robot's pose graph gives.
+GUESS_ROT_SD_DEG = 2.0
+GUESS_LOG_SCALE_SD = 0.005
 DEFINITIONS = {
     "success": (
         f"|translation error| < {SUCCESS_TRANS_PX} px and |rotation error| < "
@@ -58,6 +62,16 @@ DEFINITIONS = {
     ),
     "ms_cold": "median over pairs of prepare_frame() on both raw frames plus register() (same)",
     "ms_one_new_frame": "(details) prepare_frame() on the moving frame only, plus register()",
+    "guided": (
+        "(details) register(..., guess=Guess(rotation, scale)): on the pure-translation pairs "
+        "the guess is (0, 1), what the translation-only peers assume; on the similarity pairs "
+        f"the true rotation and scale off by N(0, {GUESS_ROT_SD_DEG} deg) and "
+        f"N(0, {GUESS_LOG_SCALE_SD}) in log-scale, as a robot's pose graph would guess"
+    ),
+    "head_to_head": (
+        "per peer, on the pairs that peer can do: ours unguided and guided against the peer, "
+        "trans_rms_px over the pairs both got right, ms_cold of each"
+    ),
     "nees_ratio": "mean over trusted pairs of e' C^-1 e / 4, e = (dx, dy, rot, log scale) error",
     "false_accept_rate": "trusted results among random pairs whose footprints do not overlap",
     "pairs": "similarity pairs: shift +-40 px, rotation +-180 deg, scale 0.85..1.15",
@@ -219,9 +233,25 @@ class Estimate:
     covariance: np.ndarray | None = None
 
 
-def run_ours(ref: np.ndarray, mov: np.ndarray) -> Estimate:
-    r = register(prepare_frame(ref), prepare_frame(mov))
+def run_ours(ref: np.ndarray, mov: np.ndarray, guess: Guess | None = None) -> Estimate:
+    r = register(prepare_frame(ref), prepare_frame(mov), guess=guess)
     return Estimate(r.dx_px, r.dy_px, r.rotation_rad, r.scale, r.trusted, r.covariance)
+
+
+def identity_guesses(pairs: list[Pair]) -> list[Guess]:
+    return [Guess(0.0, 1.0)] * len(pairs)
+
+
+def rough_guesses(pairs: list[Pair], seed: int) -> list[Guess]:
+    """The true rotation and scale with errors like a pose graph's (see GUESS_*)."""
+    rng = np.random.default_rng(seed)
+    return [
+        Guess(
+            p.truth[2] + np.radians(rng.normal(0, GUESS_ROT_SD_DEG)),
+            p.truth[3] * float(np.exp(rng.normal(0, GUESS_LOG_SCALE_SD))),
+        )
+        for p in pairs
+    ]
 
 
 _HANNING = cv2.createHanningWindow((FRAME_PX, FRAME_PX), cv2.CV_64F)
@@ -306,19 +336,29 @@ def score(pairs: list[Pair], estimates: list[Estimate], ours: bool) -> dict:
     return out
 
 
-def time_ours(pairs: list[Pair], repeats: int) -> dict:
+def time_ours(
+    pairs: list[Pair], repeats: int, guesses: list[Guess] | None = None, full: bool = True
+) -> dict:
+    """Timings of ours (see DEFINITIONS); `full` adds the one-new-frame and prepare figures."""
+    guesses = guesses or [None] * len(pairs)
     prepared = [(prepare_frame(p.reference), prepare_frame(p.moving)) for p in pairs]
+    cases = list(zip(prepared, pairs, guesses, strict=True))
     warm = [_timed(lambda a=a, b=b: register(a, b), 1) for a, b in prepared[:5]]
     del warm
-    reg = [_timed(lambda a=a, b=b: register(a, b), repeats) for a, b in prepared]
+    reg = [_timed(lambda a=a, b=b, g=g: register(a, b, guess=g), repeats) for (a, b), _, g in cases]
     cold = [
-        _timed(lambda p=p: register(prepare_frame(p.reference), prepare_frame(p.moving)), repeats)
-        for p in pairs
+        _timed(
+            lambda p=p, g=g: register(prepare_frame(p.reference), prepare_frame(p.moving), guess=g),
+            repeats,
+        )
+        for _, p, g in cases
     ]
+    if not full:
+        return {"ms_prepared": float(np.median(reg)), "ms_cold": float(np.median(cold))}
     # The agent's usual case: the new frame is raw, its partner already prepared.
     one_new = [
-        _timed(lambda a=a, p=p: register(a, prepare_frame(p.moving)), repeats)
-        for (a, _), p in zip(prepared, pairs, strict=True)
+        _timed(lambda a=a, p=p, g=g: register(a, prepare_frame(p.moving), guess=g), repeats)
+        for (a, _), p, g in cases
     ]
     prep = [_timed(lambda p=p: prepare_frame(p.reference), repeats) for p in pairs]
     return {
@@ -337,6 +377,42 @@ def time_peer(fn: Callable, pairs: list[Pair], repeats: int) -> tuple[list[Estim
         estimates.append(fn(p.reference, p.moving))
         times.append(_timed(lambda p=p: fn(p.reference, p.moving), repeats))
     return estimates, float(np.median(times))
+
+
+def _common_rms(pairs: list[Pair], a: list[Estimate], b: list[Estimate]) -> tuple[float, float]:
+    """Translation RMS of a and of b over the pairs both got within SUCCESS_TRANS_PX."""
+    ea, eb = [], []
+    for p, x, y in zip(pairs, a, b, strict=True):
+        dx, dy = p.truth[:2]
+        da, db = np.hypot(x.dx - dx, x.dy - dy), np.hypot(y.dx - dx, y.dy - dy)
+        if da < SUCCESS_TRANS_PX and db < SUCCESS_TRANS_PX and x.trusted is not False:
+            ea.append(da)
+            eb.append(db)
+    if not ea:
+        return float("nan"), float("nan")
+    return float(np.sqrt(np.mean(np.square(ea)))), float(np.sqrt(np.mean(np.square(eb))))
+
+
+def head_to_head(
+    pairs: list[Pair],
+    peer: list[Estimate],
+    peer_ms: float,
+    ours: dict[str, tuple[list[Estimate], float]],
+) -> dict:
+    """Ours (each variant: its estimates and ms_cold) against one peer on that peer's pairs:
+    translation RMS over the pairs both got right, and ms_cold."""
+    out = {}
+    for label, (est, ms) in ours.items():
+        ours_rms, peer_rms = _common_rms(pairs, est, peer)
+        out[label] = {
+            "ours_trans_rms_px": ours_rms,
+            "peer_trans_rms_px": peer_rms,
+            "ours_ms_cold": ms,
+            "peer_ms_cold": peer_ms,
+            "more_accurate": bool(ours_rms < peer_rms),
+            "faster": bool(ms < peer_ms),
+        }
+    return out
 
 
 def false_accept_rate(pairs: list[Pair]) -> float:
@@ -377,6 +453,22 @@ def run(args: argparse.Namespace) -> dict:
                     make_pairs(tex, cond, args.false_pairs, seed + 700, "disjoint")
                 )
             s["on_translation_pairs"] = score(trans, ours_trans, ours=True)
+            s["on_translation_pairs"].update(time_ours(trans, args.repeats, full=False))
+            for name, pairs, guesses in (
+                ("guided_on_translation_pairs", trans, identity_guesses(trans)),
+                ("guided_on_similarity_pairs", sim, rough_guesses(sim, seed + 900)),
+            ):
+                est = [
+                    run_ours(p.reference, p.moving, g) for p, g in zip(pairs, guesses, strict=True)
+                ]
+                s[name] = score(pairs, est, ours=True)
+                s[name].update(time_ours(pairs, args.repeats, guesses, full=False))
+                if name == "guided_on_translation_pairs":
+                    ours_trans_guided = est
+            on_trans = {
+                "unguided": (ours_trans, s["on_translation_pairs"]["ms_cold"]),
+                "guided": (ours_trans_guided, s["guided_on_translation_pairs"]["ms_cold"]),
+            }
             peers = {}
             for name, fn, pairs in (
                 ("cv2_phasecorrelate", run_cv2, trans),
@@ -392,6 +484,10 @@ def run(args: argparse.Namespace) -> dict:
                     continue
                 ps = score(pairs, est, ours=False)
                 ps["ms_cold"] = ms
+                ours_variants = (
+                    {"unguided": (ours_sim, s["ms_cold"])} if name == "imreg_dft" else on_trans
+                )
+                ps["head_to_head"] = head_to_head(pairs, est, ms, ours_variants)
                 peers[name] = ps
             for name, fig in [("ours", s), *peers.items()]:
                 row = _blank()
@@ -445,6 +541,30 @@ def print_table(out: dict) -> None:
                 f"{_fmt(d.get('rot_bias_deg'), '.3f')} deg, scale "
                 f"{_fmt(d.get('scale_bias_pct'), '.3f')} %"
             )
+    print("\nguided (details): success / trans_rms_px / ms_prepared / ms_cold")
+    for t, conds in det["ours"].items():
+        for c, d in conds.items():
+            parts = []
+            for key in ("guided_on_translation_pairs", "guided_on_similarity_pairs"):
+                g = d[key]
+                parts.append(
+                    f"{key.removeprefix('guided_on_')} {g['success_rate']:.3f} / "
+                    f"{_fmt(g.get('trans_rms_px'), '.3f')} / {g['ms_prepared']:.2f} / "
+                    f"{g['ms_cold']:.2f}"
+                )
+            print(f"  {t:<11}{c:<6}" + "   ".join(parts))
+    print("\nhead to head on each peer's pairs: trans_rms_px ours vs peer, ms_cold ours vs peer")
+    for m in METHODS[1:]:
+        for t, conds in det[m].items():
+            for c, d in conds.items():
+                for label, h in d.get("head_to_head", {}).items():
+                    print(
+                        f"  {m:<19}{t:<11}{c:<6}{label:<9}"
+                        f"{h['ours_trans_rms_px']:7.3f} vs {h['peer_trans_rms_px']:6.3f} px"
+                        f"{' (more accurate)' if h['more_accurate'] else ' (LESS accurate)':<17}"
+                        f"{h['ours_ms_cold']:6.2f} vs {h['peer_ms_cold']:6.2f} ms"
+                        f"{' (faster)' if h['faster'] else ' (SLOWER)'}"
+                    )
     print("\nsuccess: " + DEFINITIONS["success"])
 
 

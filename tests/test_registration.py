@@ -10,7 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from uwmap.robot_agent import registration_warp
 from uwmap.robot_agent.registration import (
+    Guess,
     PreparedFrame,
     Registration,
     RegistrationInputError,
@@ -294,6 +296,99 @@ def test_constant_frame_gives_a_rejected_match() -> None:
     for r in (register(flat, good), register(good, flat), register(flat, flat)):
         assert not r.trusted and "featureless" in r.reason
         assert np.all(np.isfinite(r.covariance)) and np.linalg.eigvalsh(r.covariance).min() > 0
+
+
+# ---------------------------------------------------------------- guided registration
+
+
+@pytest.mark.parametrize(
+    ("dx", "dy", "rot_deg", "scale", "guess_rot_deg", "guess_scale"),
+    [
+        (12.3, -7.6, 0.0, 1.0, 0.0, 1.0),  # what a translation-only method assumes
+        (-20.0, 10.0, -120.0, 1.1, -117.0, 1.1),  # a pose graph's guess, 3 degrees off
+        (15.0, 25.0, 179.0, 0.9, -179.0, 0.905),  # across the +-180 degree seam
+        (8.0, -12.0, 90.0, 0.86, 90.0 + 360.0, 0.86),  # a full turn more is the same guess
+    ],
+)
+def test_a_good_guess_skips_the_rotation_search_and_agrees(
+    dx: float, dy: float, rot_deg: float, scale: float, guess_rot_deg: float, guess_scale: float
+) -> None:
+    ref, mov = (prepare_frame(x) for x in similar_pair(dx, dy, np.radians(rot_deg), scale))
+    guided = register(ref, mov, guess=Guess(np.radians(guess_rot_deg), guess_scale))
+    # The log-polar spectrum is computed on first use, by the rotation search only.
+    assert "lp_spectrum" not in vars(ref) and "lp_spectrum" not in vars(mov)
+    assert_close(guided, dx, dy, np.radians(rot_deg), scale)
+    # The same optimum as the full search, to well within its own uncertainty (both stop
+    # at the polish's step tolerance, from different starts).
+    plain = register(ref, mov)
+    diff = [
+        guided.dx_px - plain.dx_px,
+        guided.dy_px - plain.dy_px,
+        wrap(guided.rotation_rad - plain.rotation_rad),
+        np.log(guided.scale / plain.scale),
+    ]
+    assert np.all(np.abs(diff) < np.sqrt(np.diag(plain.covariance))), (diff, plain.covariance)
+
+
+@pytest.mark.parametrize("guess_rot_deg", [180.0, 90.0, -60.0])
+def test_a_wrong_guess_costs_the_search_not_the_answer(guess_rot_deg: float) -> None:
+    dx, dy, rot, scale = -10.0, 4.0, np.radians(45.0), 1.15
+    ref, mov = (prepare_frame(x) for x in similar_pair(dx, dy, rot, scale))
+    r = register(ref, mov, guess=Guess(rot + np.radians(guess_rot_deg), 1.0))
+    assert "lp_spectrum" in vars(ref)  # the full search ran
+    assert_close(r, dx, dy, rot, scale)
+
+
+def test_a_guess_does_not_make_disjoint_frames_match() -> None:
+    a = prepare_frame(render(TEXTURE, (110.0, 110.0), 0.4, 1.0).astype(np.uint8))
+    b = prepare_frame(render(TEXTURE, (400.0, 400.0), -1.9, 1.0).astype(np.uint8))
+    for rot in (0.0, -2.3, 1.0):
+        assert not register(a, b, guess=Guess(rot, 1.0)).trusted
+
+
+@pytest.mark.parametrize(
+    "guess", [(float("nan"), 1.0), (0.0, 0.0), (0.0, -1.0), (0.0, float("inf")), "ab", (1, 2, 3)]
+)
+def test_a_bad_guess_is_a_clear_error(guess: object) -> None:
+    a = prepare_frame(similar_pair(0, 0, 0, 1)[0])
+    with pytest.raises(RegistrationInputError, match="bad_guess"):
+        register(a, a, guess=guess)  # type: ignore[arg-type]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.floats(-30, 30),
+    st.floats(-30, 30),
+    st.floats(-0.2, 0.2) | st.just(0.0),
+    st.floats(-0.1, 0.1) | st.just(0.0),
+)
+def test_the_overlap_mask_is_skipped_only_when_it_is_all_ones(
+    dx: float, dy: float, rot: float, log_s: float
+) -> None:
+    moving = np.zeros((N, N), np.float32)
+    margin = 3.5
+    affine = registration_warp.sampling_affine((N, N), dx, dy, rot, log_s)
+    box = registration_warp.overlap_box(affine, (N, N), margin)
+    if box is None:
+        return
+    _, mask = registration_warp.warp_box(moving, affine, box, margin)
+    if mask is None:
+        # What the mask would have been: the nearest-neighbour warp of the inside image.
+        r0, c0 = box[0].start, box[1].start
+        shifted = affine.copy()
+        shifted[:, 2] += affine[:, 0] * c0 + affine[:, 1] * r0
+        full = cv2.warpAffine(
+            registration_warp._inside((N, N), margin),
+            shifted,
+            (box[1].stop - c0, box[0].stop - r0),
+            flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+        )
+        assert full.min() == 1.0
+    elif rot == 0.0 and log_s == 0.0:
+        # A pure translation needs none, unless a box edge samples the moving frame exactly
+        # half-way between pixels, where nearest-pixel rounding may fall either side.
+        half_way = [abs(v % 1 - 0.5) < 0.02 for v in (dx, dy)]
+        assert any(half_way), "a pure translation needs no mask"
 
 
 # ---------------------------------------------------------------- bad input

@@ -27,12 +27,19 @@ shape of the error surface for the covariance (`registration_refine`), calibrate
 Monte-Carlo (`registration_calibration`). An untrusted first answer triggers an exhaustive
 rotation search at quarter resolution before the pair is given up.
 
+A caller that expects a rotation and scale (from its pose graph and the known altitudes) can
+pass them as a `Guess`: the rotation search is then skipped, one phase correlation at the
+guess starts the polish, and only if that fit is not trusted does the full search run. A wrong
+guess costs time, never a wrong answer: the same trust gates apply.
+
 Constant frames are accepted by `prepare_frame` and always give an untrusted match.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -51,11 +58,19 @@ from uwmap.robot_agent.registration_refine import (
 )
 from uwmap.robot_agent.registration_search import (
     exhaustive_start,
+    guided_start,
     rotation_scale_surface,
     spectral_start,
 )
 
-__all__ = ["PreparedFrame", "Registration", "RegistrationInputError", "prepare_frame", "register"]
+__all__ = [
+    "Guess",
+    "PreparedFrame",
+    "Registration",
+    "RegistrationInputError",
+    "prepare_frame",
+    "register",
+]
 
 # A match is trusted only if the aligned overlap covers at least this fraction of the frame
 # (chosen: below it the few pixels left cannot tell a match from chance) ...
@@ -63,6 +78,13 @@ MIN_OVERLAP_FRACTION = 0.15
 # ... and its scale lies in this range (the spectral search covers 0.8..1.25).
 SCALE_RANGE = (0.7, 1.45)
 UNTRUSTED_VARIANCE = (1e6, 1e6, 10.0, 1.0)  # (px^2, px^2, rad^2, log-scale^2)
+
+
+class Guess(NamedTuple):
+    """The rotation and scale the caller expects (same convention as `Registration`)."""
+
+    rotation_rad: float
+    scale: float
 
 
 @dataclass(frozen=True)
@@ -74,6 +96,7 @@ class Registration:
     aligned overlap (0..1); reason says why when trusted is False (empty when trusted).
     An untrusted result keeps the best estimate found (for diagnostics) but carries the huge
     covariance diag(UNTRUSTED_VARIANCE), so an edge made from it by mistake weighs nothing.
+    search names the stage that gave the fit (empty when none ran).
     """
 
     dx_px: float
@@ -84,6 +107,7 @@ class Registration:
     quality: float
     trusted: bool
     reason: str = ""
+    search: str = ""  # the stage whose fit this is: "guess", "spectral" or "exhaustive"
 
 
 def _rejected(reason: str, quality: float = 0.0) -> Registration:
@@ -124,32 +148,69 @@ def _verdict(fit: Refined) -> str:
     return ""
 
 
-def register(reference: PreparedFrame, moving: PreparedFrame) -> Registration:
+Attempt = tuple[Refined, str, str]  # fit, verdict ("" when trusted), search stage
+
+
+def _attempt(fit: Refined, search: str) -> Attempt:
+    return fit, _verdict(fit), search
+
+
+def _better(a: Attempt, b: Attempt) -> Attempt:
+    """The trusted fit, or of two untrusted ones the better correlated (a on ties)."""
+    if not a[1]:
+        return a
+    return b if not b[1] or b[0].ncc > a[0].ncc else a
+
+
+def _checked_guess(guess: object) -> tuple[float, float]:
+    try:
+        rotation, scale = (float(x) for x in guess)  # type: ignore[union-attr]
+    except (TypeError, ValueError) as exc:
+        raise RegistrationInputError("bad_guess", f"need (rotation_rad, scale): {exc}") from None
+    if not (math.isfinite(rotation) and math.isfinite(scale) and scale > 0):
+        raise RegistrationInputError("bad_guess", f"rotation {rotation}, scale {scale}")
+    return rotation, math.log(scale)
+
+
+def register(
+    reference: PreparedFrame, moving: PreparedFrame, *, guess: Guess | None = None
+) -> Registration:
     """Similarity mapping `moving` onto `reference`, with covariance, quality and trust.
 
     p_reference = scale R(rotation_rad) p_moving + (dx_px, dy_px), pixels from frame centres
-    (module docstring). Raises RegistrationInputError only when the shapes differ; any other
-    pair gives a Registration, untrusted (with its reason) when it cannot be relied on.
+    (module docstring). `guess`, if given, is the expected (rotation_rad, scale): tried first,
+    and the full search runs only if it does not lead to a trusted fit. Raises
+    RegistrationInputError only when the shapes differ or the guess is not a finite rotation
+    and positive scale; any other pair gives a Registration, untrusted (with its reason) when
+    it cannot be relied on.
     """
     if reference.shape != moving.shape:
         raise RegistrationInputError("shape_mismatch", f"{reference.shape} vs {moving.shape}")
+    guessed = None if guess is None else _checked_guess(guess)
     if reference.featureless or moving.featureless:
         return _rejected("featureless frame")
     levels = _levels(reference, moving)
-    surface = rotation_scale_surface(reference, moving)
+    best: Attempt | None = None
 
-    # 1. Spectral start (log-polar peaks, 180-degree twins, phase correlation), then polish.
-    fit = refine(levels, spectral_start(reference, moving, surface))
-    reason = _verdict(fit)
+    # 0. The caller's guess replaces the rotation search when it leads to a trusted fit.
+    #    (Its correlation peak cannot tell a right guess from a wrong one on soft sand, so
+    #    every guess is polished; a wrong one costs one polish.)
+    if guessed is not None:
+        best = _attempt(refine(levels, guided_start(reference, moving, *guessed)), "guess")
 
-    # 2. Soft texture and JPEG can hide the true rotation among the log-polar side lobes: if
-    #    the first answer is not trusted, search every rotation before giving up.
-    if reason:
-        start = exhaustive_start(reference, moving, surface)
-        fit2 = refine(levels, start, ITERATIONS_FROM_COARSE)
-        reason2 = _verdict(fit2)
-        if not reason2 or fit2.ncc > fit.ncc:
-            fit, reason = fit2, reason2
+    if best is None or best[1]:
+        surface = rotation_scale_surface(reference, moving)
+        # 1. Spectral start (log-polar peaks, 180-degree twins, phase correlation), polished.
+        found = _attempt(refine(levels, spectral_start(reference, moving, surface)), "spectral")
+        best = found if best is None else _better(best, found)
+        # 2. Soft texture and JPEG can hide the true rotation among the log-polar side
+        #    lobes: if no answer is trusted yet, search every rotation before giving up.
+        if best[1]:
+            fit = refine(
+                levels, exhaustive_start(reference, moving, surface), ITERATIONS_FROM_COARSE
+            )
+            best = _better(best, _attempt(fit, "exhaustive"))
+    fit, reason, search = best
     if reason == "singular fit":
         return _rejected(reason, max(fit.ncc, 0.0))
     if reason:
@@ -172,4 +233,5 @@ def register(reference: PreparedFrame, moving: PreparedFrame) -> Registration:
         quality=max(fit.ncc, 0.0),
         trusted=not reason,
         reason=reason,
+        search=search,
     )

@@ -3,8 +3,9 @@
 Everything a frame contributes to any registration (band-passed image at full and half
 resolution, whitened spectrum at quarter resolution, the angle spectrum of its log-polar
 magnitude, the band that carries signal) is computed here once, so that a frame registered
-against its predecessor, loop candidates and received images pays for it once. The
-half-resolution spectrum, which only the fallback search uses, is computed on first use.
+against its predecessor, loop candidates and received images pays for it once. What only some
+registrations need is computed on first use: the log-polar spectrum (the rotation search,
+which a guided registration skips) and the half-resolution spectrum (the fallback search).
 """
 
 from __future__ import annotations
@@ -52,11 +53,25 @@ class PreparedFrame:
     half: np.ndarray = field(repr=False)  # `image` at half resolution
     quarter_windowed: np.ndarray = field(repr=False)  # `image` at quarter res., windowed
     quarter_spectrum: np.ndarray = field(repr=False)  # whitened rfft2 of `quarter_windowed`
-    lp_spectrum: np.ndarray = field(repr=False)  # (log-radius, angle frequency) of log-polar
+    magnitude: np.ndarray = field(repr=False)  # |rfft2| of the round-windowed `image`
 
-    # Only the fallback search (`registration_search.exhaustive_start`) works at half
-    # resolution: computed on first use. (cached_property writes the instance __dict__, so it
-    # works on a frozen dataclass.)
+    # Computed on first use (cached_property writes the instance __dict__, so it works on a
+    # frozen dataclass).
+    @cached_property
+    def lp_spectrum(self) -> np.ndarray:
+        """(log-radius, angle frequency) spectrum of the log-polar magnitude: the rotation
+        search's input (`registration_search.rotation_scale_surface`)."""
+        geo = spectral.geometry(self.shape)
+        lp = spectral.log_polar(self.magnitude, geo)
+        # Normalise each radius (row), then weight it by sqrt(radius): a ring holds a number
+        # of independent bins proportional to its radius, so in the product of two frames
+        # each ring votes for the rotation in proportion to its information. This also stands
+        # in for the high-pass emphasis filter of the textbook method.
+        lp -= lp.mean(axis=1, keepdims=True)
+        norm = np.sqrt(np.einsum("ij,ij->i", lp, lp) / lp.shape[1]) + 1e-12
+        lp *= (geo.lp_radii_sqrt / norm).astype(np.float32)[:, None]
+        return sfft.rfft(lp, axis=1, workers=1)
+
     @cached_property
     def half_windowed(self) -> np.ndarray:
         """`half` times its phase-correlation window."""
@@ -133,17 +148,10 @@ def prepare_frame(
     featureless = not std > 1e-4 * max(1.0, float(np.abs(f).max()))
     g = (g - np.float32(mean)) * np.float32(1.0 / std) if not featureless else np.zeros_like(g)
 
-    # Magnitude spectrum of the round-windowed frame, resampled on the log-polar grid.
+    # Magnitude spectrum of the round-windowed frame: its rings give the signal band, its
+    # log-polar resampling the rotation search (`lp_spectrum`).
     spec = spectral.rfft2(g * geo.window)
     power = spec.real**2 + spec.imag**2
-    lp = spectral.log_polar(np.sqrt(power), geo)
-    # Normalise each radius (row), then weight it by sqrt(radius): a ring holds a number of
-    # independent bins proportional to its radius, so in the product of two frames each ring
-    # votes for the rotation in proportion to its information. This also stands in for the
-    # high-pass emphasis filter of the textbook method. Keep the angle FFT of the result.
-    lp -= lp.mean(axis=1, keepdims=True)
-    norm = np.sqrt(np.einsum("ij,ij->i", lp, lp) / lp.shape[1]) + 1e-12
-    lp *= (geo.lp_radii_sqrt / norm).astype(np.float32)[:, None]
 
     half = cv2.resize(g, half_geo.shape[::-1], interpolation=cv2.INTER_AREA)
     quarter = cv2.resize(half, q_geo.shape[::-1], interpolation=cv2.INTER_AREA)
@@ -156,5 +164,5 @@ def prepare_frame(
         half=half,
         quarter_windowed=quarter_windowed,
         quarter_spectrum=spectral.whiten(spectral.rfft2(quarter_windowed)),
-        lp_spectrum=sfft.rfft(lp, axis=1, workers=1),
+        magnitude=np.sqrt(power),
     )

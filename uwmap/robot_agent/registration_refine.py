@@ -87,16 +87,17 @@ def refine(
             if box is None:
                 return _failed(start)
             warped, mask = warp_box(level.moving, affine, box, EDGE_MARGIN_PX)
-            n = float(cv2.sumElems(mask)[0])
+            n = float(warped.size if mask is None else cv2.sumElems(mask)[0])
             if n < 0.05 * level.geo.u.size:
                 return _failed(start)
             # Masked Jacobian of the residual w.r.t. S = (dt_x, dt_y, rotation, log-scale),
             # from the resampled moving frame's gradient: d/d rot of S(u) is (-v, u), of
             # log-scale (u, v). u varies along columns only, v along rows only.
-            jm = np.empty((4, *mask.shape), np.float32)
+            jm = np.empty((4, *warped.shape), np.float32)
             gradient(warped, jm[0], jm[1])
             g = jm[:2]
-            g *= mask
+            if mask is not None:
+                g *= mask
             gu = g * level.geo.u[0, box[1]]
             gv = g * level.geo.v[box[0], :1]
             np.subtract(gu[1], gv[0], out=jm[2])
@@ -149,11 +150,12 @@ def refine(
 
 
 def _fit_figures(
-    warped: np.ndarray, mask: np.ndarray, resid: np.ndarray, n: float
+    warped: np.ndarray, mask: np.ndarray | None, resid: np.ndarray, n: float
 ) -> tuple[float, float, float]:
-    """(ncc, correlation area, residual variance) of the last residual over the mask."""
-    rm = resid * mask
-    wm = warped * mask
+    """(ncc, correlation area, residual variance) of the last residual over the mask (None:
+    all of it)."""
+    rm = resid if mask is None else resid * mask
+    wm = warped if mask is None else warped * mask
     f_rm, f_r, f_wm = rm.reshape(-1), resid.reshape(-1), wm.reshape(-1)
     energy = float(np.dot(f_rm, f_r)) + 1e-30
     # Moments of W and R = W - resid over the mask, from products with W and the residual.

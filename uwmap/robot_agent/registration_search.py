@@ -9,6 +9,7 @@ decides. `exhaustive_start` is the fallback when that answer is not trusted.
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import cv2
@@ -23,6 +24,8 @@ N_ROTATION_PEAKS = 3  # each tried at rot and rot + pi
 EXHAUSTIVE_ROTATIONS_PER_HALF_TURN = 64  # fallback search: 2.8 degree steps, and + pi
 EXHAUSTIVE_SCALES = (0.9, 1.0, 1.11)  # with the log-polar one; +-5% is inside the basin
 EXHAUSTIVE_KEEP = 4  # fallback hypotheses re-scored at half resolution
+
+IDENTITY_TOLERANCE_PX = 0.05  # quarter-res px: a guess this close to identity skips its warp
 
 Start = tuple[float, float, float, float]  # dx_px, dy_px, rotation_rad, log-scale
 
@@ -152,6 +155,32 @@ def spectral_start(ref: PreparedFrame, mov: PreparedFrame, surface: np.ndarray) 
         w_quarter,
     )[0]
     return 4 * tx, 4 * ty, rot, log_s
+
+
+def guided_start(
+    ref: PreparedFrame, mov: PreparedFrame, rotation_rad: float, log_scale: float
+) -> Start:
+    """The translation at a guessed rotation and scale (no rotation search, no half-turn
+    twin), from quarter-resolution phase correlation. A guess that moves no quarter-res
+    pixel by more than IDENTITY_TOLERANCE_PX reuses the moving frame's own spectrum."""
+    _, q_geo = _lower_geometries(ref.shape)
+    _, w_quarter = _weights(ref.shape, min(ref.band_radius, mov.band_radius))
+    rotation_rad = math.remainder(rotation_rad, 2 * math.pi)
+    corner = 0.5 * math.hypot(*q_geo.shape)
+    if corner * (abs(rotation_rad) + abs(log_scale)) > IDENTITY_TOLERANCE_PX:
+        _, tx, ty, _, _ = translation_peaks(
+            ref.quarter_spectrum,
+            mov.quarter_windowed,
+            q_geo,
+            [(rotation_rad, log_scale)],
+            w_quarter,
+            flips=False,
+        )[0]
+        return 4 * tx, 4 * ty, rotation_rad, log_scale
+    cross = ref.quarter_spectrum * w_quarter
+    cross *= mov.quarter_spectrum.conj()
+    _, ty, tx = spectral.correlation_peak(sfft.irfft2(cross, s=q_geo.shape, workers=1))
+    return 4 * tx, 4 * ty, rotation_rad, log_scale
 
 
 def exhaustive_start(ref: PreparedFrame, mov: PreparedFrame, surface: np.ndarray) -> Start:

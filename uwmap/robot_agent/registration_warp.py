@@ -83,18 +83,40 @@ def _inside(shape: tuple[int, int], margin: float) -> np.ndarray:
     return m
 
 
+def _box_inside(
+    shifted: np.ndarray, size: tuple[int, int], shape: tuple[int, int], margin: float
+) -> bool:
+    """Whether every pixel of the box (cols, rows = size) samples the moving frame at least
+    `margin` px inside its edge (then the overlap mask is all ones). The map is affine and
+    the region convex, so checking the box's corners is enough; the bound is kept a hair
+    inside so that nearest-pixel rounding can never disagree with the mask warp."""
+    rows, cols = shape
+    lo_x, hi_x = math.ceil(margin) - 0.49, cols - math.ceil(margin) - 0.51
+    lo_y, hi_y = math.ceil(margin) - 0.49, rows - math.ceil(margin) - 0.51
+    (a00, a01, b0), (a10, a11, b1) = shifted.tolist()
+    for c in (0, size[0] - 1):
+        for r in (0, size[1] - 1):
+            x, y = a00 * c + a01 * r + b0, a10 * c + a11 * r + b1
+            if not (lo_x <= x <= hi_x and lo_y <= y <= hi_y):
+                return False
+    return True
+
+
 def warp_box(
     moving: np.ndarray, affine: np.ndarray, box: Box, margin: float
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray | None]:
     """The moving frame resampled (bilinear) on `box` of the reference grid, and the overlap
     mask there (float32 0/1): box pixels whose nearest moving pixel lies `margin` px or more
-    inside the moving frame (a nearest-neighbour warp of a precomputed image)."""
+    inside the moving frame (a nearest-neighbour warp of a precomputed image). The mask is
+    None when it would be all ones (the box lies wholly inside, as for a pure translation)."""
     # Sample only the box: its pixel (c, r) is reference pixel (c + c0, r + r0).
     r0, c0 = box[0].start, box[1].start
     shifted = affine.copy()
     shifted[:, 2] += affine[:, 0] * c0 + affine[:, 1] * r0
     size = (box[1].stop - c0, box[0].stop - r0)
     warped = cv2.warpAffine(moving, shifted, size, flags=_WARP, borderMode=cv2.BORDER_REPLICATE)
+    if _box_inside(shifted, size, moving.shape, margin):
+        return warped, None
     mask = cv2.warpAffine(
         _inside(moving.shape, margin),
         shifted,
