@@ -15,6 +15,7 @@ and gets back the envelopes to hand the modem. Order within a step (repeatable i
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Iterable
 
@@ -256,9 +257,16 @@ class RobotAgent:
         )
         ms = (time.perf_counter() - t) * 1e3
         references = [VertexRef(s.robot, v) for v in candidates]
-        for proposal in s.frontend.register_many(references, ref, "loop"):
+        for proposal in s.frontend.register_many(references, ref, "loop", self._rotation_guess):
             self._propose(proposal)
         return ms
+
+    def _rotation_guess(self, reference: VertexRef, moving: VertexRef) -> float | None:
+        """Moving heading minus reference heading, from the current estimates (if both)."""
+        a, b = self.state.graph.estimate(reference), self.state.graph.estimate(moving)
+        if a is None or b is None:
+            return None
+        return math.remainder(float(b[2] - a[2]), 2 * math.pi)
 
     def _register_against_peer_images(self, ref: VertexRef) -> None:
         """Register a new own frame against peer images received earlier that it may
@@ -277,7 +285,11 @@ class RobotAgent:
         radius = search_radius_px(self.footprint_px, 0.0)
         nearest = [held[i] for i in np.argsort(distance) if distance[i] <= radius]
         for peer_ref in nearest[:PEER_IMAGE_CANDIDATES]:
-            self._propose(s.frontend.register_pair(ref, peer_ref, "inter_robot"))
+            self._propose(
+                s.frontend.register_pair(
+                    ref, peer_ref, "inter_robot", self._rotation_guess(ref, peer_ref)
+                )
+            )
 
     def _register_received_images(self, step: int) -> None:
         s = self.state
@@ -296,5 +308,7 @@ class RobotAgent:
                 min_separation=2,
             )
             references = [VertexRef(s.robot, v) for v in candidates]
-            for proposal in s.frontend.register_many(references, ref, "inter_robot"):
+            for proposal in s.frontend.register_many(
+                references, ref, "inter_robot", self._rotation_guess
+            ):
                 self._propose(proposal)

@@ -9,6 +9,11 @@ altitudes) must not ruin the trajectory. The frontend then registers the frame a
 one before the previous ("skip" edge k-2 -> k); if that fails too, it bridges k-1 -> k with a
 weak constant-velocity edge (the last good motion, with a large covariance), so the chain
 stays connected and loop or inter-robot edges can pull the vertex into place later.
+
+Every registration is guided: the expected scale is the ratio of the known altitudes, and the
+expected rotation comes from the last motion (consecutive frames) or from the caller's pose
+estimates (loop and inter-robot candidates). A guess only saves the rotation search; a wrong
+one costs the search it did not save (`registration.register`).
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ BRIDGE_SIGMAS = (10.0, 10.0, 0.15)  # px, px, rad: plus 30% of the motion in tra
 PREPARED_CACHE = 96  # prepared frames kept (about 0.4 MB each)
 
 PrepareFn = Callable[[np.ndarray], Any]
-RegisterFn = Callable[[Any, Any], Any]
+RegisterFn = Callable[..., Any]  # (reference, moving, *, guess=(rotation_rad, scale) | None)
 
 
 def _real_registration() -> tuple[PrepareFn, RegisterFn]:
@@ -66,6 +71,8 @@ def edge_from_registration(
 @dataclass
 class FrontendCounters:
     registrations: int = 0
+    guided: int = 0  # registrations given a rotation and scale guess
+    trusted_by_search: dict[str, int] = field(default_factory=dict)  # guess/spectral/exhaustive
     untrusted: int = 0
     scale_inconsistent: int = 0
     skip_edges: int = 0
@@ -122,14 +129,26 @@ class Frontend:
             self._prepared.popitem(last=False)
         return prepared
 
-    def register_pair(self, reference: VertexRef, moving: VertexRef, kind: EdgeKind) -> Proposal:
-        """Register ``moving`` onto ``reference``: an edge reference -> moving, or why not."""
+    def register_pair(
+        self,
+        reference: VertexRef,
+        moving: VertexRef,
+        kind: EdgeKind,
+        rotation_guess: float | None = None,
+    ) -> Proposal:
+        """Register ``moving`` onto ``reference``: an edge reference -> moving, or why not.
+        ``rotation_guess`` (moving heading minus reference heading) guides the registration,
+        with the scale the altitudes give."""
         self.counters.registrations += 1
-        reg = self._register(self.prepared(reference), self.prepared(moving))
+        s_ref, s_mov = self.scale_of(reference.robot), self.scale_of(moving.robot)
+        guess = None if rotation_guess is None else (rotation_guess, s_mov / s_ref)
+        reg = self._register(self.prepared(reference), self.prepared(moving), guess=guess)
+        self.counters.guided += guess is not None
         if not reg.trusted:
             self.counters.untrusted += 1
             return Proposal(None, "untrusted")
-        s_ref, s_mov = self.scale_of(reference.robot), self.scale_of(moving.robot)
+        search = getattr(reg, "search", "") or "unknown"
+        self.counters.trusted_by_search[search] = self.counters.trusted_by_search.get(search, 0) + 1
         measurement, cov, log_scale = edge_from_registration(reg, reference_scale=s_ref)
         scale_error = abs(log_scale - math.log(s_mov / s_ref))
         scale_sigma = math.sqrt(max(float(reg.covariance[3][3]), 0.0))
@@ -151,14 +170,16 @@ class Frontend:
         prev = VertexRef(self.robot, vertex - 1)
         if vertex == 0 or prev not in self.frames:
             return Proposal(None, "first"), failures
-        proposal = self.register_pair(prev, ref, "incremental")
+        # Constant turn rate: this step turns as much as the last good one did.
+        turn = None if self._last_motion is None else self._last_motion[2]
+        proposal = self.register_pair(prev, ref, "incremental", turn)
         if proposal.edge is not None:
             self._last_motion = proposal.edge.measurement
             return proposal, failures
         failures.append(proposal.reason)
         before = VertexRef(self.robot, vertex - 2)
         if before in self.frames:
-            proposal = self.register_pair(before, ref, "skip")
+            proposal = self.register_pair(before, ref, "skip", None if turn is None else 2 * turn)
             if proposal.edge is not None:
                 self.counters.skip_edges += 1
                 return proposal, failures
@@ -181,7 +202,20 @@ class Frontend:
         return Proposal(edge, "", raw)
 
     def register_many(
-        self, references: Iterable[VertexRef], moving: VertexRef, kind: EdgeKind
+        self,
+        references: Iterable[VertexRef],
+        moving: VertexRef,
+        kind: EdgeKind,
+        rotation_guess: Callable[[VertexRef, VertexRef], float | None] | None = None,
     ) -> list[Proposal]:
-        """Register ``moving`` onto each reference (loop or inter-robot candidates)."""
-        return [self.register_pair(reference, moving, kind) for reference in references]
+        """Register ``moving`` onto each reference (loop or inter-robot candidates);
+        ``rotation_guess(reference, moving)`` guides each registration if given."""
+        return [
+            self.register_pair(
+                reference,
+                moving,
+                kind,
+                None if rotation_guess is None else rotation_guess(reference, moving),
+            )
+            for reference in references
+        ]

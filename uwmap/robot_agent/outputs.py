@@ -86,6 +86,8 @@ def counters_of(agent: RobotAgent) -> dict:
         "conflicting_edges": g.conflicts,
         "optimizer_restarts": g.optimizer_restarts,
         "registrations": f.registrations,
+        "registrations_guided": f.guided,
+        "registrations_trusted_by_search": dict(f.trusted_by_search),
         "skip_edges": f.skip_edges,
         "bridge_edges": f.bridge_edges,
         "images_sent": o.images_sent,
