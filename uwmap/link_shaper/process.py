@@ -2,13 +2,16 @@
 
 Subscriber callbacks only put raw samples on a queue; the main loop decodes, shapes and
 publishes, so all shaping happens in one thread. In lockstep a tick waits at the
-StepGate (bounded by ``clock.done_timeout_s``) before the shaper advances to it.
+StepGate (bounded by ``clock.done_timeout_s``) before the shaper advances to it. If the
+source's liveliness token drops before its final tick came (the source was killed or its
+host vanished), the shaper stops waiting, writes its accounting and returns 3.
 """
 
 from __future__ import annotations
 
 import logging
 import queue
+import sys
 import threading
 import time
 from collections import deque
@@ -18,6 +21,12 @@ import zenoh
 
 from uwmap.common.errors import WireError
 from uwmap.common.keys import MissionKeys
+from uwmap.common.liveliness import (
+    SOURCE_GONE_EXIT_CODE,
+    SOURCE_GONE_GRACE_S,
+    TokenWatch,
+    source_gone_line,
+)
 from uwmap.common.mission import Mission
 from uwmap.common.session import (
     ConnectionOptions,
@@ -128,6 +137,14 @@ class _Loop:
             self.pending.popleft()
             self._process(tick)
 
+    def final_pending(self) -> bool:
+        """Whether the final tick has come (it may still wait at the gate)."""
+        return any(tick.final for tick, _ in self.pending)
+
+    def heard_step(self) -> int | None:
+        """The last step the clock announced (pending or processed)."""
+        return self.pending[-1][0].step if self.pending else self.last_step
+
     def _process(self, tick: ClockTick) -> None:
         stale = self.last_step is not None and tick.step <= self.last_step
         if stale and not tick.final:
@@ -154,8 +171,9 @@ def main(
     stop: threading.Event | None = None,
     viewer: Viewer | None = None,
 ) -> int:
-    """Shape the mission's robot-to-robot traffic until the final tick or SIGINT/SIGTERM;
-    then write the accounting into ``out_dir`` (if given). Returns the exit code. Each
+    """Shape the mission's robot-to-robot traffic until the final tick or SIGINT/SIGTERM
+    (returns 0), or until the source goes away without a final tick (its liveliness token
+    dropped: returns 3); then write the accounting into ``out_dir`` (if given). Each
     step's link use goes to ``viewer``."""
     stop = stop if stop is not None else stop_on_signals()
     viewer = viewer if viewer is not None else NullViewer()
@@ -179,19 +197,30 @@ def main(
         if mission.link.propagation_delay:
             subscribers += [subscribe(session, keys.truth(r), "truth") for r in mission.robot_ids]
         token = session.liveliness().declare_token(keys.alive("shaper"))
+        source = TokenWatch(session, keys.alive("source"))
+        source_gone = False
         while not stop.is_set() and not loop.finished:
+            drained = False
             try:
                 loop.handle(*inbox.get(timeout=_POLL_S))
                 for _ in range(_DRAIN):  # take what is there before looking at the ticks
                     loop.handle(*inbox.get_nowait())
             except queue.Empty:
-                pass
+                drained = True
             loop.run_ready_ticks()
+            # nothing left to handle: a final tick trailing the drop would be in by now
+            if drained and not loop.final_pending() and source.gone_for(SOURCE_GONE_GRACE_S):
+                source_gone = True
+                break
         token.undeclare()
+        source.undeclare()
         for subscriber in subscribers:
             subscriber.undeclare()
     if loop.bad_control:
         log.warning("ignored malformed control messages: %s", loop.bad_control)
     if out_dir is not None:
         write_accounting(out_dir, loop.reports, shaper.totals)
+    if source_gone:
+        print(source_gone_line("shaper", loop.heard_step(), out_dir), file=sys.stderr, flush=True)
+        return SOURCE_GONE_EXIT_CODE
     return 0

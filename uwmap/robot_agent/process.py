@@ -6,13 +6,17 @@ waits for its frame (if its path has one at k) and, in lockstep, for the shaper'
 ``BacklogReport(k)`` and the envelopes it announces, bounded by twice
 ``clock.done_timeout_s`` (so the shaper gives up first); then it handles them, hands its
 modem what fits and reports ``DoneReport(k, tx_total)``.
-On the final tick it writes its outputs and returns 0. A silent peer never blocks it (only
-the source and the shaper are waited for), and every bad input is counted and dropped.
+On the final tick it writes its outputs and returns 0. If the source's liveliness token
+drops without a final tick (the source was killed or its host vanished), it finishes the
+same way, says so on stderr and returns 3 (``SOURCE_GONE_EXIT_CODE``). A silent peer never
+blocks it (only the source and the shaper are waited for), and every bad input is counted
+and dropped.
 """
 
 from __future__ import annotations
 
 import queue
+import sys
 import threading
 import time
 from collections import deque
@@ -22,7 +26,14 @@ from pathlib import Path
 
 from uwmap.common.errors import WireError
 from uwmap.common.keys import MissionKeys
+from uwmap.common.liveliness import (
+    SOURCE_GONE_EXIT_CODE,
+    SOURCE_GONE_GRACE_S,
+    TokenWatch,
+    source_gone_line,
+)
 from uwmap.common.mission import AGENT_WAIT_FACTOR, Mission
+from uwmap.common.run_layout import robot_dir
 from uwmap.common.session import (
     ConnectionOptions,
     declare_lossless_publisher,
@@ -149,6 +160,12 @@ class StepLoop:
             self.timeouts += 1
             self._run()
 
+    def finish(self) -> None:
+        """End as on a final tick, without one: the current step runs with what arrived."""
+        if self.tick is not None and self.done_step < self.tick.step:
+            self._run()
+        self.finished = True
+
     def _run(self) -> None:
         assert self.tick is not None
         k = self.tick.step
@@ -178,8 +195,9 @@ def main(
     stop: threading.Event | None = None,
     viewer: Viewer | None = None,
 ) -> int:
-    """Run agent ``robot`` until the mission's final tick (returns 0) or a signal (130);
-    the outputs are written either way, and the live map goes to ``viewer``."""
+    """Run agent ``robot`` until the mission's final tick (returns 0), a signal (130) or
+    the source going away without a final tick (its liveliness token dropped: 3); the
+    outputs are written in every case, and the live map goes to ``viewer``."""
     stop = stop if stop is not None else stop_on_signals()
     viewer = viewer if viewer is not None else NullViewer()
     agent = build_agent(mission, robot)
@@ -217,6 +235,8 @@ def main(
             session.declare_subscriber(keys.modem_backlog(robot), enqueue("backlog")),
         ]
         token = session.liveliness().declare_token(keys.alive(f"agent/{robot}"))
+        source = TokenWatch(session, keys.alive("source"))
+        source_gone = False
         view.start()
         try:
             while not stop.is_set() and not loop.finished:
@@ -227,13 +247,24 @@ def main(
                     except WireError as exc:
                         loop.bad(f"{kind}:{exc.reason}")
                 except queue.Empty:
-                    pass
+                    # nothing left to handle: a final tick trailing the drop would be in by now
+                    if source.gone_for(SOURCE_GONE_GRACE_S):
+                        source_gone = True
+                        loop.finish()
+                        break
                 loop.poll()
         finally:
             token.undeclare()
+            source.undeclare()
             for subscriber in subscribers:
                 subscriber.undeclare()
         # stopped by a signal: the outputs so far are still worth keeping
         write_outputs(out_dir, agent, start_steps=start_steps, step_s=mission.clock.step_s)
+    if source_gone:
+        step = loop.tick.step if loop.tick is not None else None
+        line = source_gone_line(f"agent {robot}", step, robot_dir(out_dir, robot))
+        print(line, file=sys.stderr, flush=True)
     view.finish()  # the final solve of write_outputs, on the map
+    if source_gone:
+        return SOURCE_GONE_EXIT_CODE
     return 0 if loop.finished else 130

@@ -1,0 +1,66 @@
+"""Watching another process through its Zenoh liveliness token (``keys.alive``).
+
+Every process declares ``alive/<name>`` while it runs. When it ends, is killed or its host
+vanishes, Zenoh drops the token (at once when its links close, at lease expiry when the host
+is gone) and every liveliness subscriber gets a DELETE sample. ``TokenWatch`` turns that into
+an event: ``gone`` is set when a token that was seen drops. A token never seen cannot drop,
+so a process started before the one it watches keeps waiting for it.
+
+The agents and the shaper watch ``alive/source``: the source ends a mission with a final
+``ClockTick``, and when its token drops without one they finish with what they have and exit
+with ``SOURCE_GONE_EXIT_CODE``. The tick and the drop travel on different Zenoh priorities,
+so a normal end may show the drop first: a process gives up only once the drop is
+``SOURCE_GONE_GRACE_S`` old and everything received so far has been handled.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+SOURCE_GONE_EXIT_CODE = 3  # an agent or the shaper whose source went away without a final tick
+SOURCE_GONE_GRACE_S = 0.5  # how long a final tick may trail the source's dropped token
+
+
+class TokenWatch:
+    """Follows the liveliness token ``key`` (a liveliness subscriber with history, so a token
+    declared before the watch is seen too). Keep the watch referenced while it is needed."""
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self.key = key
+        self.seen = threading.Event()  # the token has been alive at least once
+        self.gone = threading.Event()  # ... and then dropped
+        self._gone_at: float | None = None
+        self._lock = threading.Lock()
+        self._subscriber = session.liveliness().declare_subscriber(
+            key, self._on_sample, history=True
+        )
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.seen.set()
+            elif self.seen.is_set() and self._gone_at is None:  # DELETE of a token we saw
+                self._gone_at = time.monotonic()
+                self.gone.set()
+
+    def gone_for(self, seconds: float) -> bool:
+        """Whether the token dropped at least ``seconds`` ago."""
+        with self._lock:
+            gone_at = self._gone_at
+        return gone_at is not None and time.monotonic() - gone_at >= seconds
+
+    def undeclare(self) -> None:
+        self._subscriber.undeclare()
+
+
+def source_gone_line(process: str, step: int | None, outputs: Path | None) -> str:
+    """The one line a process prints on stderr when its source went away."""
+    at = f"at step {step}" if step is not None else "before step 0"
+    written = (
+        f"outputs written to {outputs}" if outputs is not None else "no --out: nothing written"
+    )
+    return f"{process}: mission source went away {at} (its liveliness token dropped); {written}"
