@@ -9,7 +9,7 @@ Each one names the script that derived it; re-run that script after changing the
 # but not the size per parameter (interpolation and blur differences are not white noise).
 # Derived by bench/calibrate_registration.py: per-parameter RMS of error / raw sigma over its
 # correct pairs (x and y pooled), then one common factor so that mean NEES / 4 = 1.
-COVARIANCE_STD_SCALE = (0.284, 0.284, 0.233, 0.335)
+COVARIANCE_STD_SCALE = (0.244, 0.244, 0.221, 0.255)
 
 # Trust gate: a match is trusted only if the aligned overlap correlates at least this well.
-MIN_NCC = 0.69  # bench/calibrate_registration.py: 99.9th pct of non-overlapping pairs + 0.15
+MIN_NCC = 0.73  # bench/calibrate_registration.py: 99.9th pct of non-overlapping pairs + 0.15

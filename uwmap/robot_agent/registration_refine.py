@@ -30,8 +30,14 @@ from uwmap.robot_agent.spectral import Geometry
 ITERATIONS = (2, 4)
 ITERATIONS_FROM_COARSE = (6, 3)
 STEP_TOLERANCE_PX = (0.25, 0.25)
-# Pixels this close to the moving frame's edge are left out (bilinear and derivative support).
-EDGE_MARGIN_PX = 3.5
+# Edges bias the fit: near a frame's edge its band-pass saw the reflected border (the 1 px
+# Gaussian reaches 4 px in), and at the overlap box's edge the 5-tap derivative sees
+# replicated pixels. Along a straight leg every consecutive pair has the same sub-pixel shift,
+# so such a bias adds up: it was -0.03 px per 30 px step on sand (bench: a straight leg of
+# frames), 0.000 to -0.006 px with these margins, and the spread halved.
+EDGE_MARGIN_PX = 5.5  # moving-frame pixels this close to its edge are left out
+REFERENCE_MARGIN = 3  # ... and reference pixels this close to its edge
+GRADIENT_BORDER = 2  # the box's outermost pixels carry no gradient (derivative support)
 
 
 @dataclass(frozen=True)
@@ -83,7 +89,7 @@ def refine(
         converged = False
         for _ in range(n_iter):
             affine = sampling_affine(shape, dx * k, dy * k, rot, log_s)
-            box = overlap_box(affine, shape, EDGE_MARGIN_PX)
+            box = overlap_box(affine, shape, EDGE_MARGIN_PX, REFERENCE_MARGIN)
             if box is None:
                 return _failed(start)
             warped, mask = warp_box(level.moving, affine, box, EDGE_MARGIN_PX)
@@ -96,6 +102,11 @@ def refine(
             jm = np.empty((4, *warped.shape), np.float32)
             gradient(warped, jm[0], jm[1])
             g = jm[:2]
+            b = GRADIENT_BORDER
+            g[:, :b] = 0
+            g[:, -b:] = 0
+            g[:, :, :b] = 0
+            g[:, :, -b:] = 0
             if mask is not None:
                 g *= mask
             gu = g * level.geo.u[0, box[1]]

@@ -19,7 +19,6 @@ Box = tuple[slice, slice]
 # the gradient of this band by ~15%, which made every Gauss-Newton step overshoot.
 _DERIVATIVE = np.array([1.0, -8.0, 0.0, 8.0, -1.0], np.float32) / 12
 _IDENTITY = np.array([1.0], np.float32)
-_WARP = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
 
 
 def gradient(
@@ -51,9 +50,11 @@ def sampling_affine(
     return np.array([[c, s, cx - c * px - s * py], [-s, c, cy + s * px - c * py]])
 
 
-def overlap_box(affine: np.ndarray, shape: tuple[int, int], margin: float) -> Box | None:
+def overlap_box(
+    affine: np.ndarray, shape: tuple[int, int], margin: float, reference_margin: int = 1
+) -> Box | None:
     """Bounding box (row, col slices) of the reference pixels whose moving-frame position lies
-    `margin` px inside the moving frame, clipped to the reference less its outermost pixels;
+    `margin` px inside the moving frame, clipped to the reference less `reference_margin` px;
     None when it is (nearly) empty."""
     rows, cols = shape
     (a00, a01, b0), (a10, a11, b1) = affine.tolist()
@@ -65,8 +66,9 @@ def overlap_box(affine: np.ndarray, shape: tuple[int, int], margin: float) -> Bo
         for qy in (margin - b1, rows - 1 - margin - b1):
             xs.append(i00 * qx + i01 * qy)
             ys.append(i10 * qx + i11 * qy)
-    c0, c1 = max(1, math.ceil(min(xs))), min(cols - 1, math.floor(max(xs)) + 1)
-    r0, r1 = max(1, math.ceil(min(ys))), min(rows - 1, math.floor(max(ys)) + 1)
+    m = reference_margin
+    c0, c1 = max(m, math.ceil(min(xs))), min(cols - m, math.floor(max(xs)) + 1)
+    r0, r1 = max(m, math.ceil(min(ys))), min(rows - m, math.floor(max(ys)) + 1)
     if c1 - c0 < 2 or r1 - r0 < 2:
         return None
     return slice(r0, r1), slice(c0, c1)
@@ -114,7 +116,13 @@ def warp_box(
     shifted = affine.copy()
     shifted[:, 2] += affine[:, 0] * c0 + affine[:, 1] * r0
     size = (box[1].stop - c0, box[0].stop - r0)
-    warped = cv2.warpAffine(moving, shifted, size, flags=_WARP, borderMode=cv2.BORDER_REPLICATE)
+    warped = cv2.warpAffine(
+        moving,
+        shifted,
+        size,
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
     if _box_inside(shifted, size, moving.shape, margin):
         return warped, None
     mask = cv2.warpAffine(
