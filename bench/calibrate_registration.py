@@ -6,7 +6,7 @@ Monte-Carlo on the benchmark's pair factory, but on its own texture (the `genera
 with another seed) and its own pair seeds, so that the benchmark stays a held-out check:
 - COVARIANCE_STD_SCALE: per parameter, the RMS over correct pairs (clean and noisy pooled) of
   error / sigma of the uncalibrated covariance (dx and dy pooled), then one common factor that
-  brings the mean NEES per dimension to 1.
+  brings the geometric mean of the clean and the noisy mean NEES per dimension to 1.
 - MIN_NCC: the trust gate, from the quality of non-overlapping pairs (their 99.9th percentile
   plus a margin) against that of true pairs.
 Prints the figures and the constants to paste; writes nothing.
@@ -90,7 +90,10 @@ def main() -> None:
             ]
         )
 
-    d *= np.sqrt(nees_of(None, d).mean())
+    # One common factor: the clean and the noisy mean NEES end up the same factor either side
+    # of 1 (the raw covariance grows less with JPEG noise than the errors do; the benchmark's
+    # clean target is NEES/4 in [0.5, 2], and pooling both into one mean left clean at 0.42).
+    d *= (nees_of("clean", d).mean() * nees_of("noisy", d).mean()) ** 0.25
     print(f"raw RMS of error/sigma (dx, dy, rot, log-scale): {np.round(rms, 3).tolist()}")
     for cond in ("clean", "noisy"):
         v = nees_of(cond, d)

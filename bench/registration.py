@@ -48,6 +48,10 @@ SUCCESS_SCALE_PCT = 2.0
 # The guided runs: what the translation-only peers assume (no rotation, no scale change) on
 # their pairs, and on similarity pairs a guess as rough as a robot's pose graph gives.
 GUESS_ROT_SD_DEG = 2.0
+# Straight legs: consecutive frames at the default mission's step (30.68 px) and heading,
+# where a registration bias adds up step after step (the notes' lesson 3).
+LEG_STEP_PX = 30.68
+LEGS, LEG_FRAMES = 12, 8
 GUESS_LOG_SCALE_SD = 0.005
 DEFINITIONS = {
     "success": (
@@ -67,6 +71,11 @@ DEFINITIONS = {
         "the guess is (0, 1), what the translation-only peers assume; on the similarity pairs "
         f"the true rotation and scale off by N(0, {GUESS_ROT_SD_DEG} deg) and "
         f"N(0, {GUESS_LOG_SCALE_SD}) in log-scale, as a robot's pose graph would guess"
+    ),
+    "straight_leg": (
+        f"(details) {LEGS} straight legs of {LEG_FRAMES} clean frames, {LEG_STEP_PX} px apart "
+        "at a random heading, consecutive pairs registered as the agent does (guess: no turn): "
+        "bias = mean along-track error (px per step, what adds up), rms over all pairs"
     ),
     "head_to_head": (
         "per peer, on the pairs that peer can do: ours unguided and guided against the peer, "
@@ -336,6 +345,45 @@ def score(pairs: list[Pair], estimates: list[Estimate], ours: bool) -> dict:
     return out
 
 
+def straight_leg(texture: np.ndarray, seed: int) -> dict:
+    """Along-track bias and spread of consecutive registrations on straight legs."""
+    rng = np.random.default_rng(seed)
+    rows, cols = texture.shape
+    reach = (LEG_FRAMES - 1) * LEG_STEP_PX / 2
+    margin = _half_diagonal(1.0) + reach + 2
+    along, across, untrusted = [], [], 0
+    for _ in range(LEGS):
+        mid = np.array([rng.uniform(margin, cols - margin), rng.uniform(margin, rows - margin)])
+        heading = rng.uniform(-np.pi, np.pi)
+        forward = np.array([np.cos(heading), np.sin(heading)])
+        frames = [
+            prepare_frame(
+                apply_condition(
+                    render(texture, mid + (k * LEG_STEP_PX - reach) * forward, heading, 1.0),
+                    "clean",
+                    rng,
+                )
+            )
+            for k in range(LEG_FRAMES)
+        ]
+        for a, b in zip(frames[:-1], frames[1:], strict=True):
+            r = register(a, b, guess=Guess(0.0, 1.0))
+            if not r.trusted:
+                untrusted += 1
+                continue
+            along.append(r.dx_px - LEG_STEP_PX)
+            across.append(r.dy_px)
+    e = np.array([along, across])
+    return {
+        "pairs": int(e.shape[1]),
+        "untrusted": untrusted,
+        "bias_along_px": float(e[0].mean()),
+        "bias_across_px": float(e[1].mean()),
+        "rms_along_px": float(np.sqrt(np.mean(e[0] ** 2))),
+        "rms_across_px": float(np.sqrt(np.mean(e[1] ** 2))),
+    }
+
+
 def time_ours(
     pairs: list[Pair], repeats: int, guesses: list[Guess] | None = None, full: bool = True
 ) -> dict:
@@ -439,6 +487,7 @@ def run(args: argparse.Namespace) -> dict:
     for ti, (tname, tex) in enumerate(textures.items()):
         for m in METHODS:
             results[m][tname], details[m][tname] = {}, {}
+        leg = straight_leg(tex, args.seed * 1000 + 10 * ti + 900)
         for ci, cond in enumerate(("clean", "noisy")):
             seed = args.seed * 1000 + 10 * ti + ci
             sim = make_pairs(tex, cond, args.pairs, seed, "similarity")
@@ -452,6 +501,7 @@ def run(args: argparse.Namespace) -> dict:
                 s["false_accept_rate"] = false_accept_rate(
                     make_pairs(tex, cond, args.false_pairs, seed + 700, "disjoint")
                 )
+            s["straight_leg"] = leg
             s["on_translation_pairs"] = score(trans, ours_trans, ours=True)
             s["on_translation_pairs"].update(time_ours(trans, args.repeats, full=False))
             for name, pairs, guesses in (
@@ -541,6 +591,14 @@ def print_table(out: dict) -> None:
                 f"{_fmt(d.get('rot_bias_deg'), '.3f')} deg, scale "
                 f"{_fmt(d.get('scale_bias_pct'), '.3f')} %"
             )
+    print("\nstraight legs (details): along-track bias / rms, across-track bias / rms (px)")
+    for t, conds in det["ours"].items():
+        g = conds["clean"]["straight_leg"]
+        print(
+            f"  {t:<11}{g['bias_along_px']:+.4f} / {g['rms_along_px']:.4f}   "
+            f"{g['bias_across_px']:+.4f} / {g['rms_across_px']:.4f}   "
+            f"({g['pairs']} pairs, {g['untrusted']} untrusted)"
+        )
     print("\nguided (details): success / trans_rms_px / ms_prepared / ms_cold")
     for t, conds in det["ours"].items():
         for c, d in conds.items():

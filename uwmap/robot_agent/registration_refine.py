@@ -24,12 +24,14 @@ from uwmap.robot_agent.spectral import Geometry
 # Iterations per pyramid level, half resolution first; a level stops once its last step moves
 # every frame corner by less than its tolerance (full-res pixels). Starts from the spectral
 # stage (quarter-resolution phase correlation: < 1 px, < 1 degree) take two cheap steps at half
-# resolution, after which one full-resolution step is nearly always below tolerance (the
-# second step at full resolution cost as much as the whole half-resolution stage). Starts from
-# the exhaustive search are rougher and take more half-resolution steps, which widens the basin.
+# resolution, then 1.5 full-resolution steps on average. The full-resolution tolerance is what
+# leaves the half-resolution fit's own bias behind: along a straight leg of frames (bench),
+# 0.25 px left -0.012 px per step on the generated sea floor, 0.15 px leaves -0.006 for 0.2
+# more steps (0.1 px: -0.004 for 0.4). Starts from the exhaustive search are rougher and take
+# more half-resolution steps, which widens the basin.
 ITERATIONS = (2, 4)
 ITERATIONS_FROM_COARSE = (6, 3)
-STEP_TOLERANCE_PX = (0.25, 0.25)
+STEP_TOLERANCE_PX = (0.25, 0.15)
 # Edges bias the fit: near a frame's edge its band-pass saw the reflected border (the 1 px
 # Gaussian reaches 4 px in), and at the overlap box's edge the 5-tap derivative sees
 # replicated pixels. Along a straight leg every consecutive pair has the same sub-pixel shift,
