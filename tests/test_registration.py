@@ -298,6 +298,33 @@ def test_constant_frame_gives_a_rejected_match() -> None:
         assert np.all(np.isfinite(r.covariance)) and np.linalg.eigvalsh(r.covariance).min() > 0
 
 
+def test_no_bias_adds_up_along_a_straight_leg() -> None:
+    # Consecutive frames 30.68 px apart (the default mission's step), rendered exactly
+    # (Lanczos): every pair has the same sub-pixel shift, so a per-pair bias would add up
+    # along the leg. Before the polish left the frames' edges out it was -0.016 px per step.
+    step = 30.68
+    errors = []
+    for heading in (0.0, 0.3, 2.0, -1.2):
+        forward = np.array([np.cos(heading), np.sin(heading)])
+        frames = []
+        for k in range(8):
+            centre = np.array([256.0, 256.0]) + (k - 3.5) * step * forward
+            c, s = np.cos(heading), np.sin(heading)
+            a = np.array([[c, -s], [s, c]])
+            m = np.hstack([a, (centre - a @ np.array([(N - 1) / 2, (N - 1) / 2]))[:, None]])
+            img = cv2.warpAffine(
+                TEXTURE, m, (N, N), flags=cv2.INTER_LANCZOS4 | cv2.WARP_INVERSE_MAP
+            )
+            frames.append(prepare_frame(np.clip(np.rint(img), 0, 255).astype(np.uint8)))
+        for ref, mov in zip(frames[:-1], frames[1:], strict=True):
+            r = register(ref, mov, guess=Guess(0.0, 1.0))
+            assert r.trusted, r.reason
+            errors.append((r.dx_px - step, r.dy_px))
+    e = np.array(errors)
+    assert abs(e[:, 0].mean()) < 0.012 and abs(e[:, 1].mean()) < 0.005, e.mean(axis=0)
+    assert np.sqrt(np.mean(e**2)) < 0.02
+
+
 # ---------------------------------------------------------------- guided registration
 
 

@@ -35,8 +35,8 @@ STEP_TOLERANCE_PX = (0.25, 0.15)
 # Edges bias the fit: near a frame's edge its band-pass saw the reflected border (the 1 px
 # Gaussian reaches 4 px in), and at the overlap box's edge the 5-tap derivative sees
 # replicated pixels. Along a straight leg every consecutive pair has the same sub-pixel shift,
-# so such a bias adds up: it was -0.03 px per 30 px step on sand (bench: a straight leg of
-# frames), 0.000 to -0.006 px with these margins, and the spread halved.
+# so such a bias adds up: bench/registration.py's straight legs gave -0.013 to -0.026 px per
+# 30 px step with the edges in, -0.004 to -0.006 now (with STEP_TOLERANCE_PX), spread halved.
 EDGE_MARGIN_PX = 5.5  # moving-frame pixels this close to its edge are left out
 REFERENCE_MARGIN = 3  # ... and reference pixels this close to its edge
 GRADIENT_BORDER = 2  # the box's outermost pixels carry no gradient (derivative support)
