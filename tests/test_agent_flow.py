@@ -173,3 +173,39 @@ def test_bad_messages_are_counted_and_dropped():
     bad = agent.state.counters.bad_messages
     assert sum(bad.values()) == 5
     assert bad["wrong_destination"] == 1 and bad["unknown_sender"] == 1
+
+
+class MovesRecorder:
+    """A Viewer that does nothing but record the tile moves it is asked for."""
+
+    def __init__(self) -> None:
+        self.moves: list[dict] = []
+
+    def move_tiles(self, robot: int, poses: dict) -> None:
+        self.moves.append(dict(poses))
+
+    def __getattr__(self, name: str):  # every other Viewer call: ignored
+        return lambda *args, **kwargs: None
+
+
+def test_the_view_moves_exactly_the_tiles_whose_estimate_moved() -> None:
+    from uwmap.robot_agent import view as V
+
+    _, a1, _, _ = two_robot_run(steps=6)
+    viewer = MovesRecorder()
+    view = V.AgentView(viewer, a1, refresh_every=1000)  # refresh only when told
+    view.after_step(0, 0.0, [], [])  # places a tile per vertex with an estimate
+    assert len(view.tiles) >= 3
+    view.refresh()
+    assert viewer.moves == []  # nothing moved since the tiles were placed
+    # As if the last logged poses were off: one by more than the tolerance, one by less.
+    far, near = view.tiles[1], view.tiles[2]
+    view._tile_poses[1, 0] += 2 * V.MOVE_TOLERANCE_PX
+    view._tile_poses[2, 1] += 0.5 * V.MOVE_TOLERANCE_PX
+    view.refresh()
+    assert len(viewer.moves) == 1 and set(viewer.moves[0]) == {far}
+    assert near not in viewer.moves[0]
+    estimate = a1.state.graph.estimate(far)
+    assert viewer.moves[0][far][:2] == pytest.approx(tuple(estimate[:2]), abs=1e-6)
+    view.refresh()
+    assert len(viewer.moves) == 1  # once moved, it is where its estimate is

@@ -90,8 +90,11 @@ def test_every_image_held_is_one_tile(run_dir: Path, recording: dict) -> None:
         received_somewhere += received
     assert tiles[1, True] == STEPS  # robot 1 flies from step 0
     assert received_somewhere > 0, "the mission traded images: received tiles are tested"
+    # Every tile is placed; whether re-solves then move any by more than the view's
+    # tolerance depends on how good the map already is (which tiles move is tested in
+    # test_agent_flow.py).
     moves = sum(c["Transform3D:translation"] for p, c in rows.items() if TILE.match(p))
-    assert moves > sum(tiles.values()), "tiles move as the estimates change"
+    assert moves >= sum(tiles.values()), "every tile is placed"
 
 
 def test_graph_pose_peers_and_truth(run_dir: Path, recording: dict) -> None:
