@@ -209,3 +209,12 @@ def test_shaper_and_agents_exit_3_with_their_outputs_when_the_source_is_killed(
         assert (folder / "graph.g2o").read_text().count("VERTEX_SE2") >= KILL_AFTER_STEP
         own = (folder / f"trajectory_robot_{robot}.tum").read_text().splitlines()
         assert len(own) >= KILL_AFTER_STEP
+
+
+@pytest.mark.parametrize("command", ["agent", "shaper"])
+def test_the_exit_code_is_in_the_commands_help(command: str, capsys) -> None:
+    from uwmap.cli import main
+
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    assert f"{SOURCE_GONE_EXIT_CODE}  " in capsys.readouterr().out.split("exit codes:")[1]

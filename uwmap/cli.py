@@ -1,8 +1,8 @@
 """The ``uwmap`` command: one entry point, a subcommand per job.
 
 Argument parsing lives here only; each subcommand's module exposes
-``add_arguments(parser)`` and ``run(args) -> int`` and imports heavy libraries lazily,
-so ``uwmap --version`` stays quick.
+``add_arguments(parser)`` and ``run(args) -> int`` (and may set ``EPILOG``, the end of its
+``--help``) and imports heavy libraries lazily, so ``uwmap --version`` stays quick.
 """
 
 from __future__ import annotations
@@ -48,7 +48,13 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers.required = True
     for name, (module_name, help_text) in COMMANDS.items():
         module = importlib.import_module(module_name)
-        sub = subparsers.add_parser(name, help=help_text, description=help_text)
+        sub = subparsers.add_parser(
+            name,
+            help=help_text,
+            description=help_text,
+            epilog=getattr(module, "EPILOG", None),  # e.g. the command's exit codes
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
         module.add_arguments(sub)
         sub.set_defaults(_run=module.run)
     return parser

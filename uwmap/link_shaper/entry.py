@@ -14,6 +14,11 @@ from uwmap.common.cli_args import (
 )
 from uwmap.common.viewer import add_viewer_args, viewer_from_args
 
+EPILOG = """exit codes:
+  0  the mission ended (final tick), or SIGINT/SIGTERM; accounting written
+  2  a bad argument or mission
+  3  the source went away without its final tick; accounting written so far"""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_mission_args(parser)

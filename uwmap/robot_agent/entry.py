@@ -13,6 +13,12 @@ from uwmap.common.cli_args import (
 )
 from uwmap.common.viewer import add_viewer_args, viewer_from_args
 
+EPILOG = """exit codes:
+  0    the mission ended (final tick); outputs written
+  2    a bad argument or mission
+  3    the source went away without its final tick; outputs written so far
+  130  interrupted (SIGINT/SIGTERM); outputs written so far"""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The agent's flags: the mission, which robot, where to write, and Zenoh's."""
