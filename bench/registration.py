@@ -79,7 +79,8 @@ DEFINITIONS = {
     ),
     "head_to_head": (
         "per peer, on the pairs that peer can do: ours unguided and guided against the peer, "
-        "trans_rms_px over the pairs both got right, ms_cold of each"
+        f"trans_rms_px over the pairs both got within {SUCCESS_TRANS_PX} px (ours also "
+        "trusted), ms_cold of each"
     ),
     "nees_ratio": "mean over trusted pairs of e' C^-1 e / 4, e = (dx, dy, rot, log scale) error",
     "false_accept_rate": "trusted results among random pairs whose footprints do not overlap",

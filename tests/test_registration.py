@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uwmap.robot_agent import registration_warp
+from uwmap.robot_agent import registration_refine, registration_warp
 from uwmap.robot_agent.registration import (
     Guess,
     PreparedFrame,
@@ -366,6 +366,23 @@ def test_a_wrong_guess_costs_the_search_not_the_answer(guess_rot_deg: float) -> 
     assert_close(r, dx, dy, rot, scale)
 
 
+def test_a_guess_half_a_turn_off_is_resolved_without_the_search() -> None:
+    dx, dy, rot, scale = -10.0, 4.0, np.radians(45.0), 1.15
+    ref, mov = (prepare_frame(x) for x in similar_pair(dx, dy, rot, scale))
+    r = register(ref, mov, guess=Guess(rot + np.pi, scale))
+    assert r.search == "guess" and "lp_spectrum" not in vars(ref)
+    assert_close(r, dx, dy, rot, scale)
+
+
+@pytest.mark.parametrize("scale", [1e-300, 0.5, 3.0, 1e300])
+def test_a_guessed_scale_out_of_range_is_not_tried(scale: float) -> None:
+    dx, dy, rot = 5.5, 3.25, np.radians(30.0)
+    ref, mov = (prepare_frame(x) for x in similar_pair(dx, dy, rot, 1.0))
+    r = register(ref, mov, guess=Guess(rot, scale))
+    assert r.search != "guess"
+    assert_close(r, dx, dy, rot, 1.0)
+
+
 def test_a_guess_does_not_make_disjoint_frames_match() -> None:
     a = prepare_frame(render(TEXTURE, (110.0, 110.0), 0.4, 1.0).astype(np.uint8))
     b = prepare_frame(render(TEXTURE, (400.0, 400.0), -1.9, 1.0).astype(np.uint8))
@@ -388,14 +405,17 @@ def test_a_bad_guess_is_a_clear_error(guess: object) -> None:
     st.floats(-30, 30),
     st.floats(-0.2, 0.2) | st.just(0.0),
     st.floats(-0.1, 0.1) | st.just(0.0),
+    st.sampled_from(
+        [(3.5, 1), (registration_refine.EDGE_MARGIN_PX, registration_refine.REFERENCE_MARGIN)]
+    ),
 )
 def test_the_overlap_mask_is_skipped_only_when_it_is_all_ones(
-    dx: float, dy: float, rot: float, log_s: float
+    dx: float, dy: float, rot: float, log_s: float, margins: tuple[float, int]
 ) -> None:
     moving = np.zeros((N, N), np.float32)
-    margin = 3.5
+    margin, reference_margin = margins
     affine = registration_warp.sampling_affine((N, N), dx, dy, rot, log_s)
-    box = registration_warp.overlap_box(affine, (N, N), margin)
+    box = registration_warp.overlap_box(affine, (N, N), margin, reference_margin)
     if box is None:
         return
     _, mask = registration_warp.warp_box(moving, affine, box, margin)

@@ -72,7 +72,8 @@ def edge_from_registration(
 class FrontendCounters:
     registrations: int = 0
     guided: int = 0  # registrations given a rotation and scale guess
-    trusted_by_search: dict[str, int] = field(default_factory=dict)  # guess/spectral/exhaustive
+    # edges proposed, by the registration stage that found them: guess/spectral/exhaustive
+    trusted_by_search: dict[str, int] = field(default_factory=dict)
     untrusted: int = 0
     scale_inconsistent: int = 0
     skip_edges: int = 0
@@ -147,8 +148,6 @@ class Frontend:
         if not reg.trusted:
             self.counters.untrusted += 1
             return Proposal(None, "untrusted")
-        search = getattr(reg, "search", "") or "unknown"
-        self.counters.trusted_by_search[search] = self.counters.trusted_by_search.get(search, 0) + 1
         measurement, cov, log_scale = edge_from_registration(reg, reference_scale=s_ref)
         scale_error = abs(log_scale - math.log(s_mov / s_ref))
         scale_sigma = math.sqrt(max(float(reg.covariance[3][3]), 0.0))
@@ -157,6 +156,8 @@ class Frontend:
         ):
             self.counters.scale_inconsistent += 1
             return Proposal(None, "scale_inconsistent")
+        search = getattr(reg, "search", "") or "unknown"
+        self.counters.trusted_by_search[search] = self.counters.trusted_by_search.get(search, 0) + 1
         raw = (reg.dx_px, reg.dy_px, reg.rotation_rad, log_scale, np.asarray(reg.covariance))
         return Proposal(Edge(reference, moving, kind, measurement, cov), "", raw)
 

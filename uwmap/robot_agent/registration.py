@@ -29,8 +29,10 @@ rotation search at quarter resolution before the pair is given up.
 
 A caller that expects a rotation and scale (from its pose graph and the known altitudes) can
 pass them as a `Guess`: the rotation search is then skipped, one phase correlation at the
-guess starts the polish, and only if that fit is not trusted does the full search run. A wrong
-guess costs time, never a wrong answer: the same trust gates apply.
+guess (and at half a turn more) starts the polish, and only if that fit is not trusted does
+the full search run. The same trust gates apply, so a wrong guess usually costs only time; on
+strongly self-similar texture (ripples, grids) a guess a quarter turn off can lock onto a
+trusted alias that the full search would have ranked below the truth.
 
 Constant frames are accepted by `prepare_frame` and always give an untrusted match.
 """
@@ -162,13 +164,19 @@ def _better(a: Attempt, b: Attempt) -> Attempt:
     return b if not b[1] or b[0].ncc > a[0].ncc else a
 
 
-def _checked_guess(guess: object) -> tuple[float, float]:
+def _checked_guess(guess: object) -> tuple[float, float] | None:
+    """(rotation, log-scale) of a guess, None for one outside SCALE_RANGE (not tried: the
+    polish could not start there); raises on anything that is not two finite numbers."""
+    if isinstance(guess, (str, bytes)):
+        raise RegistrationInputError("bad_guess", f"need (rotation_rad, scale), got {guess!r}")
     try:
         rotation, scale = (float(x) for x in guess)  # type: ignore[union-attr]
     except (TypeError, ValueError) as exc:
         raise RegistrationInputError("bad_guess", f"need (rotation_rad, scale): {exc}") from None
     if not (math.isfinite(rotation) and math.isfinite(scale) and scale > 0):
         raise RegistrationInputError("bad_guess", f"rotation {rotation}, scale {scale}")
+    if not SCALE_RANGE[0] <= scale <= SCALE_RANGE[1]:
+        return None
     return rotation, math.log(scale)
 
 
@@ -178,8 +186,9 @@ def register(
     """Similarity mapping `moving` onto `reference`, with covariance, quality and trust.
 
     p_reference = scale R(rotation_rad) p_moving + (dx_px, dy_px), pixels from frame centres
-    (module docstring). `guess`, if given, is the expected (rotation_rad, scale): tried first,
-    and the full search runs only if it does not lead to a trusted fit. Raises
+    (module docstring). `guess`, if given, is the expected (rotation_rad, scale): tried first
+    (with half a turn more), and the full search runs only if it does not lead to a trusted
+    fit; a guessed scale outside SCALE_RANGE is not tried. Raises
     RegistrationInputError only when the shapes differ or the guess is not a finite rotation
     and positive scale; any other pair gives a Registration, untrusted (with its reason) when
     it cannot be relied on.

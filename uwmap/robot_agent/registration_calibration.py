@@ -9,8 +9,8 @@ Each one names the script that derived it; re-run that script after changing the
 # but not the size per parameter (interpolation and blur differences are not white noise).
 # Derived by bench/calibrate_registration.py: per-parameter RMS of error / raw sigma over its
 # correct pairs (x and y pooled), then one common factor so that the clean and the JPEG mean
-# NEES / 4 lie the same factor either side of 1 (about 0.5 and 2: the raw covariance grows
-# less with JPEG noise than the errors do).
+# NEES / 4 lie the same factor either side of 1 (0.52 and 1.93 here, 0.70-0.91 and 1.90-2.23
+# on the benchmark: the raw covariance grows less with JPEG noise than the errors do).
 COVARIANCE_STD_SCALE = (0.212, 0.212, 0.199, 0.226)
 
 # Trust gate: a match is trusted only if the aligned overlap correlates at least this well.

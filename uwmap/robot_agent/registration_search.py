@@ -79,26 +79,30 @@ def translation_peaks(
     weight: np.ndarray,
     keep: int = 1,
     flips: bool = True,
+    spectra: np.ndarray | None = None,
 ) -> list[tuple[float, float, float, float, float]]:
     """Phase-correlate `moving`, undone by each (rotation, log-scale), against the reference.
 
     Each hypothesis is also tried turned by half a turn (if `flips`): that is a flip of the
-    same resampled image about its centre. Returns the `keep` best tries, best first, as
-    (peak, dx, dy, rotation, log-scale) with dx, dy in this level's pixels.
+    same resampled image about its centre. `spectra`, if given, are the whitened spectra of
+    the undone images (then `moving` is not resampled). Returns the `keep` best tries, best
+    first, as (peak, dx, dy, rotation, log-scale) with dx, dy in this level's pixels.
     """
     rows, cols = geo.shape
     n = len(hypotheses)
-    warped = np.empty((n, rows, cols), np.float32)
-    for i, (rot, log_s) in enumerate(hypotheses):
-        cv2.warpAffine(
-            moving,
-            sampling_affine(geo.shape, 0.0, 0.0, rot, log_s),
-            (cols, rows),
-            dst=warped[i],
-            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-            borderMode=cv2.BORDER_CONSTANT,  # the frame is windowed: it fades to zero
-        )
-    spec = spectral.whiten(sfft.rfft2(warped, axes=(-2, -1), workers=1))
+    if spectra is None:
+        warped = np.empty((n, rows, cols), np.float32)
+        for i, (rot, log_s) in enumerate(hypotheses):
+            cv2.warpAffine(
+                moving,
+                sampling_affine(geo.shape, 0.0, 0.0, rot, log_s),
+                (cols, rows),
+                dst=warped[i],
+                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                borderMode=cv2.BORDER_CONSTANT,  # the frame is windowed: it fades to zero
+            )
+        spectra = spectral.whiten(sfft.rfft2(warped, axes=(-2, -1), workers=1))
+    spec = spectra
     ref_weighted = ref_spectrum * weight
     cross = np.empty((2 * n if flips else n, *spec.shape[1:]), spec.dtype)
     np.multiply(ref_weighted, np.conjugate(spec, out=cross[:n]), out=cross[:n])
@@ -160,27 +164,24 @@ def spectral_start(ref: PreparedFrame, mov: PreparedFrame, surface: np.ndarray) 
 def guided_start(
     ref: PreparedFrame, mov: PreparedFrame, rotation_rad: float, log_scale: float
 ) -> Start:
-    """The translation at a guessed rotation and scale (no rotation search, no half-turn
-    twin), from quarter-resolution phase correlation. A guess that moves no quarter-res
-    pixel by more than IDENTITY_TOLERANCE_PX reuses the moving frame's own spectrum."""
+    """The translation at a guessed rotation and scale, and whether half a turn more fits
+    better (the log-polar stage's ambiguity, which a guess from a pose graph can carry too),
+    from quarter-resolution phase correlation; no rotation search. A guess that moves no
+    quarter-res pixel by more than IDENTITY_TOLERANCE_PX reuses the moving frame's spectrum."""
     _, q_geo = _lower_geometries(ref.shape)
     _, w_quarter = _weights(ref.shape, min(ref.band_radius, mov.band_radius))
     rotation_rad = math.remainder(rotation_rad, 2 * math.pi)
     corner = 0.5 * math.hypot(*q_geo.shape)
-    if corner * (abs(rotation_rad) + abs(log_scale)) > IDENTITY_TOLERANCE_PX:
-        _, tx, ty, _, _ = translation_peaks(
-            ref.quarter_spectrum,
-            mov.quarter_windowed,
-            q_geo,
-            [(rotation_rad, log_scale)],
-            w_quarter,
-            flips=False,
-        )[0]
-        return 4 * tx, 4 * ty, rotation_rad, log_scale
-    cross = ref.quarter_spectrum * w_quarter
-    cross *= mov.quarter_spectrum.conj()
-    _, ty, tx = spectral.correlation_peak(sfft.irfft2(cross, s=q_geo.shape, workers=1))
-    return 4 * tx, 4 * ty, rotation_rad, log_scale
+    near_identity = corner * (abs(rotation_rad) + abs(log_scale)) <= IDENTITY_TOLERANCE_PX
+    _, tx, ty, rot, log_s = translation_peaks(
+        ref.quarter_spectrum,
+        mov.quarter_windowed,
+        q_geo,
+        [(rotation_rad, log_scale)],
+        w_quarter,
+        spectra=mov.quarter_spectrum[None] if near_identity else None,
+    )[0]
+    return 4 * tx, 4 * ty, rot, log_s
 
 
 def exhaustive_start(ref: PreparedFrame, mov: PreparedFrame, surface: np.ndarray) -> Start:
