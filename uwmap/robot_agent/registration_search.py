@@ -71,6 +71,13 @@ def rotation_scale_peaks(surface: np.ndarray, log_step: float) -> list[tuple[flo
     return [_column_estimate(surface, int(k), log_step) for k in order]
 
 
+def _flip_shift(ty: float, tx: float, shape: tuple[int, int]) -> tuple[float, float]:
+    """The shift of a flipped frame's surface (R W, see translation_peaks) as that of R conj(W)
+    moved by one pixel in each axis, wrapped to [-n/2, n/2)."""
+    rows, cols = shape
+    return (ty + 1 + rows / 2) % rows - rows / 2, (tx + 1 + cols / 2) % cols - cols / 2
+
+
 def translation_peaks(
     ref_spectrum: np.ndarray,
     moving: np.ndarray,
@@ -79,30 +86,26 @@ def translation_peaks(
     weight: np.ndarray,
     keep: int = 1,
     flips: bool = True,
-    spectra: np.ndarray | None = None,
 ) -> list[tuple[float, float, float, float, float]]:
     """Phase-correlate `moving`, undone by each (rotation, log-scale), against the reference.
 
     Each hypothesis is also tried turned by half a turn (if `flips`): that is a flip of the
-    same resampled image about its centre. `spectra`, if given, are the whitened spectra of
-    the undone images (then `moving` is not resampled). Returns the `keep` best tries, best
-    first, as (peak, dx, dy, rotation, log-scale) with dx, dy in this level's pixels.
+    same resampled image about its centre. Returns the `keep` best tries, best first, as
+    (peak, dx, dy, rotation, log-scale) with dx, dy in this level's pixels.
     """
     rows, cols = geo.shape
     n = len(hypotheses)
-    if spectra is None:
-        warped = np.empty((n, rows, cols), np.float32)
-        for i, (rot, log_s) in enumerate(hypotheses):
-            cv2.warpAffine(
-                moving,
-                sampling_affine(geo.shape, 0.0, 0.0, rot, log_s),
-                (cols, rows),
-                dst=warped[i],
-                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                borderMode=cv2.BORDER_CONSTANT,  # the frame is windowed: it fades to zero
-            )
-        spectra = spectral.whiten(sfft.rfft2(warped, axes=(-2, -1), workers=1))
-    spec = spectra
+    warped = np.empty((n, rows, cols), np.float32)
+    for i, (rot, log_s) in enumerate(hypotheses):
+        cv2.warpAffine(
+            moving,
+            sampling_affine(geo.shape, 0.0, 0.0, rot, log_s),
+            (cols, rows),
+            dst=warped[i],
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,  # the frame is windowed: it fades to zero
+        )
+    spec = spectral.whiten(sfft.rfft2(warped, axes=(-2, -1), workers=1))
     ref_weighted = ref_spectrum * weight
     cross = np.empty((2 * n if flips else n, *spec.shape[1:]), spec.dtype)
     np.multiply(ref_weighted, np.conjugate(spec, out=cross[:n]), out=cross[:n])
@@ -118,8 +121,7 @@ def translation_peaks(
         # IFFT(R conj(W)) peaks at the shift t with W(p) = R(p + t): the translation of T.
         peak, ty, tx = spectral.correlation_peak(surfaces[i])
         if i >= n:
-            ty = (ty + 1 + rows / 2) % rows - rows / 2
-            tx = (tx + 1 + cols / 2) % cols - cols / 2
+            ty, tx = _flip_shift(ty, tx, geo.shape)
         out.append((peak, tx, ty, *hypotheses[i]))
     return out
 
@@ -172,16 +174,26 @@ def guided_start(
     _, w_quarter = _weights(ref.shape, min(ref.band_radius, mov.band_radius))
     rotation_rad = math.remainder(rotation_rad, 2 * math.pi)
     corner = 0.5 * math.hypot(*q_geo.shape)
-    near_identity = corner * (abs(rotation_rad) + abs(log_scale)) <= IDENTITY_TOLERANCE_PX
-    _, tx, ty, rot, log_s = translation_peaks(
-        ref.quarter_spectrum,
-        mov.quarter_windowed,
-        q_geo,
-        [(rotation_rad, log_scale)],
-        w_quarter,
-        spectra=mov.quarter_spectrum[None] if near_identity else None,
-    )[0]
-    return 4 * tx, 4 * ty, rot, log_s
+    if corner * (abs(rotation_rad) + abs(log_scale)) > IDENTITY_TOLERANCE_PX:
+        _, tx, ty, rot, log_s = translation_peaks(
+            ref.quarter_spectrum,
+            mov.quarter_windowed,
+            q_geo,
+            [(rotation_rad, log_scale)],
+            w_quarter,
+        )[0]
+        return 4 * tx, 4 * ty, rot, log_s
+    # Near identity: the moving frame's own spectrum, and its flip (see translation_peaks).
+    ref_weighted = ref.quarter_spectrum * w_quarter
+    cross = np.empty((2, *ref_weighted.shape), ref_weighted.dtype)
+    np.multiply(ref_weighted, mov.quarter_spectrum.conj(), out=cross[0])
+    np.multiply(ref_weighted, mov.quarter_spectrum, out=cross[1])
+    surfaces = sfft.irfft2(cross, s=q_geo.shape, workers=1)
+    flip = int(surfaces[1].max() > surfaces[0].max())
+    _, ty, tx = spectral.correlation_peak(surfaces[flip])
+    if flip:
+        ty, tx = _flip_shift(ty, tx, q_geo.shape)
+    return 4 * tx, 4 * ty, rotation_rad + flip * math.pi, log_scale
 
 
 def exhaustive_start(ref: PreparedFrame, mov: PreparedFrame, surface: np.ndarray) -> Start:
