@@ -17,12 +17,12 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # before numpy is imported: one core, as in a run
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
+from figures import emit  # noqa: E402
 
 from uwmap.common.mission import load_mission  # noqa: E402
 from uwmap.link_shaper.factory import shaper_from_link_config  # noqa: E402
@@ -112,10 +112,7 @@ def main() -> int:
         "inter_robot_edges": agent.state.graph.counters.accepted.get("inter_robot", 0),
         "wall_s_all_agents": wall_s,
     }
-    print(json.dumps(figures, indent=2))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(figures, indent=2) + "\n", encoding="utf-8")
+    emit(figures, args.json)
     return 0
 
 

@@ -6,12 +6,12 @@ python bench/codec.py --json OUT
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 from pathlib import Path
 
 import numpy as np
+from figures import emit
 
 from uwmap.robot_agent.codec import IMAGE_OVERHEAD_BYTES, MessageCodec, encode_jpeg
 from uwmap.robot_agent.messages import ImageMessage, StartMessage, VertexRef, similarity_update
@@ -116,10 +116,7 @@ def main() -> None:
                 print(f"{key}.{sub:<22} {number:.3g}")
         else:
             print(f"{key:<32} {value:,.1f}" if isinstance(value, float) else f"{key:<32} {value}")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(figures, indent=2) + "\n")
-        print(f"wrote {args.json}")
+    emit(figures, args.json, show=False)
 
 
 if __name__ == "__main__":

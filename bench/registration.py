@@ -18,7 +18,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
@@ -31,6 +30,8 @@ import numpy as np  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / ".." / "shared" / "data"
 sys.path.insert(0, str(REPO))  # run from a source tree without installing
+
+from figures import emit  # noqa: E402
 
 from uwmap.robot_agent.registration import Guess, prepare_frame, register  # noqa: E402
 
@@ -638,10 +639,7 @@ def main() -> None:
     args = ap.parse_args()
     out = run(args)
     print_table(out)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(out, indent=1))
-        print(f"wrote {args.json}")
+    emit(out, args.json, show=False)
 
 
 if __name__ == "__main__":

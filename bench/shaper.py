@@ -15,7 +15,6 @@ four lockstep agents:
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import socket
 import statistics
@@ -26,6 +25,7 @@ import time
 from pathlib import Path
 
 import zenoh
+from figures import emit
 
 from uwmap.common.keys import MissionKeys
 from uwmap.common.session import ConnectionOptions, open_session
@@ -222,9 +222,7 @@ def main() -> int:
         "saturation: 4800 bit/s half-duplex mesh, every robot offers each peer 1000 B "
         "per step, 60 steps"
     )
-    print(json.dumps(figures, indent=2))
-    if args.json:
-        args.json.write_text(json.dumps(figures, indent=2) + "\n", encoding="utf-8")
+    emit(figures, args.json)
     return 0
 
 

@@ -10,13 +10,13 @@ vertex; a 128x128 frame as JPEG q30 about 1,213 bytes (std 347).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
+from figures import emit
 
 from uwmap.common.cli_args import add_mission_args, mission_from_args
 from uwmap.mosaic_source.camera import camera_from_config
@@ -96,11 +96,7 @@ def main() -> int:
         "back_edges_std": round(stats.back_edges_std, 3),
         "inter_robot_overlapping_pairs": stats.inter_robot_pairs,
     }
-    print(json.dumps(result | {"extra": extra}, indent=2))
-    if args.json:
-        out = Path(args.json)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result | {"extra": extra}, indent=2) + "\n")
+    emit(result | {"extra": extra}, args.json and Path(args.json))
     return 0
 
 

@@ -12,7 +12,6 @@ the agent's own work either way. Feeds issue 8's "<= 20% more wall time" check.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import statistics
 import tempfile
@@ -21,6 +20,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from figures import emit
 
 from uwmap.common.viewer import NullViewer, Viewer
 from uwmap.robot_agent.messages import VertexRef
@@ -120,10 +120,7 @@ def main() -> None:
         "ms_per_step_null": 1e3 * statistics.median(null_s) / STEPS,
         "rrd_bytes": rrd_bytes,
     }
-    print(json.dumps(result, indent=2))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    emit(result, args.json)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from figures import emit
+
 
 def run_mission(out_dir: Path, extra: list[str]) -> tuple[dict, float]:
     """metrics.json of one ``uwmap run`` and the command's own wall time."""
@@ -68,10 +70,7 @@ def main() -> None:
         "command_s_on": statistics.median(totals["on"]),
         "runs": {"wall_s_off": walls["off"], "wall_s_on": walls["on"]},
     }
-    print(json.dumps(result, indent=2))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    emit(result, args.json)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,6 @@ import json
 import os
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -19,7 +18,7 @@ import pytest
 
 from uwmap.common.keys import MissionKeys
 from uwmap.common.mission import load_mission
-from uwmap.common.session import ConnectionOptions, open_session
+from uwmap.common.session import ConnectionOptions, free_tcp_port, open_session
 
 MISSION = """
 name = "agent_e2e"
@@ -50,12 +49,6 @@ frames = 24
 """
 
 
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
 def _wait(condition, timeout_s: float, what: str, procs: dict) -> None:
     deadline = time.monotonic() + timeout_s
     while not condition():
@@ -76,7 +69,7 @@ def test_two_agents_and_a_shaper_make_an_inter_robot_edge(tmp_path: Path):
     mission_path.write_text(MISSION, encoding="utf-8")
     mission = load_mission(mission_path)
     keys = MissionKeys(mission.name)
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     hub = ConnectionOptions(listen=(endpoint,), multicast_scouting=False)
     child = ConnectionOptions(
         connect=(endpoint,), listen=("tcp/127.0.0.1:0",), multicast_scouting=False

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -16,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from uwmap.common.keys import MissionKeys
-from uwmap.common.session import ConnectionOptions, open_session
+from uwmap.common.session import ConnectionOptions, free_tcp_port, open_session
 from uwmap.common.wire import (
     PRIORITY_BULK,
     PRIORITY_GRAPH,
@@ -28,12 +27,6 @@ from uwmap.common.wire import (
 from uwmap.link_shaper.stats_wire import StatsReport
 
 pytestmark = pytest.mark.slow
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def wait_for(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
@@ -75,7 +68,7 @@ class Inbox:
 
 
 def test_shaper_process_lockstep_deliveries_backlogs_and_sigint(tmp_path: Path) -> None:
-    port = free_port()
+    port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     mission = f"shapertest{port}"
     keys = MissionKeys(mission)

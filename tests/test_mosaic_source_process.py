@@ -3,18 +3,17 @@
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 import threading
-import time
 import uuid
 from pathlib import Path
 
 import pytest
+from helpers import wait_until
 
 from uwmap.common.keys import MissionKeys
-from uwmap.common.session import ConnectionOptions, open_session
+from uwmap.common.session import ConnectionOptions, free_tcp_port, open_session
 from uwmap.common.wire import CameraFrame, ClockTick, DoneReport, TruthPose
 
 MISSION = """
@@ -38,27 +37,12 @@ start_step = 5
 """
 
 
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def wait_until(condition, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.02)
-    return condition()
-
-
 def run_source(tmp_path: Path, *, answer: tuple[int, ...], timeout_s: float) -> dict:
     """Start the source, play the agents of ``answer`` and collect what it publishes."""
     name = f"t{uuid.uuid4().hex[:10]}"  # a mission of its own: other tests cannot interfere
     mission = tmp_path / "mission.toml"
     mission.write_text(MISSION.format(name=name, cache=tmp_path / "cache", timeout=timeout_s))
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     keys = MissionKeys(name)
     got: dict = {"ticks": [], "frames": [], "truth": []}
     final = threading.Event()

@@ -53,6 +53,7 @@ def render(
     heading: float,
     scale: float,
     shape: tuple[int, int] = (N, N),
+    interpolation: int = cv2.INTER_CUBIC,
 ) -> np.ndarray:
     """Frame whose centred pixel q sees texture point centre + scale R(heading) q."""
     rows, cols = shape
@@ -64,7 +65,7 @@ def render(
         tex,
         m,
         (cols, rows),
-        flags=cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP,
+        flags=interpolation | cv2.WARP_INVERSE_MAP,
         borderMode=cv2.BORDER_REFLECT,
     )
 
@@ -308,13 +309,8 @@ def test_no_bias_adds_up_along_a_straight_leg() -> None:
         forward = np.array([np.cos(heading), np.sin(heading)])
         frames = []
         for k in range(8):
-            centre = np.array([256.0, 256.0]) + (k - 3.5) * step * forward
-            c, s = np.cos(heading), np.sin(heading)
-            a = np.array([[c, -s], [s, c]])
-            m = np.hstack([a, (centre - a @ np.array([(N - 1) / 2, (N - 1) / 2]))[:, None]])
-            img = cv2.warpAffine(
-                TEXTURE, m, (N, N), flags=cv2.INTER_LANCZOS4 | cv2.WARP_INVERSE_MAP
-            )
+            centre = tuple(256.0 + (k - 3.5) * step * forward)
+            img = render(TEXTURE, centre, heading, 1.0, interpolation=cv2.INTER_LANCZOS4)
             frames.append(prepare_frame(np.clip(np.rint(img), 0, 255).astype(np.uint8)))
         for ref, mov in zip(frames[:-1], frames[1:], strict=True):
             r = register(ref, mov, guess=Guess(0.0, 1.0))

@@ -12,7 +12,6 @@ import os
 import queue
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -20,10 +19,11 @@ import uuid
 from pathlib import Path
 
 import pytest
+from helpers import wait_until
 
 from uwmap.common.keys import MissionKeys
 from uwmap.common.liveliness import SOURCE_GONE_EXIT_CODE, TokenWatch
-from uwmap.common.session import ConnectionOptions, open_session
+from uwmap.common.session import ConnectionOptions, free_tcp_port, open_session
 from uwmap.common.wire import ClockTick
 
 MISSION = """
@@ -66,23 +66,8 @@ LINE = re.compile(
 )
 
 
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
-def wait_until(condition, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.01)
-    return condition()
-
-
 def test_token_watch_sees_a_drop_only_of_a_token_it_saw() -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     keys = MissionKeys(f"watch{uuid.uuid4().hex[:8]}")
     listen = ConnectionOptions(listen=(endpoint,), multicast_scouting=False)
     connect = ConnectionOptions(connect=(endpoint,), multicast_scouting=False)
@@ -120,7 +105,7 @@ def test_shaper_and_agents_exit_3_with_their_outputs_when_the_source_is_killed(
     )
     keys = MissionKeys(name)
     out = tmp_path / "run"
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     hub = ConnectionOptions(listen=(endpoint,), multicast_scouting=False)
     child = ConnectionOptions(
         connect=(endpoint,), listen=("tcp/127.0.0.1:0",), multicast_scouting=False

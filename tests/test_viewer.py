@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import rrd_rows
 
 from uwmap.common.errors import UwmapError
 from uwmap.common.viewer import (
@@ -107,12 +108,7 @@ def _rows(path: Path) -> dict[str, Counter[str]]:
     (store,) = reader.recordings()  # both processes landed in ONE recording
     assert store.recording_id == recording_id_for(MISSION, RUN_ID)
     assert store.application_id == "uwmap"
-    rows: dict[str, Counter[str]] = {}
-    for chunk in reader.stream(store=store):
-        batch = chunk.to_record_batch()
-        per = rows.setdefault(chunk.entity_path, Counter())
-        for name in batch.schema.names:
-            per[name] += len(batch) - batch.column(name).null_count
+    rows = rrd_rows(reader, store)
     assert reader.blueprints(), "the launcher's blueprint is in the merged recording"
     return rows
 

@@ -16,6 +16,7 @@ from itertools import combinations
 from pathlib import Path
 
 import pytest
+from helpers import rrd_rows
 
 pytestmark = pytest.mark.slow
 
@@ -46,15 +47,11 @@ def recording(run_dir: Path) -> dict:
     reader = rc.RrdReader(run_dir / "recording.rrd")
     (store,) = reader.recordings()  # every process landed in ONE recording
     assert store.application_id == "uwmap"
-    rows: dict[str, Counter[str]] = {}
+    rows = rrd_rows(reader, store)
     events: dict[str, list[str]] = {}
     for chunk in reader.stream(store=store):
-        batch = chunk.to_record_batch()
-        per = rows.setdefault(chunk.entity_path, Counter())
-        for name in batch.schema.names:
-            per[name] += len(batch) - batch.column(name).null_count
         if chunk.entity_path.startswith("/events/"):
-            texts = batch.column("TextLog:text").to_pylist()
+            texts = chunk.to_record_batch().column("TextLog:text").to_pylist()
             events.setdefault(chunk.entity_path, []).extend(t[0] for t in texts if t)
     assert reader.blueprints(), "the launcher's blueprint is in the merged recording"
     return {"rows": rows, "events": events}

@@ -15,11 +15,14 @@ so a normal end may show the drop first: a process gives up only once the drop i
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from pathlib import Path
 
 import zenoh
+
+from uwmap.common.keys import MissionKeys
 
 SOURCE_GONE_EXIT_CODE = 3  # an agent or the shaper whose source went away without a final tick
 SOURCE_GONE_GRACE_S = 0.5  # how long a final tick may trail the source's dropped token
@@ -64,3 +67,19 @@ def source_gone_line(process: str, step: int | None, outputs: Path | None) -> st
         f"outputs written to {outputs}" if outputs is not None else "no --out: nothing written"
     )
     return f"{process}: mission source went away {at} (its liveliness token dropped); {written}"
+
+
+class SourceWatch(TokenWatch):
+    """The mission source's token, as the agents and the shaper watch it."""
+
+    def __init__(self, session: zenoh.Session, keys: MissionKeys) -> None:
+        super().__init__(session, keys.alive("source"))
+
+    def went_away(self) -> bool:
+        """Whether the source dropped its token long enough ago for a trailing final tick."""
+        return self.gone_for(SOURCE_GONE_GRACE_S)
+
+    def report(self, process: str, step: int | None, outputs: Path | None) -> int:
+        """Say on stderr that the source went away; the exit code to return."""
+        print(source_gone_line(process, step, outputs), file=sys.stderr, flush=True)
+        return SOURCE_GONE_EXIT_CODE

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import socket
 import threading
 from dataclasses import dataclass, field
 from typing import Literal
@@ -117,3 +118,10 @@ def declare_lossless_publisher(session: zenoh.Session, key: str) -> zenoh.Publis
         congestion_control=zenoh.CongestionControl.BLOCK,
         reliability=zenoh.Reliability.RELIABLE,
     )
+
+
+def free_tcp_port() -> int:
+    """A TCP port on loopback that nothing listens on right now (for a private router)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])

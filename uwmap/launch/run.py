@@ -9,7 +9,6 @@ when one fails, and on success evaluates the maps and writes the run folder.
 from __future__ import annotations
 
 import queue
-import socket
 import sys
 import time
 from dataclasses import dataclass
@@ -19,7 +18,7 @@ from pathlib import Path
 from uwmap.common.errors import UwmapError, WireError
 from uwmap.common.keys import MissionKeys
 from uwmap.common.mission import Mission, mission_to_toml
-from uwmap.common.session import ConnectionOptions, open_session
+from uwmap.common.session import ConnectionOptions, free_tcp_port, open_session
 from uwmap.common.wire import ClockTick, TruthPose
 from uwmap.launch.children import ProcessGroup, uwmap_argv
 from uwmap.launch.progress import ProgressLine
@@ -60,12 +59,6 @@ def default_out_dir(strategy: str, root: Path = Path("runs")) -> Path:
         suffix += 1
         candidate = root / f"{stamp}-{strategy}-{suffix}"
     return candidate
-
-
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 def run_processes(

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import logging
 import queue
-import sys
 import threading
 import time
 from collections import deque
@@ -21,12 +20,7 @@ import zenoh
 
 from uwmap.common.errors import WireError
 from uwmap.common.keys import MissionKeys
-from uwmap.common.liveliness import (
-    SOURCE_GONE_EXIT_CODE,
-    SOURCE_GONE_GRACE_S,
-    TokenWatch,
-    source_gone_line,
-)
+from uwmap.common.liveliness import SourceWatch
 from uwmap.common.mission import Mission
 from uwmap.common.session import (
     ConnectionOptions,
@@ -197,7 +191,7 @@ def main(
         if mission.link.propagation_delay:
             subscribers += [subscribe(session, keys.truth(r), "truth") for r in mission.robot_ids]
         token = session.liveliness().declare_token(keys.alive("shaper"))
-        source = TokenWatch(session, keys.alive("source"))
+        source = SourceWatch(session, keys)
         source_gone = False
         while not stop.is_set() and not loop.finished:
             drained = False
@@ -209,7 +203,7 @@ def main(
                 drained = True
             loop.run_ready_ticks()
             # nothing left to handle: a final tick trailing the drop would be in by now
-            if drained and not loop.final_pending() and source.gone_for(SOURCE_GONE_GRACE_S):
+            if drained and not loop.final_pending() and source.went_away():
                 source_gone = True
                 break
         token.undeclare()
@@ -221,6 +215,5 @@ def main(
     if out_dir is not None:
         write_accounting(out_dir, loop.reports, shaper.totals)
     if source_gone:
-        print(source_gone_line("shaper", loop.heard_step(), out_dir), file=sys.stderr, flush=True)
-        return SOURCE_GONE_EXIT_CODE
+        return source.report("shaper", loop.heard_step(), out_dir)
     return 0

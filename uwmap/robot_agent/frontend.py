@@ -19,7 +19,7 @@ one costs the search it did not save (`registration.register`).
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -73,7 +73,7 @@ class FrontendCounters:
     registrations: int = 0
     guided: int = 0  # registrations given a rotation and scale guess
     # edges proposed, by the registration stage that found them: guess/spectral/exhaustive
-    trusted_by_search: dict[str, int] = field(default_factory=dict)
+    trusted_by_search: Counter[str] = field(default_factory=Counter)
     untrusted: int = 0
     scale_inconsistent: int = 0
     skip_edges: int = 0
@@ -156,8 +156,7 @@ class Frontend:
         ):
             self.counters.scale_inconsistent += 1
             return Proposal(None, "scale_inconsistent")
-        search = getattr(reg, "search", "") or "unknown"
-        self.counters.trusted_by_search[search] = self.counters.trusted_by_search.get(search, 0) + 1
+        self.counters.trusted_by_search[reg.search] += 1
         raw = (reg.dx_px, reg.dy_px, reg.rotation_rad, log_scale, np.asarray(reg.covariance))
         return Proposal(Edge(reference, moving, kind, measurement, cov), "", raw)
 

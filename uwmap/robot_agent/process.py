@@ -16,7 +16,6 @@ and dropped.
 from __future__ import annotations
 
 import queue
-import sys
 import threading
 import time
 from collections import deque
@@ -26,12 +25,7 @@ from pathlib import Path
 
 from uwmap.common.errors import WireError
 from uwmap.common.keys import MissionKeys
-from uwmap.common.liveliness import (
-    SOURCE_GONE_EXIT_CODE,
-    SOURCE_GONE_GRACE_S,
-    TokenWatch,
-    source_gone_line,
-)
+from uwmap.common.liveliness import SourceWatch
 from uwmap.common.mission import AGENT_WAIT_FACTOR, Mission
 from uwmap.common.run_layout import robot_dir
 from uwmap.common.session import (
@@ -235,7 +229,7 @@ def main(
             session.declare_subscriber(keys.modem_backlog(robot), enqueue("backlog")),
         ]
         token = session.liveliness().declare_token(keys.alive(f"agent/{robot}"))
-        source = TokenWatch(session, keys.alive("source"))
+        source = SourceWatch(session, keys)
         source_gone = False
         view.start()
         try:
@@ -248,7 +242,7 @@ def main(
                         loop.bad(f"{kind}:{exc.reason}")
                 except queue.Empty:
                     # nothing left to handle: a final tick trailing the drop would be in by now
-                    if source.gone_for(SOURCE_GONE_GRACE_S):
+                    if source.went_away():
                         source_gone = True
                         loop.finish()
                         break
@@ -262,9 +256,8 @@ def main(
         write_outputs(out_dir, agent, start_steps=start_steps, step_s=mission.clock.step_s)
     if source_gone:
         step = loop.tick.step if loop.tick is not None else None
-        line = source_gone_line(f"agent {robot}", step, robot_dir(out_dir, robot))
-        print(line, file=sys.stderr, flush=True)
+        code = source.report(f"agent {robot}", step, robot_dir(out_dir, robot))
+    else:
+        code = 0 if loop.finished else 130
     view.finish()  # the final solve of write_outputs, on the map
-    if source_gone:
-        return SOURCE_GONE_EXIT_CODE
-    return 0 if loop.finished else 130
+    return code
