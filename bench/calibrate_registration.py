@@ -1,4 +1,4 @@
-"""Derive the measured constants of `uwmap.robot_agent.registration_calibration`.
+"""Derive the measured constants of `uwmap.robot_agent.registration.calibration`.
 
     python bench/calibrate_registration.py
 
@@ -27,7 +27,7 @@ _spec.loader.exec_module(bench)
 
 import numpy as np  # noqa: E402
 
-from uwmap.robot_agent import registration_calibration as calib  # noqa: E402
+from uwmap.robot_agent.registration import calibration as calib  # noqa: E402
 from uwmap.robot_agent.registration import prepare_frame, register  # noqa: E402
 
 TEXTURE_SEED = 7

@@ -13,8 +13,9 @@ from pathlib import Path
 import numpy as np
 from figures import emit
 
+from uwmap.common.vertex import VertexRef
 from uwmap.robot_agent.codec import IMAGE_OVERHEAD_BYTES, MessageCodec, encode_jpeg
-from uwmap.robot_agent.messages import ImageMessage, StartMessage, VertexRef, similarity_update
+from uwmap.robot_agent.messages import ImageMessage, StartMessage, similarity_update
 
 ROBOTS = (1, 2, 3, 4)
 

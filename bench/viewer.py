@@ -22,8 +22,8 @@ import cv2
 import numpy as np
 from figures import emit
 
-from uwmap.common.viewer import NullViewer, Viewer
-from uwmap.robot_agent.messages import VertexRef
+from uwmap.common.vertex import VertexRef
+from uwmap.viewer import NullViewer, Viewer
 
 STEPS = 438
 MOVE_EVERY = 10
@@ -100,8 +100,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
 
-    from uwmap.common.viewer import recording_id_for
-    from uwmap.common.viewer_rerun import RerunViewer
+    from uwmap.viewer.recording import recording_id_for
+    from uwmap.viewer.rerun_viewer import RerunViewer
 
     rerun_s, null_s, rrd_bytes = [], [], 0
     with tempfile.TemporaryDirectory() as tmp:

@@ -30,11 +30,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from uwmap.common.mission import load_mission
-from uwmap.common.viewer import add_viewer_args, viewer_from_args
+from uwmap.mission.loading import load_mission
+from uwmap.viewer.flags import add_viewer_args, viewer_from_args
 from uwmap.launch.recording import merge_recordings
 from uwmap.mosaic_source.camera import camera_from_config
-from uwmap.mosaic_source.paths import team_paths
+from uwmap.mission.paths import team_paths
 from uwmap.mosaic_source.scene_cache import cache_dir, cached_scene
 from uwmap.robot_agent.messages import VertexRef
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 camera = pytest.importorskip("uwmap.mosaic_source.camera")
-paths = pytest.importorskip("uwmap.mosaic_source.paths")
+paths = pytest.importorskip("uwmap.mission.paths")
 scene_mod = pytest.importorskip("uwmap.mosaic_source.scene")
 
 from uwmap.robot_agent import pose as P  # noqa: E402

@@ -17,8 +17,9 @@ import numpy as np
 import pytest
 
 from uwmap.common.keys import MissionKeys
-from uwmap.common.mission import load_mission
-from uwmap.common.session import ConnectionOptions, free_tcp_port, open_session
+from uwmap.mission.loading import load_mission
+from uwmap.common.connection import ConnectionOptions, free_tcp_port
+from uwmap.common.session import open_session
 
 MISSION = """
 name = "agent_e2e"

@@ -9,9 +9,9 @@ import gtsam
 import numpy as np
 import pytest
 
+from uwmap.common.vertex import VertexRef
 from uwmap.common.wire import Envelope
 from uwmap.robot_agent.agent import RobotAgent
-from uwmap.robot_agent.messages import VertexRef
 from uwmap.robot_agent.registration import Registration
 from uwmap.robot_agent.strategy import NearestToPeer, NoExchange
 

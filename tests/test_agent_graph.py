@@ -8,9 +8,9 @@ import gtsam
 import numpy as np
 import pytest
 
+from uwmap.common.vertex import VertexRef
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.graph import Edge, PoseGraph
-from uwmap.robot_agent.messages import VertexRef
 
 R1 = 1
 

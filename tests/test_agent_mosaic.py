@@ -3,9 +3,9 @@
 import cv2
 import numpy as np
 
+from uwmap.common.vertex import VertexRef
 from uwmap.mosaic_source.camera import Camera
-from uwmap.mosaic_source.paths import Pose
-from uwmap.robot_agent.messages import VertexRef
+from uwmap.mission.paths import Pose
 from uwmap.robot_agent.mosaic import render_mosaic
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from uwmap.common.errors import MissionError
-from uwmap.common.mission import LinkConfig
+from uwmap.mission.model import LinkConfig
 from uwmap.common.wire import PRIORITY_BULK, PRIORITY_GRAPH, BacklogReport, Envelope
 from uwmap.link_shaper.factory import shaper_from_link_config
 from uwmap.link_shaper.shaper import LinkShaper

@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 
 from uwmap.common.keys import MissionKeys
-from uwmap.common.session import ConnectionOptions, free_tcp_port, open_session
+from uwmap.common.connection import ConnectionOptions, free_tcp_port
+from uwmap.common.session import open_session
 from uwmap.common.wire import (
     PRIORITY_BULK,
     PRIORITY_GRAPH,

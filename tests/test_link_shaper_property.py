@@ -6,7 +6,7 @@ from __future__ import annotations
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uwmap.common.mission import LinkConfig
+from uwmap.mission.model import LinkConfig
 from uwmap.common.wire import Envelope
 from uwmap.link_shaper.factory import shaper_from_link_config
 from uwmap.link_shaper.gate import StepGate

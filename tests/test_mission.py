@@ -7,7 +7,7 @@ import tomllib
 import pytest
 
 from uwmap.common.errors import MissionError
-from uwmap.common.mission import load_mission, mission_to_toml, validate_mission
+from uwmap.mission.loading import load_mission, mission_to_toml, validate_mission
 
 
 def test_default_mission_holds_the_reference_values():

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from uwmap.common.errors import MissionError
-from uwmap.common.mission import PathConfig, load_mission
-from uwmap.mosaic_source.path_stats import back_edges, path_stats
-from uwmap.mosaic_source.paths import mission_steps, path_from_config, team_paths
+from uwmap.mission.loading import load_mission
+from uwmap.mission.model import PathConfig
+from uwmap.mission.path_stats import back_edges, path_stats
+from uwmap.mission.paths import mission_steps, path_from_config, team_paths
 
 SCENE = {"width_px": 4416, "height_px": 3312, "frame_px": 128}
 

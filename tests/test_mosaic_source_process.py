@@ -13,7 +13,8 @@ import pytest
 from helpers import wait_until
 
 from uwmap.common.keys import MissionKeys
-from uwmap.common.session import ConnectionOptions, free_tcp_port, open_session
+from uwmap.common.connection import ConnectionOptions, free_tcp_port
+from uwmap.common.session import open_session
 from uwmap.common.wire import CameraFrame, ClockTick, DoneReport, TruthPose
 
 MISSION = """

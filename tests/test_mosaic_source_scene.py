@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from uwmap.cli import main as uwmap
-from uwmap.common.mission import SceneConfig
+from uwmap.mission.model import SceneConfig
 from uwmap.mosaic_source.scene import SceneError, generate_scene
 from uwmap.mosaic_source.scene_cache import cached_scene, read_scene_file, scene_from_config
 

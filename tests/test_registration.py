@@ -10,7 +10,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uwmap.robot_agent import registration_refine, registration_warp
 from uwmap.robot_agent.registration import (
     Guess,
     PreparedFrame,
@@ -19,6 +18,8 @@ from uwmap.robot_agent.registration import (
     prepare_frame,
     register,
 )
+from uwmap.robot_agent.registration import refine as registration_refine
+from uwmap.robot_agent.registration import warp as registration_warp
 
 N = 128
 SAND_PHOTO = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"

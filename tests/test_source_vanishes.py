@@ -23,7 +23,8 @@ from helpers import wait_until
 
 from uwmap.common.keys import MissionKeys
 from uwmap.common.liveliness import SOURCE_GONE_EXIT_CODE, TokenWatch
-from uwmap.common.session import ConnectionOptions, free_tcp_port, open_session
+from uwmap.common.connection import ConnectionOptions, free_tcp_port
+from uwmap.common.session import open_session
 from uwmap.common.wire import ClockTick
 
 MISSION = """

@@ -20,13 +20,9 @@ import pytest
 from helpers import rrd_rows
 
 from uwmap.common.errors import UwmapError
-from uwmap.common.viewer import (
-    NullViewer,
-    Viewer,
-    add_viewer_args,
-    recording_id_for,
-    viewer_from_args,
-)
+from uwmap.viewer import NullViewer, Viewer
+from uwmap.viewer.flags import add_viewer_args, viewer_from_args
+from uwmap.viewer.recording import recording_id_for
 
 MISSION = "synthetic"
 RUN_ID = "run-42"
@@ -50,7 +46,7 @@ def _jpeg(seed: int) -> bytes:
 
 def log_agent(viewer: Viewer) -> dict[str, int]:
     """Robot 1's map over STEPS steps; returns what it logged (the known answer)."""
-    from uwmap.robot_agent.messages import VertexRef
+    from uwmap.common.vertex import VertexRef
 
     refs = [VertexRef(ROBOT, v) for v in range(OWN_TILES)]
     refs += [VertexRef(2, 100 + v) for v in range(RECEIVED_TILES)]
@@ -114,7 +110,8 @@ def _rows(path: Path) -> dict[str, Counter[str]]:
 
 
 def test_two_processes_one_recording(tmp_path: Path) -> None:
-    from uwmap.launch.recording import RECORDING_FILE, merge_recordings
+    from uwmap.common.run_layout import RECORDING_FILE
+    from uwmap.launch.recording import merge_recordings
 
     children = [
         subprocess.Popen([sys.executable, __file__, role, str(tmp_path)])
@@ -158,8 +155,8 @@ def test_two_processes_one_recording(tmp_path: Path) -> None:
 
 
 def test_null_viewer_matches_the_protocol() -> None:
-    from uwmap.common.viewer_rerun import RerunViewer
-    from uwmap.common.viewer_thread import BackgroundViewer
+    from uwmap.viewer.background import BackgroundViewer
+    from uwmap.viewer.rerun_viewer import RerunViewer
 
     def public(cls: type) -> dict[str, list[str]]:
         return {
@@ -197,9 +194,9 @@ def test_recording_id_is_shared_per_run() -> None:
 
 def test_tile_transform_agrees_with_the_camera() -> None:
     """An image point q (Rerun image coordinates) lands where the camera put pixel q - 0.5."""
-    from uwmap.common.viewer_rerun import tile_transform
     from uwmap.mosaic_source.camera import frame_to_world
-    from uwmap.mosaic_source.paths import Pose
+    from uwmap.mission.paths import Pose
+    from uwmap.viewer.rerun_viewer import tile_transform
 
     pose = Pose(x_px=500.0, y_px=300.0, heading_rad=0.7, scale=1.3)
     translation, quat_xyzw, scale = tile_transform((500.0, 300.0, 0.7, 1.3), 128)

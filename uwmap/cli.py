@@ -1,31 +1,40 @@
 """The ``uwmap`` command: one entry point, a subcommand per job.
 
-Argument parsing lives here only; each subcommand's module exposes
-``add_arguments(parser)`` and ``run(args) -> int`` (and may set ``EPILOG``, the end of its
-``--help``) and imports heavy libraries lazily, so ``uwmap --version`` stays quick.
+Argument parsing lives here only; each subcommand's module (``cmd_<name>.py`` in the
+package it belongs to) exposes ``add_arguments(parser)`` and ``run(args) -> int`` and may
+set ``EPILOG``, the end of its ``--help`` (its exit codes). Only the module of the command
+being run is imported, and it imports heavy libraries only in ``run``: ``uwmap --version``
+and ``uwmap <command> --help`` stay quick, and so does the start of every child process.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import sys
 import typing
 from collections.abc import Sequence
 
 from uwmap import __version__
-from uwmap.common.errors import UwmapError
+from uwmap.common.errors import EXIT_INTERRUPTED, UwmapError
 
 # name -> (module with add_arguments/run, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "mission": ("uwmap.launch.mission_cmd", "show a resolved mission"),
-    "source": ("uwmap.mosaic_source.entry", "the world: scene, paths, camera frames, clock"),
-    "scene": ("uwmap.mosaic_source.scene_cmd", "draw the scene with every robot's path"),
-    "run": ("uwmap.launch.run_cmd", "run a mission: every process, evaluated, with a report"),
-    "experiment": ("uwmap.launch.experiment_cmd", "run none, full and multi: the seed's Table I"),
-    "shaper": ("uwmap.link_shaper.entry", "the acoustic channel: shape robot-to-robot traffic"),
-    "agent": ("uwmap.robot_agent.entry", "one robot: registration, pose graph, exchange strategy"),
-    "view": ("uwmap.launch.recording", "open a run's Rerun recording"),
+    "mission": ("uwmap.mission.cmd_mission", "show a resolved mission"),
+    "source": ("uwmap.mosaic_source.cmd_source", "the world: scene, paths, camera frames, clock"),
+    "scene": ("uwmap.mosaic_source.cmd_scene", "draw the scene with every robot's path"),
+    "run": ("uwmap.launch.cmd_run", "run a mission: every process, evaluated, with a report"),
+    "experiment": ("uwmap.launch.cmd_experiment", "run none, full and multi: the seed's Table I"),
+    "shaper": (
+        "uwmap.link_shaper.cmd_shaper",
+        "the acoustic channel: shape robot-to-robot traffic",
+    ),
+    "agent": (
+        "uwmap.robot_agent.cmd_agent",
+        "one robot: registration, pose graph, exchange strategy",
+    ),
+    "view": ("uwmap.launch.cmd_view", "open a run's Rerun recording"),
 }
 
 
@@ -36,7 +45,14 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _command_in(argv: Sequence[str]) -> str | None:
+    """The subcommand ``argv`` names: its first word that is not an option."""
+    return next((word for word in argv if not word.startswith("-")), None)
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser; only ``command``'s module is imported to add its flags (the others
+    are listed with their help line, which is all ``uwmap --help`` shows)."""
     parser = OneLineParser(
         prog="uwmap",
         description="Cooperative underwater photo-mapping under acoustic bandwidth limits.",
@@ -47,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     subparsers.required = True
     for name, (module_name, help_text) in COMMANDS.items():
+        if name != command:
+            subparsers.add_parser(name, help=help_text)
+            continue
         module = importlib.import_module(module_name)
         sub = subparsers.add_parser(
             name,
@@ -60,17 +79,41 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _LogFormat(logging.Formatter):
+    """``uwmap agent 2: message``; warnings and errors say so after the name."""
+
+    def __init__(self, label: str) -> None:
+        super().__init__()
+        self.label = label
+
+    def format(self, record: logging.LogRecord) -> str:
+        level = "" if record.levelno < logging.WARNING else f"{record.levelname.lower()}: "
+        return f"uwmap {self.label}: {level}{record.getMessage()}"
+
+
+def configure_logging(args: argparse.Namespace) -> None:
+    """One line per message on stderr, named after the process (``agent 2``, ``shaper``)."""
+    robot = getattr(args, "robot", None)
+    label = args.command if robot is None else f"{args.command} {robot}"
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_LogFormat(label))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(logging.INFO)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse, dispatch, and turn project errors into one line on stderr."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(_command_in(argv)).parse_args(argv)
+    configure_logging(args)
     try:
         return int(args._run(args) or 0)
     except UwmapError as exc:
         print(f"uwmap {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return exc.exit_code
     except KeyboardInterrupt:
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

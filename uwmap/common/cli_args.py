@@ -1,11 +1,15 @@
-"""Command-line flags that every process shares: the mission and its overrides."""
+"""Command-line flags that every process shares: the mission, its overrides, Zenoh's.
+
+Only argparse and the mission model here: a command's flags parse without Zenoh.
+"""
 
 from __future__ import annotations
 
 import argparse
 
-from uwmap.common.mission import Mission, load_mission
-from uwmap.common.session import add_connection_args, connection_from_args
+from uwmap.common.connection import add_connection_args, connection_from_args
+from uwmap.mission.loading import load_mission
+from uwmap.mission.model import Mission
 
 __all__ = [
     "add_connection_args",

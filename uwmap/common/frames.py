@@ -1,5 +1,5 @@
 """Where a frame lies in the world, written once for the camera that renders it and the
-mosaic that puts it back.
+mosaic that puts it back, and the one way angles are wrapped.
 
 World frame = the scene's pixel grid (x right, y down, origin at the centre of the
 top-left pixel). A frame of N x N pixels with centre c = (N - 1) / 2 maps its pixel
@@ -10,8 +10,20 @@ top-left pixel). A frame of N x N pixels with centre c = (N - 1) / 2 maps its pi
 """
 
 import math
+from typing import overload
 
 import numpy as np
+
+
+@overload
+def wrap_angle(angle_rad: float) -> float: ...
+@overload
+def wrap_angle(angle_rad: np.ndarray) -> np.ndarray: ...
+def wrap_angle(angle_rad: float | np.ndarray) -> float | np.ndarray:
+    """An angle (or an array of them) wrapped into [-pi, pi)."""
+    if isinstance(angle_rad, np.ndarray):
+        return (angle_rad + np.pi) % (2.0 * np.pi) - np.pi
+    return (float(angle_rad) + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def frame_to_world(

@@ -63,3 +63,24 @@ class MissionKeys:
     @property
     def alive_all(self) -> str:
         return self._key("alive", "**")
+
+    # --- parsing: the inverse of the keys above -------------------------------------------
+
+    def _leaves(self, key: str) -> list[str] | None:
+        prefix = self._key("")
+        return key.removeprefix(prefix).split("/") if key.startswith(prefix) else None
+
+    def robot_of(self, key: str) -> int | None:
+        """The robot a per-robot key names (``camera/<r>``, ``modem/<r>/tx``, ...), or None
+        for a key of another mission or without a robot."""
+        leaves = self._leaves(key)
+        if not leaves or len(leaves) < 2 or not leaves[1].isdigit():
+            return None
+        return int(leaves[1]) if leaves[0] in ("camera", "truth", "modem", "agent") else None
+
+    def process_of(self, alive_key: str) -> str | None:
+        """The process a liveliness key names (``alive/agent/2`` -> ``agent/2``), or None."""
+        leaves = self._leaves(alive_key)
+        if not leaves or leaves[0] != "alive" or len(leaves) < 2:
+            return None
+        return "/".join(leaves[1:])

@@ -8,23 +8,24 @@ so a process started before the one it watches keeps waiting for it.
 
 The agents and the shaper watch ``alive/source``: the source ends a mission with a final
 ``ClockTick``, and when its token drops without one they finish with what they have and exit
-with ``SOURCE_GONE_EXIT_CODE``. The tick and the drop travel on different Zenoh priorities,
+with ``EXIT_SOURCE_GONE``. The tick and the drop travel on different Zenoh priorities,
 so a normal end may show the drop first: a process gives up only once the drop is
 ``SOURCE_GONE_GRACE_S`` old and everything received so far has been handled.
 """
 
 from __future__ import annotations
 
-import sys
+import logging
 import threading
 import time
 from pathlib import Path
 
 import zenoh
 
+from uwmap.common.errors import EXIT_SOURCE_GONE
 from uwmap.common.keys import MissionKeys
 
-SOURCE_GONE_EXIT_CODE = 3  # an agent or the shaper whose source went away without a final tick
+log = logging.getLogger("uwmap.liveliness")
 SOURCE_GONE_GRACE_S = 0.5  # how long a final tick may trail the source's dropped token
 
 
@@ -60,13 +61,13 @@ class TokenWatch:
         self._subscriber.undeclare()
 
 
-def source_gone_line(process: str, step: int | None, outputs: Path | None) -> str:
-    """The one line a process prints on stderr when its source went away."""
+def source_gone_line(step: int | None, outputs: Path | None) -> str:
+    """The one line a process logs when its source went away."""
     at = f"at step {step}" if step is not None else "before step 0"
     written = (
         f"outputs written to {outputs}" if outputs is not None else "no --out: nothing written"
     )
-    return f"{process}: mission source went away {at} (its liveliness token dropped); {written}"
+    return f"mission source went away {at} (its liveliness token dropped); {written}"
 
 
 class SourceWatch(TokenWatch):
@@ -79,7 +80,7 @@ class SourceWatch(TokenWatch):
         """Whether the source dropped its token long enough ago for a trailing final tick."""
         return self.gone_for(SOURCE_GONE_GRACE_S)
 
-    def report(self, process: str, step: int | None, outputs: Path | None) -> int:
-        """Say on stderr that the source went away; the exit code to return."""
-        print(source_gone_line(process, step, outputs), file=sys.stderr, flush=True)
-        return SOURCE_GONE_EXIT_CODE
+    def report(self, step: int | None, outputs: Path | None) -> int:
+        """Say (in the log) that the source went away; the exit code to return."""
+        log.warning("%s", source_gone_line(step, outputs))
+        return EXIT_SOURCE_GONE

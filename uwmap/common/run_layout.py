@@ -1,8 +1,48 @@
-"""Where the processes of a run write into its folder (the agents write, the launcher reads)."""
+"""The run folder, named once: every process and the launcher write and read it through
+these names.
+
+    <run>/mission.toml                     the mission as it was used
+    <run>/logs/<process>.log               each child's output (uwmap run)
+    <run>/truth/robot_<r>.tum              the true trajectories
+    <run>/link_stats.jsonl, link_totals.json   the shaper's accounting
+    <run>/robot_<r>/graph.g2o, trajectory_robot_<o>.tum, counters.json, mosaic.png
+    <run>/metrics.json, report.md, errors.png, bandwidth.png, mosaic.png
+    <run>/<process>.rrd -> recording.rrd   the Rerun recording, merged after the run
+    <run>/experiment.json, table.md        uwmap experiment (one sub-folder per strategy)
+"""
 
 from pathlib import Path
 
-MOSAIC_FILE = "mosaic.png"
+MISSION_FILE = "mission.toml"
+MOSAIC_FILE = "mosaic.png"  # a robot's final mosaic, and the launcher's sheet of them all
+LINK_STATS_FILE = "link_stats.jsonl"  # one JSON object per channel per step
+LINK_TOTALS_FILE = "link_totals.json"  # end-to-end totals and refusals by reason
+RECORDING_FILE = "recording.rrd"
+COUNTERS_FILE = "counters.json"
+GRAPH_FILE = "graph.g2o"
+METRICS_FILE = "metrics.json"
+REPORT_FILE = "report.md"
+ERRORS_PLOT = "errors.png"
+BANDWIDTH_PLOT = "bandwidth.png"
+EXPERIMENT_FILE = "experiment.json"
+TABLE_FILE = "table.md"
+
+
+def mission_file(run_dir: Path) -> Path:
+    return Path(run_dir) / MISSION_FILE
+
+
+def logs_dir(run_dir: Path) -> Path:
+    return Path(run_dir) / "logs"
+
+
+def truth_file(run_dir: Path, robot: int) -> Path:
+    """The TUM file of ``robot``'s true trajectory."""
+    return Path(run_dir) / "truth" / f"robot_{robot}.tum"
+
+
+def report_file(run_dir: Path) -> Path:
+    return Path(run_dir) / REPORT_FILE
 
 
 def robot_dir(out_dir: Path, robot: int) -> Path:

@@ -13,6 +13,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from uwmap.common.frames import wrap_angle
+
 # (owner robot, vertex index) -> (x_px, y_px, heading_rad)
 VertexKey = tuple[int, int]
 Poses = Mapping[VertexKey, tuple[float, float, float]]
@@ -30,11 +32,6 @@ class MapErrors:
 
     def as_dict(self) -> dict:
         return asdict(self)
-
-
-def wrap_angle(angle_rad: np.ndarray) -> np.ndarray:
-    """Angles wrapped into [-pi, pi)."""
-    return (np.asarray(angle_rad) + np.pi) % (2 * np.pi) - np.pi
 
 
 def vertex_errors(estimate: Poses, truth: Poses) -> tuple[list[VertexKey], np.ndarray]:

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from uwmap.common.errors import UwmapError
+from uwmap.common.run_layout import LINK_STATS_FILE
 from uwmap.link_shaper.accounting import KIND_PAIR
-from uwmap.link_shaper.output import STATS_FILE
 
 
 @dataclass(frozen=True)
@@ -52,7 +52,7 @@ class LinkTable:
 
 def load_link_table(out_dir: Path) -> LinkTable:
     """Read the shaper's per-channel per-step rows of a run folder."""
-    path = out_dir / STATS_FILE
+    path = out_dir / LINK_STATS_FILE
     if not path.exists():
         raise UwmapError(f"{path}: the shaper wrote no link statistics")
     rows = [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line]

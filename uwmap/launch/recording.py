@@ -1,25 +1,23 @@
 """A run's Rerun recording: merge the per-process ``.rrd`` files, and ``uwmap view DIR``.
 
 Headless, every process of a run writes ``DIR/<process>.rrd`` into the same recording id
-(``common.viewer``); ``merge_recordings`` joins them (and the launcher's blueprint) into
+(``uwmap.viewer``); ``merge_recordings`` joins them (and the launcher's blueprint) into
 ``DIR/recording.rrd`` with the wheel's own ``rerun rrd merge``.
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 import subprocess
 from collections.abc import Sequence
 from pathlib import Path
 
 from uwmap.common.errors import UwmapError
-from uwmap.common.viewer import rerun_executable
+from uwmap.common.run_layout import RECORDING_FILE
+from uwmap.viewer.recording import rerun_executable
 
-RECORDING_FILE = "recording.rrd"
 
-
-def _rerun() -> str:
+def rerun_command() -> str:
     executable = rerun_executable()
     if executable is None:
         raise UwmapError("the `rerun` command is not installed (it ships with rerun-sdk)")
@@ -43,7 +41,7 @@ def merge_recordings(
     output = run_dir / RECORDING_FILE
     partial = output.with_suffix(".rrd.partial")  # never leave a half-written recording
     result = subprocess.run(
-        [_rerun(), "rrd", "merge", *map(str, parts), "--output", str(partial)],
+        [rerun_command(), "rrd", "merge", *map(str, parts), "--output", str(partial)],
         capture_output=True,
         text=True,
         check=False,
@@ -70,19 +68,3 @@ def recording_path(run_dir: Path) -> Path:
     if process_recordings(run_dir):
         return merge_recordings(run_dir)
     raise UwmapError(f"{run_dir}: no {RECORDING_FILE} (was the run logged to Rerun?)")
-
-
-# --- `uwmap view DIR` ------------------------------------------------------------------
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("run_dir", metavar="DIR", type=Path, help="a run folder")
-    parser.add_argument(
-        "--web", action="store_true", help="serve the web viewer instead of the native one"
-    )
-
-
-def run(args: argparse.Namespace) -> int:
-    path = recording_path(args.run_dir)
-    command = [_rerun(), str(path)] + (["--web-viewer"] if args.web else [])
-    return subprocess.run(command, check=False).returncode

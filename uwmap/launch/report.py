@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from uwmap.common.mission import Mission
+from uwmap.mission.model import Mission
 
 # Table I of the seed paper (4 robots, 4800 bit/s): mean, std (px), mean heading (rad)
 SEED_TABLE = {
@@ -90,3 +90,16 @@ def write_report(path: Path, mission: Mission, metrics: dict) -> None:
         "",
     ]
     path.write_text("\n".join(lines), encoding="utf-8")
+
+
+def summary_line(metrics: dict) -> str:
+    """One line of a run's figures, as ``uwmap run`` and ``uwmap experiment`` print them."""
+    position = metrics["position_error_px"]
+    mean = "n/a" if position["mean"] is None else f"{position['mean']:.2f}"
+    heading = metrics["heading_error_rad"]["mean"]
+    heading_text = "n/a" if heading is None else f"{heading:.3f}"
+    return (
+        f"{metrics['strategy']}: mean position error {mean} px, heading {heading_text} rad, "
+        f"{metrics['inter_robot_edges']} inter-robot edges, "
+        f"{metrics['realtime_factor']:.1f}x real time"
+    )

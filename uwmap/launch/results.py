@@ -8,8 +8,18 @@ from pathlib import Path
 import numpy as np
 
 from uwmap.common.errors import UwmapError
-from uwmap.common.mission import Mission
-from uwmap.common.run_layout import robot_dir, trajectory_file, vertex_at_time
+from uwmap.common.run_layout import (
+    BANDWIDTH_PLOT,
+    COUNTERS_FILE,
+    ERRORS_PLOT,
+    METRICS_FILE,
+    MOSAIC_FILE,
+    report_file,
+    robot_dir,
+    trajectory_file,
+    truth_file,
+    vertex_at_time,
+)
 from uwmap.common.tum import read_tum, write_tum
 from uwmap.common.wire import TruthPose
 from uwmap.launch.evaluation import MapErrors, Poses, map_errors, team_errors, vertex_errors
@@ -18,6 +28,7 @@ from uwmap.launch.mosaic_sheet import compose_mosaics
 from uwmap.launch.plots import plot_bandwidth, plot_errors
 from uwmap.launch.report import write_report
 from uwmap.launch.run import RunOutcome
+from uwmap.mission.model import Mission
 
 
 def truth_poses(truth: dict[tuple[int, int], TruthPose]) -> Poses:
@@ -32,7 +43,7 @@ def write_truth(out_dir: Path, truth: dict[tuple[int, int], TruthPose], step_s: 
             for (owner, _), p in truth.items()
             if owner == robot
         ]
-        write_tum(out_dir / "truth" / f"robot_{robot}.tum", rows)
+        write_tum(truth_file(out_dir, robot), rows)
 
 
 def load_map(out_dir: Path, holder: int, mission: Mission) -> tuple[Poses, dict]:
@@ -56,7 +67,7 @@ def load_map(out_dir: Path, holder: int, mission: Mission) -> tuple[Poses, dict]
 
 
 def load_counters(out_dir: Path, robot: int) -> dict:
-    path = robot_dir(out_dir, robot) / "counters.json"
+    path = robot_dir(out_dir, robot) / COUNTERS_FILE
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
@@ -92,10 +103,10 @@ def evaluate_run(mission: Mission, outcome: RunOutcome) -> dict:
         "realtime_factor": outcome.mission_s / outcome.wall_s if outcome.wall_s > 0 else None,
         "per_robot": {str(robot): maps[robot].as_dict() for robot in mission.robot_ids},
     }
-    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+    (out_dir / METRICS_FILE).write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     title = f"{mission.name}, strategy {mission.strategy.name}"
-    plot_errors(out_dir / "errors.png", errors_over_time, title)
-    plot_bandwidth(out_dir / "bandwidth.png", link, title)
-    compose_mosaics(out_dir / "mosaic.png", [robot_dir(out_dir, r) for r in mission.robot_ids])
-    write_report(out_dir / "report.md", mission, metrics)
+    plot_errors(out_dir / ERRORS_PLOT, errors_over_time, title)
+    plot_bandwidth(out_dir / BANDWIDTH_PLOT, link, title)
+    compose_mosaics(out_dir / MOSAIC_FILE, [robot_dir(out_dir, r) for r in mission.robot_ids])
+    write_report(report_file(out_dir), mission, metrics)
     return metrics

@@ -15,14 +15,18 @@ from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
-from uwmap.common.errors import UwmapError, WireError
+from uwmap.common.connection import ConnectionOptions, free_tcp_port
+from uwmap.common.errors import UwmapError, WaitTimeout, WireError
 from uwmap.common.keys import MissionKeys
-from uwmap.common.mission import Mission, mission_to_toml
-from uwmap.common.session import ConnectionOptions, free_tcp_port, open_session
+from uwmap.common.run_layout import logs_dir, mission_file
+from uwmap.common.session import open_session
 from uwmap.common.wire import ClockTick, TruthPose
 from uwmap.launch.children import ProcessGroup, uwmap_argv
 from uwmap.launch.progress import ProgressLine
 from uwmap.link_shaper.stats_wire import StatsReport
+from uwmap.mission.loading import mission_to_toml
+from uwmap.mission.model import Mission
+from uwmap.mission.paths import mission_paths, mission_steps
 
 STARTUP_TIMEOUT_S = 60.0
 SHUTDOWN_TIMEOUT_S = 120.0
@@ -50,15 +54,25 @@ def mission_for_strategy(mission: Mission, strategy: str | None) -> Mission:
     return Mission.model_validate(data)
 
 
-def default_out_dir(strategy: str, root: Path = Path("runs")) -> Path:
-    """``runs/<timestamp>-<strategy>/``, unique even for runs started in one second."""
+def default_out_dir(label: str, root: Path = Path("runs")) -> Path:
+    """``runs/<timestamp>-<label>/``, unique even for runs started in one second."""
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    candidate = root / f"{stamp}-{strategy}"
+    candidate = root / f"{stamp}-{label}"
     suffix = 1
     while candidate.exists():
         suffix += 1
-        candidate = root / f"{stamp}-{strategy}-{suffix}"
+        candidate = root / f"{stamp}-{label}-{suffix}"
     return candidate
+
+
+def out_dir_for(mission: Mission, given: Path | None, *, label: str) -> Path:
+    """Where a run writes: ``--out`` if given, else the mission's ``output.dir``, else
+    ``runs/<timestamp>-<label>/``."""
+    if given is not None:
+        return given
+    if mission.output.dir:
+        return Path(mission.output.dir).expanduser()
+    return default_out_dir(label)
 
 
 def run_processes(
@@ -74,97 +88,109 @@ def run_processes(
     after printing its last log lines. Every child gets ``viewer_args`` and, with a
     ``recording_dir``, writes its part of the Rerun recording to ``<dir>/<child>.rrd``."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    mission_path = out_dir / "mission.toml"
+    mission_path = mission_file(out_dir)
     mission_path.write_text(mission_to_toml(mission), encoding="utf-8")
     keys = MissionKeys(mission.name)
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     hub = ConnectionOptions(mode="peer", listen=(endpoint,), multicast_scouting=False)
-    child_connection = ConnectionOptions(
-        mode="peer", connect=(endpoint,), listen=("tcp/127.0.0.1:0",), multicast_scouting=False
-    ).to_args()
-    common = ["--mission", str(mission_path), *child_connection, *(viewer_args or [])]
-
-    def save(name: str) -> list[str]:
-        """The child's part of the recording, in the run folder."""
-        if recording_dir is None:
-            return []
-        return ["--viewer-save", str(recording_dir / f"{name}.rrd")]
-
-    group = ProcessGroup(out_dir / "logs")
+    children = _Children(
+        ProcessGroup(logs_dir(out_dir)),
+        common=["--mission", str(mission_path), *_child_connection(endpoint), *(viewer_args or [])],
+        recording_dir=recording_dir,
+    )
     record = MissionRecord()
-    total_steps = expected_steps(mission)
-    progress = ProgressLine(total_steps, f"{mission.name}/{mission.strategy.name}")
+    steps = mission_steps(list(mission_paths(mission).values()), mission.clock.max_steps)
+    progress = ProgressLine(steps, f"{mission.name}/{mission.strategy.name}")
     started = time.monotonic()
-    last_tick: ClockTick | None = None
-
     with open_session(hub) as session:
         subscribers = record.subscribe(session, keys)
         try:
-            group.start(
-                "shaper", uwmap_argv("shaper", *common, *save("shaper"), "--out", str(out_dir))
-            )
-            for robot in mission.robot_ids:
-                group.start(
-                    f"agent_{robot}",
-                    uwmap_argv(
-                        "agent",
-                        *common,
-                        *save(f"agent_{robot}"),
-                        "--robot",
-                        str(robot),
-                        "--out",
-                        str(out_dir),
-                    ),
-                )
-            wanted = {keys.alive("shaper")} | {keys.alive(f"agent/{r}") for r in mission.robot_ids}
-            deadline = time.monotonic() + STARTUP_TIMEOUT_S
-            while not wanted <= record.alive:
-                _check_children(group)
-                if time.monotonic() > deadline:
-                    missing = ", ".join(
-                        sorted(k.rsplit("alive/", 1)[1] for k in wanted - record.alive)
-                    )
-                    raise UwmapError(
-                        f"processes did not come up in {STARTUP_TIMEOUT_S:.0f} s: {missing}"
-                    )
-                record.drain(timeout_s=0.05)
-            group.start("source", uwmap_argv("source", *common, *save("source")))
-            while True:
-                _check_children(group)
-                for tick in record.drain(timeout_s=0.1):
-                    last_tick = tick
-                    if show_progress:
-                        progress.update(tick.step, tick.mission_time_s, record.link_bytes)
-                if last_tick is not None and last_tick.final:
-                    break
-                source = next(c for c in group.children if c.name == "source")
-                if source.returncode == 0 and (last_tick is None or not last_tick.final):
-                    record.drain(timeout_s=1.0)
-                    break
-            if not group.wait({c.name for c in group.children}, SHUTDOWN_TIMEOUT_S):
-                _check_children(group)
-                stuck = ", ".join(c.name for c in group.running())
-                raise UwmapError(
-                    f"processes did not finish within {SHUTDOWN_TIMEOUT_S:.0f} s "
-                    f"of the mission's end: {stuck}"
-                )
+            children.start_shaper_and_agents(mission, out_dir)
+            _wait_for_startup(children.group, record, keys, mission.robot_ids)
+            children.start("source", "source")
+            last_tick = _follow_mission(children.group, record, progress if show_progress else None)
+            _wait_for_exit(children.group)
             record.drain(timeout_s=0.0)
         except BaseException:
-            group.stop()
+            children.group.stop()
             raise
         finally:
             if show_progress:
                 progress.finish()
             del subscribers
     wall_s = time.monotonic() - started
-    steps = last_tick.step if last_tick is not None else 0
-    return RunOutcome(out_dir, record.truth, steps, steps * mission.clock.step_s, wall_s)
+    steps_run = last_tick.step if last_tick is not None else 0
+    return RunOutcome(out_dir, record.truth, steps_run, steps_run * mission.clock.step_s, wall_s)
 
 
-def expected_steps(mission: Mission) -> int:
-    """Steps the team is active: the last frame's step + 1 (or clock.max_steps)."""
-    last = max(robot.path.start_step + (robot.path.frames or 1) for robot in mission.robots)
-    return min(last, mission.clock.max_steps) if mission.clock.max_steps else last
+def _child_connection(endpoint: str) -> list[str]:
+    """Every child connects to the launcher's session and listens on a port of its own."""
+    return ConnectionOptions(
+        mode="peer", connect=(endpoint,), listen=("tcp/127.0.0.1:0",), multicast_scouting=False
+    ).to_args()
+
+
+@dataclass
+class _Children:
+    """Starts the mission's processes with the flags they all share."""
+
+    group: ProcessGroup
+    common: list[str]
+    recording_dir: Path | None
+
+    def start(self, name: str, command: str, *args: str) -> None:
+        save = []  # the child's part of the recording, in the run folder
+        if self.recording_dir is not None:
+            save = ["--viewer-save", str(self.recording_dir / f"{name}.rrd")]
+        self.group.start(name, uwmap_argv(command, *self.common, *save, *args))
+
+    def start_shaper_and_agents(self, mission: Mission, out_dir: Path) -> None:
+        self.start("shaper", "shaper", "--out", str(out_dir))
+        for robot in mission.robot_ids:
+            self.start(f"agent_{robot}", "agent", "--robot", str(robot), "--out", str(out_dir))
+
+
+def _wait_for_startup(
+    group: ProcessGroup, record: MissionRecord, keys: MissionKeys, robots: list[int]
+) -> None:
+    """Until the shaper and every agent have declared their liveliness tokens."""
+    wanted = {"shaper"} | {f"agent/{robot}" for robot in robots}
+    deadline = time.monotonic() + STARTUP_TIMEOUT_S
+    while not wanted <= record.alive:
+        _check_children(group)
+        if time.monotonic() > deadline:
+            missing = ", ".join(sorted(wanted - record.alive))
+            raise WaitTimeout(f"processes did not come up in {STARTUP_TIMEOUT_S:.0f} s: {missing}")
+        record.drain(timeout_s=0.05)
+
+
+def _follow_mission(
+    group: ProcessGroup, record: MissionRecord, progress: ProgressLine | None
+) -> ClockTick | None:
+    """Until the final tick (or the source ended without one); the last tick heard."""
+    last_tick: ClockTick | None = None
+    source = next(child for child in group.children if child.name == "source")
+    while True:
+        _check_children(group)
+        for tick in record.drain(timeout_s=0.1):
+            last_tick = tick
+            if progress is not None:
+                progress.update(tick.step, tick.mission_time_s, record.link_bytes)
+        if last_tick is not None and last_tick.final:
+            return last_tick
+        if source.returncode == 0:  # ended before we heard its final tick: it may trail
+            return next(reversed(record.drain(timeout_s=1.0)), last_tick)
+
+
+def _wait_for_exit(group: ProcessGroup) -> None:
+    """Until every child has exited after the mission's end."""
+    if not group.wait({child.name for child in group.children}, SHUTDOWN_TIMEOUT_S):
+        _check_children(group)
+        stuck = ", ".join(child.name for child in group.running())
+        raise WaitTimeout(
+            f"processes did not finish within {SHUTDOWN_TIMEOUT_S:.0f} s "
+            f"of the mission's end: {stuck}"
+        )
 
 
 class MissionRecord:
@@ -173,12 +199,14 @@ class MissionRecord:
 
     def __init__(self) -> None:
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
-        self.alive: set[str] = set()
+        self.keys: MissionKeys | None = None
+        self.alive: set[str] = set()  # processes whose tokens are up, e.g. "agent/2"
         self.truth: dict[tuple[int, int], TruthPose] = {}
         self.link_bytes = 0
 
     def subscribe(self, session: object, keys: MissionKeys) -> list:
         """Subscribers that feed the inbox; keep them alive for the run."""
+        self.keys = keys
         put = self.inbox.put
         return [
             session.liveliness().declare_subscriber(
@@ -206,7 +234,9 @@ class MissionRecord:
             kind = item[0]
             try:
                 if kind == "alive":
-                    (self.alive.add if item[2].endswith("PUT") else self.alive.discard)(item[1])
+                    name = self.keys.process_of(item[1]) if self.keys else None
+                    if name is not None:
+                        (self.alive.add if item[2].endswith("PUT") else self.alive.discard)(name)
                 elif kind == "clock":
                     ticks.append(ClockTick.decode(item[1]))
                 elif kind == "truth":

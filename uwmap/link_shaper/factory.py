@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from uwmap.common.errors import MissionError
-from uwmap.common.mission import LinkConfig
 from uwmap.link_shaper.channel import Channel, DelayFn
 from uwmap.link_shaper.impairments import LossSpec, Outage, channel_seed, propagation_delay_s
 from uwmap.link_shaper.shaper import LinkShaper
 from uwmap.link_shaper.topology import ChannelKey, Topology, channel_label
+from uwmap.mission.model import LinkConfig
 
 
 def outages_by_channel(

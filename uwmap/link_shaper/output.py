@@ -6,18 +6,16 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
+from uwmap.common.run_layout import LINK_STATS_FILE, LINK_TOTALS_FILE
 from uwmap.link_shaper.accounting import Counters
 from uwmap.link_shaper.stats_wire import StatsReport
-
-STATS_FILE = "link_stats.jsonl"  # one JSON object per channel per step
-TOTALS_FILE = "link_totals.json"  # end-to-end totals and refusals by reason
 
 
 def write_accounting(out_dir: Path, reports: list[StatsReport], totals: Counters) -> None:
     """``link_stats.jsonl`` (every channel's row of every step) and ``link_totals.json``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     refusals: dict[str, dict[str, int]] = {}
-    with (out_dir / STATS_FILE).open("w", encoding="utf-8") as stream:
+    with (out_dir / LINK_STATS_FILE).open("w", encoding="utf-8") as stream:
         for report in reports:
             for row in report.channels:
                 record = {**row.to_dict(), "unlimited": report.unlimited}
@@ -27,4 +25,4 @@ def write_accounting(out_dir: Path, reports: list[StatsReport], totals: Counters
                 entry["msgs"] += refusal.msgs
                 entry["bytes"] += refusal.bytes
     summary = {"steps": len(reports), "end_to_end": asdict(totals), "refusals": refusals}
-    (out_dir / TOTALS_FILE).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    (out_dir / LINK_TOTALS_FILE).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")

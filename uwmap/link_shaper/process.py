@@ -10,25 +10,15 @@ host vanished), the shaper stops waiting, writes its accounting and returns 3.
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
 from collections import deque
 from pathlib import Path
 
-import zenoh
-
-from uwmap.common.errors import WireError
-from uwmap.common.keys import MissionKeys
+from uwmap.common.connection import ConnectionOptions
+from uwmap.common.errors import EXIT_OK, WireError
 from uwmap.common.liveliness import SourceWatch
-from uwmap.common.mission import Mission
-from uwmap.common.session import (
-    ConnectionOptions,
-    declare_lossless_publisher,
-    open_session,
-    stop_on_signals,
-)
-from uwmap.common.viewer import NullViewer, Viewer
+from uwmap.common.process import ProcessLink, process_link
 from uwmap.common.wire import ClockTick, DoneReport, TruthPose
 from uwmap.link_shaper.accounting import KIND_PAIR
 from uwmap.link_shaper.factory import shaper_from_link_config
@@ -36,6 +26,8 @@ from uwmap.link_shaper.gate import StepGate
 from uwmap.link_shaper.output import write_accounting
 from uwmap.link_shaper.shaper import LinkShaper
 from uwmap.link_shaper.stats_wire import StatsReport
+from uwmap.mission.model import Mission
+from uwmap.viewer import NullViewer, Viewer
 
 log = logging.getLogger("uwmap.link_shaper")
 _POLL_S = 0.05  # how often the loop looks at the stop flag and the gate's timeout
@@ -64,19 +56,14 @@ def log_stats(viewer: Viewer, report: StatsReport) -> None:
         )
 
 
-def _robot_in(key: str, leaf_from_end: int) -> int | None:
-    part = key.split("/")[-leaf_from_end]
-    return int(part) if part.isdigit() else None
-
-
 class _Loop:
     """The main loop's state: pending ticks, the gate, what has been published."""
 
     def __init__(
-        self, mission: Mission, session: zenoh.Session, shaper: LinkShaper, viewer: Viewer
+        self, mission: Mission, link: ProcessLink, shaper: LinkShaper, viewer: Viewer
     ) -> None:
         self.viewer = viewer
-        self.keys = MissionKeys(mission.name)
+        self.keys = link.keys
         self.lockstep = mission.clock.mode == "lockstep"
         self.timeout_s = mission.clock.done_timeout_s
         self.shaper = shaper
@@ -87,16 +74,16 @@ class _Loop:
         self.reports: list[StatsReport] = []
         self.bad_control: dict[str, int] = {}
         robots = shaper.topology.robots
-        publish = declare_lossless_publisher  # never let Zenoh drop what we account for
-        self.rx = {r: publish(session, self.keys.modem_rx(r)) for r in robots}
-        self.backlog = {r: publish(session, self.keys.modem_backlog(r)) for r in robots}
-        self.stats = publish(session, self.keys.modem_stats)
+        publish = link.publisher  # lossless: never let Zenoh drop what we account for
+        self.rx = {r: publish(self.keys.modem_rx(r)) for r in robots}
+        self.backlog = {r: publish(self.keys.modem_backlog(r)) for r in robots}
+        self.stats = publish(self.keys.modem_stats)
 
     def handle(self, kind: str, key: str, data: bytes) -> None:
         """One sample from a subscriber."""
         try:
             if kind == "tx":
-                robot = _robot_in(key, 2)
+                robot = self.keys.robot_of(key)
                 self.gate.on_envelope(robot)
                 self.shaper.offer(robot, data)
             elif kind == "done":
@@ -169,51 +156,45 @@ def main(
     (returns 0), or until the source goes away without a final tick (its liveliness token
     dropped: returns 3); then write the accounting into ``out_dir`` (if given). Each
     step's link use goes to ``viewer``."""
-    stop = stop if stop is not None else stop_on_signals()
     viewer = viewer if viewer is not None else NullViewer()
     shaper = shaper_from_link_config(mission.link, mission.robot_ids, mission.clock.step_s)
-    inbox: queue.SimpleQueue[tuple[str, str, bytes]] = queue.SimpleQueue()
-    keys = MissionKeys(mission.name)
-
-    def subscribe(session: zenoh.Session, key: str, kind: str) -> zenoh.Subscriber:
-        def callback(sample: zenoh.Sample) -> None:
-            inbox.put((kind, str(sample.key_expr), sample.payload.to_bytes()))
-
-        return session.declare_subscriber(key, callback)
-
-    with open_session(connection) as session:
-        loop = _Loop(mission, session, shaper, viewer)
-        subscribers = [
-            subscribe(session, keys.clock, "clock"),
-            subscribe(session, keys.modem_tx_all, "tx"),
-            subscribe(session, keys.agent_done_all, "done"),
-        ]
+    with process_link(connection, mission.name, stop=stop) as link:
+        loop = _Loop(mission, link, shaper, viewer)
+        keys = link.keys
+        link.subscribe(keys.clock, "clock")
+        link.subscribe(keys.modem_tx_all, "tx")
+        link.subscribe(keys.agent_done_all, "done")
         if mission.link.propagation_delay:
-            subscribers += [subscribe(session, keys.truth(r), "truth") for r in mission.robot_ids]
-        token = session.liveliness().declare_token(keys.alive("shaper"))
-        source = SourceWatch(session, keys)
-        source_gone = False
-        while not stop.is_set() and not loop.finished:
-            drained = False
-            try:
-                loop.handle(*inbox.get(timeout=_POLL_S))
-                for _ in range(_DRAIN):  # take what is there before looking at the ticks
-                    loop.handle(*inbox.get_nowait())
-            except queue.Empty:
-                drained = True
-            loop.run_ready_ticks()
-            # nothing left to handle: a final tick trailing the drop would be in by now
-            if drained and not loop.final_pending() and source.went_away():
-                source_gone = True
-                break
-        token.undeclare()
-        source.undeclare()
-        for subscriber in subscribers:
-            subscriber.undeclare()
+            for robot in mission.robot_ids:
+                link.subscribe(keys.truth(robot), "truth")
+        link.announce("shaper")
+        source = link.watch_source()
+        source_gone = _run(link, loop, source)
     if loop.bad_control:
         log.warning("ignored malformed control messages: %s", loop.bad_control)
     if out_dir is not None:
         write_accounting(out_dir, loop.reports, shaper.totals)
     if source_gone:
-        return source.report("shaper", loop.heard_step(), out_dir)
-    return 0
+        return source.report(loop.heard_step(), out_dir)
+    return EXIT_OK
+
+
+def _run(link: ProcessLink, loop: _Loop, source: SourceWatch) -> bool:
+    """Handle samples and ticks until the end; True if the source went away."""
+    while not link.stop.is_set() and not loop.finished:
+        drained = True  # the inbox ran empty (else: more than _DRAIN samples waited)
+        sample = link.next_sample(_POLL_S)
+        if sample is not None:
+            loop.handle(*sample)
+            for _ in range(_DRAIN):  # take what is there before looking at the ticks
+                sample = link.next_sample(0)
+                if sample is None:
+                    break
+                loop.handle(*sample)
+            else:
+                drained = False
+        loop.run_ready_ticks()
+        # nothing left to handle: a final tick trailing the drop would be in by now
+        if drained and not loop.final_pending() and source.went_away():
+            return True
+    return False

@@ -16,8 +16,8 @@ import cv2
 import numpy as np
 
 from uwmap.common import frames
-from uwmap.common.mission import CameraConfig
-from uwmap.mosaic_source.paths import Pose
+from uwmap.mission.model import CameraConfig
+from uwmap.mission.paths import Pose
 
 
 def frame_to_world(pose: Pose, frame_px: int) -> np.ndarray:

@@ -6,8 +6,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from uwmap.mosaic_source.path_stats import footprints
-from uwmap.mosaic_source.paths import RobotPath
+from uwmap.mission.path_stats import footprints
+from uwmap.mission.paths import RobotPath
 
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 # BGR, one per robot in mission order; bright enough to read over grey sand

@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from uwmap.common.mission import SceneConfig
+from uwmap.mission.model import SceneConfig
 from uwmap.mosaic_source.scene import GENERATOR_VERSION, SceneError, generate_scene
 
 

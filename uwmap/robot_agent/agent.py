@@ -15,20 +15,21 @@ and gets back the envelopes to hand the modem. Order within a step (repeatable i
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Iterable
 
 import numpy as np
 
 from uwmap.common.errors import WireError
+from uwmap.common.frames import wrap_angle
+from uwmap.common.vertex import VertexRef
 from uwmap.common.wire import BacklogReport, Envelope
 from uwmap.robot_agent import updates as U
 from uwmap.robot_agent.codec import MessageCodec, check_jpeg, encode_jpeg
 from uwmap.robot_agent.frontend import Frontend, PrepareFn, Proposal, RegisterFn
 from uwmap.robot_agent.graph import Edge, PoseGraph
 from uwmap.robot_agent.loop_search import search_radius_px
-from uwmap.robot_agent.messages import ImageMessage, StartMessage, UpdateMessage, VertexRef
+from uwmap.robot_agent.messages import ImageMessage, StartMessage, UpdateMessage
 from uwmap.robot_agent.outbox import ChannelState, Outbox
 from uwmap.robot_agent.state import AgentState
 from uwmap.robot_agent.strategy import ExchangeStrategy
@@ -108,8 +109,8 @@ class RobotAgent:
 
         new_vertex: VertexRef | None = None
         if frame is not None:
-            vertex, time_s, image = frame
-            new_vertex = self._own_frame(vertex, time_s, image)
+            vertex, _, image = frame  # (vertex, mission time, image)
+            new_vertex = self._own_frame(vertex, image)
         t = time.perf_counter()
         accepted = s.graph.optimize()
         isam_ms += (time.perf_counter() - t) * 1e3
@@ -223,10 +224,9 @@ class RobotAgent:
 
     # --- registration -------------------------------------------------------------
 
-    def _own_frame(self, vertex: int, time_s: float, image: np.ndarray) -> VertexRef:
+    def _own_frame(self, vertex: int, image: np.ndarray) -> VertexRef:
         s = self.state
         s.counters.frames += 1
-        s.frame_times_s[vertex] = time_s
         proposal, failures = s.frontend.own_frame(vertex, image)
         for reason in failures:
             s.graph.counters.rejected[reason] += 1
@@ -251,7 +251,7 @@ class RobotAgent:
         recent = range(ref.vertex - LOOP_MIN_GAP, ref.vertex + 1)
         candidates = s.index.near(
             xy,
-            search_radius_px(self.footprint_px, 0.0),
+            search_radius_px(self.footprint_px),
             exclude=recent,
             max_count=LOOP_CANDIDATES,
         )
@@ -266,7 +266,7 @@ class RobotAgent:
         a, b = self.state.graph.estimate(reference), self.state.graph.estimate(moving)
         if a is None or b is None:
             return None
-        return math.remainder(float(b[2] - a[2]), 2 * math.pi)
+        return wrap_angle(float(b[2] - a[2]))
 
     def _register_against_peer_images(self, ref: VertexRef) -> None:
         """Register a new own frame against peer images received earlier that it may
@@ -282,7 +282,7 @@ class RobotAgent:
         xy = s.graph.estimate(ref)[:2]
         positions = np.array([s.graph.estimate(r)[:2] for r in held])
         distance = np.hypot(*(positions - xy).T)
-        radius = search_radius_px(self.footprint_px, 0.0)
+        radius = search_radius_px(self.footprint_px)
         nearest = [held[i] for i in np.argsort(distance) if distance[i] <= radius]
         for peer_ref in nearest[:PEER_IMAGE_CANDIDATES]:
             self._propose(
@@ -303,7 +303,7 @@ class RobotAgent:
             del s.pending_images[ref]
             candidates = s.index.near(
                 estimate[:2],
-                search_radius_px(self.footprint_px, 0.0),
+                search_radius_px(self.footprint_px),
                 max_count=IMAGE_CANDIDATES,
                 min_separation=2,
             )

@@ -25,7 +25,8 @@ import struct
 import numpy as np
 
 from uwmap.common.errors import WireError
-from uwmap.robot_agent.messages import UpdateMessage, VertexRef, similarity_update
+from uwmap.common.vertex import VertexRef
+from uwmap.robot_agent.messages import UpdateMessage, similarity_update
 
 CONSECUTIVE = 0x01
 TRANSLATION_QUANTUM_PX = 1.0 / 64.0

@@ -11,12 +11,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from uwmap.robot_agent.messages import VertexRef
-
-
-def vertex_key(ref: VertexRef) -> int:
-    """The gtsam key of a vertex: robot in the high 32 bits, index in the low 32."""
-    return (ref.robot << 32) | ref.vertex
+from uwmap.common.vertex import VertexRef
 
 
 class EstimateTable:
@@ -49,9 +44,7 @@ class EstimateTable:
             self._row[ref] = len(self._row)
         self._robots = np.concatenate([self._robots, [r.robot for r in refs]])
         self._vertices = np.concatenate([self._vertices, [r.vertex for r in refs]])
-        self._keys = np.concatenate(
-            [self._keys, np.array([vertex_key(r) for r in refs], dtype=np.uint64)]
-        )
+        self._keys = np.concatenate([self._keys, np.array([r.key for r in refs], dtype=np.uint64)])
         self._poses = np.vstack([self._poses, np.zeros((len(refs), 3))])
         self._sorted_rows = np.argsort(self._keys, kind="stable")
 

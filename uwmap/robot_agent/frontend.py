@@ -26,9 +26,9 @@ from typing import Any
 
 import numpy as np
 
+from uwmap.common.vertex import VertexRef
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.graph import Edge, EdgeKind
-from uwmap.robot_agent.messages import VertexRef
 
 MAX_LOG_SCALE_ERROR = 0.25  # |measured - expected| log footprint ratio: beyond, a false match
 # The altitudes are known, so the expected scale is too: a match whose scale misses it by

@@ -28,18 +28,14 @@ from typing import Literal
 import gtsam
 import numpy as np
 
-from uwmap.robot_agent.estimates import EstimateTable, vertex_key
-from uwmap.robot_agent.messages import VertexRef
+from uwmap.common.vertex import VertexRef
+from uwmap.robot_agent.estimates import EstimateTable
 
 EdgeKind = Literal["incremental", "skip", "bridge", "loop", "inter_robot"]
 CHI2_3DOF_999 = 16.27  # 99.9% quantile of chi-square with 3 degrees of freedom
 PRIOR_SIGMAS = (0.5, 0.5, 0.005)  # known start pose: px, px, rad
 MIN_SIGMAS = (0.25, 0.25, 0.002)  # floor on edge noise: keeps long chains well-conditioned
 ROBUST_K = 3.0  # Cauchy kernel width in sigmas, for loop and inter-robot edges
-
-
-def ref_of_key(key: int) -> VertexRef:
-    return VertexRef(key >> 32, key & 0xFFFFFFFF)
 
 
 def classify(from_ref: VertexRef, to_ref: VertexRef) -> EdgeKind:
@@ -192,12 +188,12 @@ class PoseGraph:
         def place(ref: VertexRef, pose: gtsam.Pose2) -> None:
             placed.add(ref)
             self._initial[ref] = pose
-            values.insert(vertex_key(ref), pose)
+            values.insert(ref.key, pose)
 
         for ref in self._new_priors:
             pose = gtsam.Pose2(*self.priors[ref])
             noise = gtsam.noiseModel.Diagonal.Sigmas(np.array(self.prior_sigmas))
-            factors.add(gtsam.PriorFactorPose2(vertex_key(ref), pose, noise))
+            factors.add(gtsam.PriorFactorPose2(ref.key, pose, noise))
             if not known(ref):
                 place(ref, pose)
         self._new_priors.clear()
@@ -254,8 +250,8 @@ class PoseGraph:
             kernel = gtsam.noiseModel.mEstimator.Cauchy.Create(self.robust_k)
             noise = gtsam.noiseModel.Robust.Create(kernel, noise)
         return gtsam.BetweenFactorPose2(
-            vertex_key(edge.from_ref),
-            vertex_key(edge.to_ref),
+            edge.from_ref.key,
+            edge.to_ref.key,
             gtsam.Pose2(*edge.measurement),
             noise,
         )
@@ -274,7 +270,7 @@ class PoseGraph:
         return "" if d2 <= self.gate_chi2 else "mahalanobis"
 
     def _update(self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
-        new_refs = [ref_of_key(k) for k in values.keys()]  # noqa: SIM118 (gtsam.Values)
+        new_refs = [VertexRef.from_key(k) for k in values.keys()]  # noqa: SIM118 (gtsam.Values)
         for i in range(factors.size()):
             self._factors.add(factors.at(i))
         try:
@@ -289,7 +285,7 @@ class PoseGraph:
 
     def _marginal(self, ref: VertexRef) -> np.ndarray:
         try:
-            return np.asarray(self._isam.marginalCovariance(vertex_key(ref)))
+            return np.asarray(self._isam.marginalCovariance(ref.key))
         except RuntimeError:
             return np.diag([1e6, 1e6, 10.0])  # unknown: accept anything the kernel can take
 
@@ -298,7 +294,7 @@ class PoseGraph:
         self.counters.optimizer_restarts += 1
         initial = gtsam.Values()
         for ref, pose in self._initial.items():
-            initial.insert(vertex_key(ref), self._pose_of(ref) if ref in self._estimate else pose)
+            initial.insert(ref.key, self._pose_of(ref) if ref in self._estimate else pose)
         params = gtsam.LevenbergMarquardtParams()
         solution = gtsam.LevenbergMarquardtOptimizer(self._factors, initial, params).optimize()
         self._isam = gtsam.ISAM2()
@@ -315,7 +311,7 @@ class PoseGraph:
             return {}
         initial = gtsam.Values()
         for ref, xyt in self._estimate.as_dict().items():
-            initial.insert(vertex_key(ref), gtsam.Pose2(*xyt))
+            initial.insert(ref.key, gtsam.Pose2(*xyt))
         params = gtsam.LevenbergMarquardtParams()
         params.setRelativeErrorTol(1e-10)
         params.setAbsoluteErrorTol(1e-10)

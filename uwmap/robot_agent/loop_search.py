@@ -15,7 +15,6 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 FOOTPRINT_OVERLAP_RADIUS = 0.8  # of the footprint side: beyond it the overlap is < ~20%
-MAX_EXTRA_RADIUS_PX = 100.0  # cap on the search radius grown by the estimate's uncertainty
 
 
 class FootprintIndex:
@@ -25,7 +24,6 @@ class FootprintIndex:
         self._ids = np.zeros(0, dtype=np.int64)
         self._xy = np.zeros((0, 2))
         self._tree: cKDTree | None = None
-        self.rebuilds = 0
 
     def update(self, ids: Sequence[int], xy: np.ndarray) -> None:
         """Point the index at the current estimates; rebuilds the tree if they changed."""
@@ -35,7 +33,6 @@ class FootprintIndex:
             return
         self._ids, self._xy = ids_arr, xy.copy()
         self._tree = cKDTree(self._xy) if len(self._ids) else None
-        self.rebuilds += 1
 
     def __len__(self) -> int:
         return len(self._ids)
@@ -69,8 +66,7 @@ class FootprintIndex:
         return chosen
 
 
-def search_radius_px(footprint_px: float, position_sigma_px: float) -> float:
-    """How far to look: the overlap radius of two footprints, grown by three sigmas of the
-    query's position uncertainty (capped, since every candidate costs a registration)."""
-    extra = min(3.0 * max(position_sigma_px, 0.0), MAX_EXTRA_RADIUS_PX)
-    return FOOTPRINT_OVERLAP_RADIUS * footprint_px + extra
+def search_radius_px(footprint_px: float) -> float:
+    """How far to look: the radius within which two footprints overlap enough to register.
+    (Growing it by the estimates' uncertainty would need their marginals each step.)"""
+    return FOOTPRINT_OVERLAP_RADIUS * footprint_px

@@ -22,6 +22,8 @@ from typing import Union
 
 import numpy as np
 
+from uwmap.common.vertex import VertexRef
+
 POSE_DIM = 7
 # (dx, dy, rotation, log_scale) -> slots of the pose difference and its covariance
 SIMILARITY_SLOTS = (0, 1, 5, 2)
@@ -31,14 +33,6 @@ def _frozen_f32(values: object, shape: tuple[int, ...]) -> np.ndarray:
     array = np.array(values, dtype=np.float32).reshape(shape)
     array.flags.writeable = False
     return array
-
-
-@dataclass(frozen=True, order=True)
-class VertexRef:
-    """A vertex of the joint graph: the robot that made it and its index on that robot."""
-
-    robot: int
-    vertex: int
 
 
 @dataclass(frozen=True, eq=False)

@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 from uwmap.common.frames import frame_to_world
-from uwmap.robot_agent.messages import VertexRef
+from uwmap.common.vertex import VertexRef
 
 
 def frame_to_canvas(

@@ -25,11 +25,18 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from uwmap.common.run_layout import MOSAIC_FILE, frame_time_s, robot_dir, trajectory_file
+from uwmap.common.run_layout import (
+    COUNTERS_FILE,
+    GRAPH_FILE,
+    MOSAIC_FILE,
+    frame_time_s,
+    robot_dir,
+    trajectory_file,
+)
 from uwmap.common.tum import write_tum
+from uwmap.common.vertex import VertexRef
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.agent import RobotAgent
-from uwmap.robot_agent.messages import VertexRef
 from uwmap.robot_agent.mosaic import render_mosaic
 
 G2O_ID_STRIDE = 1_000_000
@@ -116,7 +123,7 @@ def write_outputs(
     folder = robot_dir(out_dir, agent.state.robot)
     folder.mkdir(parents=True, exist_ok=True)
     estimate = agent.state.graph.final_estimate()
-    write_g2o(folder / "graph.g2o", agent, estimate)
+    write_g2o(folder / GRAPH_FILE, agent, estimate)
     for robot in sorted({ref.robot for ref in estimate}):
         rows = [
             (
@@ -133,5 +140,5 @@ def write_outputs(
     mosaic = render_mosaic(frontend.frames, estimate, scales=frontend.scales)
     cv2.imwrite(str(folder / MOSAIC_FILE), mosaic)
     counters = counters_of(agent)
-    (folder / "counters.json").write_text(json.dumps(counters, indent=2) + "\n", encoding="utf-8")
+    (folder / COUNTERS_FILE).write_text(json.dumps(counters, indent=2) + "\n", encoding="utf-8")
     return folder

@@ -21,14 +21,11 @@ import math
 import gtsam
 import numpy as np
 
+from uwmap.common.frames import wrap_angle
+
 # The camera's x axis points along the direction of travel (see mosaic_source's renderer);
 # change this one constant if the renderer's convention differs.
 CAMERA_ANGLE_OFFSET_RAD = 0.0
-
-
-def wrap_angle(angle_rad: float) -> float:
-    """``angle_rad`` wrapped into [-pi, pi)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def camera_angle_from_heading(heading_rad: float) -> float:

@@ -8,14 +8,13 @@ waits for its frame (if its path has one at k) and, in lockstep, for the shaper'
 modem what fits and reports ``DoneReport(k, tx_total)``.
 On the final tick it writes its outputs and returns 0. If the source's liveliness token
 drops without a final tick (the source was killed or its host vanished), it finishes the
-same way, says so on stderr and returns 3 (``SOURCE_GONE_EXIT_CODE``). A silent peer never
+same way, says so in its log and returns 3 (``EXIT_SOURCE_GONE``). A silent peer never
 blocks it (only the source and the shaper are waited for), and every bad input is counted
 and dropped.
 """
 
 from __future__ import annotations
 
-import queue
 import threading
 import time
 from collections import deque
@@ -23,24 +22,20 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from uwmap.common.errors import WireError
-from uwmap.common.keys import MissionKeys
+from uwmap.common.connection import ConnectionOptions
+from uwmap.common.errors import EXIT_INTERRUPTED, EXIT_OK, WireError
 from uwmap.common.liveliness import SourceWatch
-from uwmap.common.mission import AGENT_WAIT_FACTOR, Mission
+from uwmap.common.process import ProcessLink, process_link
 from uwmap.common.run_layout import robot_dir
-from uwmap.common.session import (
-    ConnectionOptions,
-    declare_lossless_publisher,
-    open_session,
-    stop_on_signals,
-)
-from uwmap.common.viewer import NullViewer, Viewer
 from uwmap.common.wire import BacklogReport, CameraFrame, ClockTick, DoneReport, Envelope
+from uwmap.mission.model import AGENT_WAIT_FACTOR, Mission
+from uwmap.mission.paths import mission_paths
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.agent import RobotAgent
 from uwmap.robot_agent.outputs import write_outputs
 from uwmap.robot_agent.strategy import make_strategy
 from uwmap.robot_agent.view import AgentView
+from uwmap.viewer import NullViewer, Viewer
 
 POLL_S = 0.05
 
@@ -48,21 +43,8 @@ POLL_S = 0.05
 def own_start_pose(mission: Mission, robot: int) -> tuple[float, float, float]:
     """The robot's known start pose (x_px, y_px, camera angle) from its mission path: the one
     place that knows where a path begins."""
-    path = _paths(mission)[robot]
-    first = path.pose(0)
+    first = mission_paths(mission)[robot].pose(0)
     return (first.x_px, first.y_px, P.camera_angle_from_heading(first.heading_rad))
-
-
-def _paths(mission: Mission) -> dict:
-    from uwmap.mosaic_source.paths import team_paths
-
-    paths = team_paths(
-        mission.robots,
-        width_px=mission.scene.width_px,
-        height_px=mission.scene.height_px,
-        frame_px=mission.camera.frame_px,
-    )
-    return {path.robot: path for path in paths}
 
 
 def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAgent:
@@ -192,72 +174,60 @@ def main(
     """Run agent ``robot`` until the mission's final tick (returns 0), a signal (130) or
     the source going away without a final tick (its liveliness token dropped: 3); the
     outputs are written in every case, and the live map goes to ``viewer``."""
-    stop = stop if stop is not None else stop_on_signals()
-    viewer = viewer if viewer is not None else NullViewer()
     agent = build_agent(mission, robot)
-    view = AgentView(viewer, agent)
-    path = _paths(mission)[robot]
+    view = AgentView(viewer if viewer is not None else NullViewer(), agent)
     start_steps = {r.id: r.path.start_step for r in mission.robots}
-    keys = MissionKeys(mission.name)
-    inbox: queue.Queue[tuple[str, bytes]] = queue.Queue()
-
-    def enqueue(kind: str) -> Callable:
-        return lambda sample: inbox.put((kind, sample.payload.to_bytes()))
-
-    with open_session(connection) as session:
-        tx = declare_lossless_publisher(session, keys.modem_tx(robot))
-        done = declare_lossless_publisher(session, keys.agent_done(robot))
+    with process_link(connection, mission.name, stop=stop) as link:
+        keys = link.keys
+        tx = link.publisher(keys.modem_tx(robot))
+        done = link.publisher(keys.agent_done(robot))
         loop = StepLoop(
             agent,
-            path.vertex_at,
+            mission_paths(mission)[robot].vertex_at,
             lockstep=mission.clock.mode == "lockstep",
             timeout_s=AGENT_WAIT_FACTOR * mission.clock.done_timeout_s,
             publish_tx=lambda e: tx.put(e.encode()),
             publish_done=lambda d: done.put(d.encode()),
             on_step=view.after_step,
         )
-        handlers = {
-            "clock": loop.on_clock,
-            "camera": loop.on_frame,
-            "backlog": loop.on_backlog,
-            "rx": loop.on_rx,
-        }
-        subscribers = [
-            session.declare_subscriber(keys.clock, enqueue("clock")),
-            session.declare_subscriber(keys.camera(robot), enqueue("camera")),
-            session.declare_subscriber(keys.modem_rx(robot), enqueue("rx")),
-            session.declare_subscriber(keys.modem_backlog(robot), enqueue("backlog")),
-        ]
-        token = session.liveliness().declare_token(keys.alive(f"agent/{robot}"))
-        source = SourceWatch(session, keys)
-        source_gone = False
+        link.subscribe(keys.clock, "clock")
+        link.subscribe(keys.camera(robot), "camera")
+        link.subscribe(keys.modem_rx(robot), "rx")
+        link.subscribe(keys.modem_backlog(robot), "backlog")
+        link.announce(f"agent/{robot}")
+        source = link.watch_source()
         view.start()
-        try:
-            while not stop.is_set() and not loop.finished:
-                try:
-                    kind, data = inbox.get(timeout=POLL_S)
-                    try:
-                        handlers[kind](data)
-                    except WireError as exc:
-                        loop.bad(f"{kind}:{exc.reason}")
-                except queue.Empty:
-                    # nothing left to handle: a final tick trailing the drop would be in by now
-                    if source.went_away():
-                        source_gone = True
-                        loop.finish()
-                        break
-                loop.poll()
-        finally:
-            token.undeclare()
-            source.undeclare()
-            for subscriber in subscribers:
-                subscriber.undeclare()
+        source_gone = _run(link, loop, source)
         # stopped by a signal: the outputs so far are still worth keeping
         write_outputs(out_dir, agent, start_steps=start_steps, step_s=mission.clock.step_s)
     if source_gone:
         step = loop.tick.step if loop.tick is not None else None
-        code = source.report(f"agent {robot}", step, robot_dir(out_dir, robot))
+        code = source.report(step, robot_dir(out_dir, robot))
     else:
-        code = 0 if loop.finished else 130
+        code = EXIT_OK if loop.finished else EXIT_INTERRUPTED
     view.finish()  # the final solve of write_outputs, on the map
     return code
+
+
+def _run(link: ProcessLink, loop: StepLoop, source: SourceWatch) -> bool:
+    """Feed the step loop until the mission ends or a stop; True if the source went away."""
+    handlers = {
+        "clock": loop.on_clock,
+        "camera": loop.on_frame,
+        "backlog": loop.on_backlog,
+        "rx": loop.on_rx,
+    }
+    while not link.stop.is_set() and not loop.finished:
+        sample = link.next_sample(POLL_S)
+        if sample is not None:
+            kind, _, data = sample
+            try:
+                handlers[kind](data)
+            except WireError as exc:
+                loop.bad(f"{kind}:{exc.reason}")
+        elif source.went_away():
+            # nothing left to handle: a final tick trailing the drop would be in by now
+            loop.finish()
+            return True
+        loop.poll()
+    return False

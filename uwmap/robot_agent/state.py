@@ -10,10 +10,10 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field
 
+from uwmap.common.vertex import VertexRef
 from uwmap.robot_agent.frontend import Frontend
 from uwmap.robot_agent.graph import PoseGraph
 from uwmap.robot_agent.loop_search import FootprintIndex
-from uwmap.robot_agent.messages import VertexRef
 from uwmap.robot_agent.outbox import Outbox
 from uwmap.robot_agent.strategy import ExchangeStrategy
 from uwmap.robot_agent.updates import Similarity
@@ -57,7 +57,6 @@ class AgentState:
     index: FootprintIndex = field(default_factory=FootprintIndex)
     step: int = -1
     started: bool = False  # Start messages queued
-    frame_times_s: dict[int, float] = field(default_factory=dict)  # own vertex -> mission time
     # edges this agent registered, as registered (for their Updates), by edge key
     found: dict[tuple[VertexRef, VertexRef], Similarity] = field(default_factory=dict)
     pending_images: dict[VertexRef, int] = field(default_factory=dict)  # -> step received

@@ -20,7 +20,7 @@ from typing import Protocol
 import numpy as np
 from scipy.spatial import cKDTree
 
-from uwmap.common.mission import StrategyConfig
+from uwmap.mission.model import StrategyConfig
 
 
 class GraphView(Protocol):

@@ -13,9 +13,10 @@ import math
 
 import numpy as np
 
+from uwmap.common.vertex import VertexRef
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.graph import Edge, EdgeKind, classify
-from uwmap.robot_agent.messages import StartMessage, UpdateMessage, VertexRef, similarity_update
+from uwmap.robot_agent.messages import StartMessage, UpdateMessage, similarity_update
 
 Similarity = tuple[float, float, float, float, np.ndarray]  # dx, dy, rot, log_scale, cov4
 

@@ -21,7 +21,6 @@ Truth is never logged here: an agent does not see it (the source logs it).
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from collections.abc import Sequence
 from itertools import islice
@@ -29,14 +28,16 @@ from itertools import islice
 import numpy as np
 
 from uwmap.common.errors import WireError
-from uwmap.common.viewer import Edge as ViewEdge
-from uwmap.common.viewer import EdgeKind as ViewEdgeKind
-from uwmap.common.viewer import NullViewer, TilePose, Viewer
+from uwmap.common.frames import wrap_angle
+from uwmap.common.vertex import VertexRef
 from uwmap.common.wire import Envelope
 from uwmap.robot_agent import codec as C
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.agent import RobotAgent
-from uwmap.robot_agent.messages import ImageMessage, VertexRef
+from uwmap.robot_agent.messages import ImageMessage
+from uwmap.viewer.protocol import Edge as ViewEdge
+from uwmap.viewer.protocol import EdgeKind as ViewEdgeKind
+from uwmap.viewer.protocol import NullViewer, TilePose, Viewer
 
 REFRESH_EVERY = 20  # steps between graph / tile-move / peer-trajectory logs (~1 s wall)
 # A tile is moved only if its estimate moved more than this since it was last moved: a
@@ -232,7 +233,7 @@ class AgentView:
         # a placed vertex keeps an estimate: every tile has a pose
         poses = np.array([self._tile_pose(ref) for ref in self.tiles], dtype=np.float64)
         delta = poses - self._tile_poses
-        turn = np.abs(np.remainder(delta[:, 2] + math.pi, 2.0 * math.pi) - math.pi)
+        turn = np.abs(wrap_angle(delta[:, 2]))
         moved = np.flatnonzero(
             (np.abs(delta[:, :2]) > MOVE_TOLERANCE_PX).any(axis=1)
             | (turn > MOVE_TOLERANCE_RAD)

@@ -4,7 +4,7 @@ Each one names the script that derived it; re-run that script after changing the
 """
 
 # Monte-Carlo factors on the standard deviations of the Gauss-Newton covariance
-# (area * sigma^2 H^-1, see registration_refine), over (dx, dy, rotation, log-scale):
+# (area * sigma^2 H^-1, see refine.py), over (dx, dy, rotation, log-scale):
 # cov = D @ cov_raw @ D with D = diag(COVARIANCE_STD_SCALE). The raw one gets the shape right
 # but not the size per parameter (interpolation and blur differences are not white noise).
 # Derived by bench/calibrate_registration.py: per-parameter RMS of error / raw sigma over its

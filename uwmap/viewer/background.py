@@ -11,14 +11,11 @@ import logging
 import queue
 import threading
 from collections.abc import Mapping, Sequence
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from uwmap.common.viewer import Edge, LogLevel, TilePose, Viewer
-
-if TYPE_CHECKING:
-    from uwmap.robot_agent.messages import VertexRef
+from uwmap.common.vertex import VertexRef
+from uwmap.viewer.protocol import Edge, LogLevel, TilePose, Viewer
 
 log = logging.getLogger("uwmap.viewer")
 _STOP = object()

@@ -11,19 +11,17 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 import rerun as rr
 
-from uwmap.common import viewer_blueprint as bp
-from uwmap.common.viewer import APPLICATION_ID, Edge, LogLevel, TilePose, rerun_executable
+from uwmap.common.frames import wrap_angle
+from uwmap.common.vertex import VertexRef
+from uwmap.viewer import blueprint as bp
+from uwmap.viewer.protocol import Edge, LogLevel, TilePose
+from uwmap.viewer.recording import APPLICATION_ID, DEFAULT_URL, rerun_executable
 
-if TYPE_CHECKING:
-    from uwmap.robot_agent.messages import VertexRef
-
-DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
 SCENE_JPEG_QUALITY = 85
 POSE_ARROW_PX = 96.0
 LINK_FLUSH_STEPS = 10  # the link plot may lag this many steps (half a wall second)
@@ -55,7 +53,7 @@ def tile_transform(pose: TilePose, frame_px: int) -> tuple[list[float], list[flo
 
 
 def _moved(last: TilePose, pose: TilePose) -> bool:
-    dtheta = abs(math.remainder(pose[2] - last[2], 2.0 * math.pi))
+    dtheta = abs(wrap_angle(pose[2] - last[2]))
     return (
         abs(pose[0] - last[0]) > MOVE_TOLERANCE_PX
         or abs(pose[1] - last[1]) > MOVE_TOLERANCE_PX
@@ -66,7 +64,7 @@ def _moved(last: TilePose, pose: TilePose) -> bool:
 
 def _ref_keys(refs: Iterable[VertexRef], count: int) -> np.ndarray:
     """One int64 per vertex reference (robot in the high 32 bits), for numpy lookups."""
-    return np.fromiter((ref.robot << 32 | ref.vertex for ref in refs), np.int64, count)
+    return np.fromiter((ref.key for ref in refs), np.int64, count)
 
 
 class RerunViewer:
@@ -245,7 +243,7 @@ class RerunViewer:
             )
 
     def log_pose(self, robot: int, x_px: float, y_px: float, heading_rad: float) -> None:
-        # heading as in mosaic_source/paths.py: from +x towards +y (y down)
+        # heading as in mission/paths.py: from +x towards +y (y down)
         vector = [POSE_ARROW_PX * math.cos(heading_rad), POSE_ARROW_PX * math.sin(heading_rad)]
         path = bp.pose_path(robot)
         if robot not in self._pose_styled:  # the style once, as static data

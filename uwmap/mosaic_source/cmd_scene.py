@@ -6,7 +6,9 @@ import argparse
 from pathlib import Path
 
 from uwmap.common.cli_args import add_mission_args, mission_from_args
-from uwmap.common.errors import UwmapError
+from uwmap.common.errors import UwmapError, exit_codes_epilog
+
+EPILOG = exit_codes_epilog({0: "the picture is written", 1: "it cannot be written", 2: None})
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,16 +22,14 @@ def run(args: argparse.Namespace) -> int:
     """Draw and write the picture."""
     import cv2
 
-    from uwmap.mosaic_source.paths import team_paths
+    from uwmap.mission.paths import mission_paths
     from uwmap.mosaic_source.picture import draw_paths
     from uwmap.mosaic_source.scene_cache import scene_from_config
 
     mission = mission_from_args(args)
     frame_px = mission.camera.frame_px
     scene = scene_from_config(mission.scene, frame_px=frame_px)
-    paths = team_paths(
-        mission.robots, width_px=scene.shape[1], height_px=scene.shape[0], frame_px=frame_px
-    )
+    paths = list(mission_paths(mission, (scene.shape[1], scene.shape[0])).values())
     picture = draw_paths(scene, paths, frame_px=frame_px, width_px=args.width)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -19,12 +19,12 @@ cv2.warpAffine with it, register() gives rotation_rad = +radians(angle_deg) and 
 
 Method: improved Fourier-Mellin (iFMI). Band-pass and window each frame, FFT, resample the band
 of the magnitude spectrum that carries signal on a log-polar grid, normalise each radius,
-correlate along angle and log-radius for rotation and scale (`registration_frame`,
-`registration_search`); try the strongest rotation peaks with and without half a turn by
+correlate along angle and log-radius for rotation and scale (`frame`,
+`search`); try the strongest rotation peaks with and without half a turn by
 translation phase correlation, undoing rotation and scale first; then polish all four
 parameters by Gauss-Newton on the overlap, which is unbiased at sub-pixel level and gives the
-shape of the error surface for the covariance (`registration_refine`), calibrated by
-Monte-Carlo (`registration_calibration`). An untrusted first answer triggers an exhaustive
+shape of the error surface for the covariance (`refine`), calibrated by
+Monte-Carlo (`calibration`). An untrusted first answer triggers an exhaustive
 rotation search at quarter resolution before the pair is given up.
 
 A caller that expects a rotation and scale (from its pose graph and the known altitudes) can
@@ -45,20 +45,20 @@ from typing import NamedTuple
 
 import numpy as np
 
-from uwmap.robot_agent import registration_calibration as calib
-from uwmap.robot_agent import spectral
-from uwmap.robot_agent.registration_frame import (
+from uwmap.robot_agent.registration import calibration as calib
+from uwmap.robot_agent.registration import spectral
+from uwmap.robot_agent.registration.frame import (
     PreparedFrame,
     RegistrationInputError,
     prepare_frame,
 )
-from uwmap.robot_agent.registration_refine import (
+from uwmap.robot_agent.registration.refine import (
     ITERATIONS_FROM_COARSE,
     Level,
     Refined,
     refine,
 )
-from uwmap.robot_agent.registration_search import (
+from uwmap.robot_agent.registration.search import (
     exhaustive_start,
     guided_start,
     rotation_scale_surface,

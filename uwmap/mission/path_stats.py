@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from uwmap.mosaic_source.paths import RobotPath, mission_steps
+from uwmap.mission.paths import RobotPath, mission_steps
 
 MIN_OVERLAP = 0.5
 

@@ -10,7 +10,18 @@ from uwmap.common.cli_args import (
     connection_from_args,
     mission_from_args,
 )
-from uwmap.common.viewer import add_viewer_args, viewer_from_args
+from uwmap.common.errors import EXIT_TIMEOUT, exit_codes_epilog
+from uwmap.viewer.flags import add_viewer_args, viewer_from_args
+
+EPILOG = exit_codes_epilog(
+    {
+        0: "the mission ended (final tick sent), or SIGINT/SIGTERM (final tick sent)",
+        1: None,
+        2: None,
+        EXIT_TIMEOUT: "a process it waits for did not come up, or (lockstep) an agent did "
+        "not report a step done in time; the final tick is sent once the clock started",
+    }
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

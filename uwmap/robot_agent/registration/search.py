@@ -16,9 +16,10 @@ import cv2
 import numpy as np
 import scipy.fft as sfft
 
-from uwmap.robot_agent import spectral
-from uwmap.robot_agent.registration_frame import PreparedFrame
-from uwmap.robot_agent.registration_warp import sampling_affine
+from uwmap.common.frames import wrap_angle
+from uwmap.robot_agent.registration import spectral
+from uwmap.robot_agent.registration.frame import PreparedFrame
+from uwmap.robot_agent.registration.warp import sampling_affine
 
 N_ROTATION_PEAKS = 3  # each tried at rot and rot + pi
 EXHAUSTIVE_ROTATIONS_PER_HALF_TURN = 64  # fallback search: 2.8 degree steps, and + pi
@@ -172,7 +173,7 @@ def guided_start(
     quarter-res pixel by more than IDENTITY_TOLERANCE_PX reuses the moving frame's spectrum."""
     _, q_geo = _lower_geometries(ref.shape)
     _, w_quarter = _weights(ref.shape, min(ref.band_radius, mov.band_radius))
-    rotation_rad = math.remainder(rotation_rad, 2 * math.pi)
+    rotation_rad = wrap_angle(rotation_rad)
     corner = 0.5 * math.hypot(*q_geo.shape)
     if corner * (abs(rotation_rad) + abs(log_scale)) > IDENTITY_TOLERANCE_PX:
         _, tx, ty, rot, log_s = translation_peaks(

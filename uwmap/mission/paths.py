@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from uwmap.common.errors import MissionError
-from uwmap.common.mission import PathConfig, RobotConfig
-from uwmap.mosaic_source.patterns import pattern_polyline, round_corners
+from uwmap.mission.model import Mission, PathConfig, RobotConfig
+from uwmap.mission.patterns import pattern_polyline, round_corners
 
 TURN_RADIUS_PX = 64.0  # robots turn on arcs, not on the spot: half a nominal footprint
 
@@ -166,3 +166,16 @@ def team_paths(
         path_from_config(r.id, r.path, width_px=width_px, height_px=height_px, frame_px=frame_px)
         for r in robots
     ]
+
+
+def mission_paths(
+    mission: Mission, scene_size_px: tuple[int, int] | None = None
+) -> dict[int, RobotPath]:
+    """Every robot's path over the mission's scene, by robot id, in mission order.
+    ``scene_size_px`` is the (width, height) of the scene as loaded (the source knows it);
+    without it, the size the mission gives."""
+    width, height = scene_size_px or (mission.scene.width_px, mission.scene.height_px)
+    paths = team_paths(
+        mission.robots, width_px=width, height_px=height, frame_px=mission.camera.frame_px
+    )
+    return {path.robot: path for path in paths}

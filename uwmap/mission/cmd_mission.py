@@ -5,7 +5,10 @@ from __future__ import annotations
 import argparse
 
 from uwmap.common.cli_args import add_mission_args, mission_from_args
-from uwmap.common.mission import mission_to_toml
+from uwmap.common.errors import exit_codes_epilog
+from uwmap.mission.loading import mission_to_toml
+
+EPILOG = exit_codes_epilog({0: "the mission is valid (printed)", 2: None})
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

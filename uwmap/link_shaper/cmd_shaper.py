@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import logging
 from pathlib import Path
 
 from uwmap.common.cli_args import (
@@ -12,12 +11,17 @@ from uwmap.common.cli_args import (
     connection_from_args,
     mission_from_args,
 )
-from uwmap.common.viewer import add_viewer_args, viewer_from_args
+from uwmap.common.errors import EXIT_SOURCE_GONE, exit_codes_epilog
+from uwmap.viewer.flags import add_viewer_args, viewer_from_args
 
-EPILOG = """exit codes:
-  0  the mission ended (final tick), or SIGINT/SIGTERM; accounting written
-  2  a bad argument or mission
-  3  the source went away without its final tick; accounting written so far"""
+EPILOG = exit_codes_epilog(
+    {
+        0: "the mission ended (final tick), or SIGINT/SIGTERM; accounting written",
+        1: None,
+        2: None,
+        EXIT_SOURCE_GONE: "the source went away without its final tick; accounting written",
+    }
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,7 +39,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from uwmap.link_shaper.process import main  # Zenoh is imported only when it runs
 
-    logging.basicConfig(format="uwmap shaper: %(levelname)s: %(message)s", level=logging.INFO)
     mission = mission_from_args(args)
     viewer = viewer_from_args(args, mission=mission.name, process="shaper", recording_dir=None)
     try:

@@ -11,13 +11,18 @@ from uwmap.common.cli_args import (
     connection_from_args,
     mission_from_args,
 )
-from uwmap.common.viewer import add_viewer_args, viewer_from_args
+from uwmap.common.errors import EXIT_INTERRUPTED, EXIT_SOURCE_GONE, exit_codes_epilog
+from uwmap.viewer.flags import add_viewer_args, viewer_from_args
 
-EPILOG = """exit codes:
-  0    the mission ended (final tick); outputs written
-  2    a bad argument or mission
-  3    the source went away without its final tick; outputs written so far
-  130  interrupted (SIGINT/SIGTERM); outputs written so far"""
+EPILOG = exit_codes_epilog(
+    {
+        0: "the mission ended (final tick); outputs written",
+        1: None,
+        2: None,
+        EXIT_SOURCE_GONE: None,
+        EXIT_INTERRUPTED: "interrupted (SIGINT/SIGTERM); outputs written so far",
+    }
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

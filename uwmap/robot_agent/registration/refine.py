@@ -3,7 +3,7 @@
 The spectral stage (log-polar and translation phase correlation) finds the right basin; this
 stage makes the estimate unbiased and precise by minimising the intensity difference over the
 frames' overlap, in the frame of the reference. Its normal matrix is also the shape of the
-error surface, from which the covariance is derived (calibrated in `registration_calibration`).
+error surface, from which the covariance is derived (calibrated in `calibration`).
 
 Parameters are those of `registration.Registration`: moving-frame pixel q and reference-frame
 pixel p, both measured from their frame's centre, correspond when
@@ -18,8 +18,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from uwmap.robot_agent.registration_warp import gradient, overlap_box, sampling_affine, warp_box
-from uwmap.robot_agent.spectral import Geometry
+from uwmap.common.frames import wrap_angle
+from uwmap.robot_agent.registration.spectral import Geometry
+from uwmap.robot_agent.registration.warp import gradient, overlap_box, sampling_affine, warp_box
 
 # Iterations per pyramid level, half resolution first; a level stops once its last step moves
 # every frame corner by less than its tolerance (full-res pixels). Starts from the spectral
@@ -153,7 +154,7 @@ def refine(
     return Refined(
         dx_px=float(dx),
         dy_px=float(dy),
-        rotation_rad=math.remainder(rot, 2 * math.pi),
+        rotation_rad=wrap_angle(rot),
         log_scale=float(log_s),
         covariance_raw=0.5 * (cov + cov.T),
         ncc=ncc,

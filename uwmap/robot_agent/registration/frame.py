@@ -18,7 +18,7 @@ import numpy as np
 import scipy.fft as sfft
 
 from uwmap.common.errors import UwmapError
-from uwmap.robot_agent import spectral
+from uwmap.robot_agent.registration import spectral
 
 MIN_SIDE_PX = 32
 # Signal band: rings whose (band-pass corrected) power is above BAND_SNR times the noise floor,
@@ -60,7 +60,7 @@ class PreparedFrame:
     @cached_property
     def lp_spectrum(self) -> np.ndarray:
         """(log-radius, angle frequency) spectrum of the log-polar magnitude: the rotation
-        search's input (`registration_search.rotation_scale_surface`)."""
+        search's input (`search.rotation_scale_surface`)."""
         geo = spectral.geometry(self.shape)
         lp = spectral.log_polar(self.magnitude, geo)
         # Normalise each radius (row), then weight it by sqrt(radius): a ring holds a number

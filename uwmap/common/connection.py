@@ -1,0 +1,103 @@
+"""The Zenoh connection flags every process takes (no Zenoh import: parsing stays quick).
+
+Modelled on zenoh-python's examples ``common.py``: the same ``--mode``, ``--connect``,
+``--listen`` and ``--cfg`` flags everywhere, so any process can be started by hand on any
+host. ``session.open_session`` turns the options into a Zenoh session.
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+from dataclasses import dataclass
+from typing import Literal
+
+from uwmap.common.errors import UsageError
+
+ZenohMode = Literal["peer", "client", "router"]
+
+
+@dataclass(frozen=True)
+class ConnectionOptions:
+    """How a process joins the Zenoh network. ``config`` holds extra Zenoh configuration
+    as (key path, JSON5 value) pairs, applied last (``--cfg KEY:VALUE``)."""
+
+    mode: ZenohMode = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    multicast_scouting: bool = True
+    config: tuple[tuple[str, str], ...] = ()
+
+    def to_args(self) -> list[str]:
+        """The command-line flags that reproduce these options (for spawning children)."""
+        args = ["--mode", self.mode]
+        for endpoint in self.connect:
+            args += ["--connect", endpoint]
+        for endpoint in self.listen:
+            args += ["--listen", endpoint]
+        if not self.multicast_scouting:
+            args.append("--no-multicast-scouting")
+        for key, value in self.config:
+            args += ["--cfg", f"{key}:{value}"]
+        return args
+
+
+def add_connection_args(parser: argparse.ArgumentParser) -> None:
+    """Add the shared Zenoh flags to ``parser``."""
+    group = parser.add_argument_group("zenoh")
+    group.add_argument("--mode", choices=["peer", "client", "router"], default="peer")
+    group.add_argument(
+        "--connect",
+        "-e",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    group.add_argument(
+        "--listen",
+        "-l",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    group.add_argument(
+        "--no-multicast-scouting",
+        action="store_true",
+        help="do not discover peers by UDP multicast (use with fixed endpoints)",
+    )
+    group.add_argument(
+        "--cfg",
+        action="append",
+        default=[],
+        metavar="KEY:VALUE",
+        help="any other Zenoh setting: a configuration path and a JSON5 value, e.g. "
+        "transport/unicast/max_links:2 (repeatable)",
+    )
+
+
+def parse_cfg(item: str) -> tuple[str, str]:
+    """``KEY:VALUE`` as zenoh's own tools take it: split at the first colon."""
+    key, sep, value = item.partition(":")
+    if not sep or not key.strip() or not value.strip():
+        raise UsageError(f"--cfg {item!r}: expected KEY:VALUE, e.g. transport/unicast/max_links:2")
+    return key.strip(), value.strip()
+
+
+def connection_from_args(args: argparse.Namespace) -> ConnectionOptions:
+    """The connection options given on the command line."""
+    return ConnectionOptions(
+        mode=args.mode,
+        connect=tuple(args.connect),
+        listen=tuple(args.listen),
+        multicast_scouting=not args.no_multicast_scouting,
+        config=tuple(parse_cfg(item) for item in args.cfg),
+    )
+
+
+def free_tcp_port() -> int:
+    """A TCP port on loopback that nothing listens on right now (for a private router)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
