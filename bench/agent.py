@@ -24,11 +24,11 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 from figures import emit  # noqa: E402
 
-from uwmap.mission.loading import load_mission# noqa: E402
 from uwmap.common.vertex import VertexRef  # noqa: E402
 from uwmap.link_shaper.factory import shaper_from_link_config  # noqa: E402
-from uwmap.mosaic_source.camera import camera_from_config  # noqa: E402
+from uwmap.mission.loading import load_mission  # noqa: E402
 from uwmap.mission.paths import mission_steps, team_paths  # noqa: E402
+from uwmap.mosaic_source.camera import camera_from_config  # noqa: E402
 from uwmap.mosaic_source.scene_cache import cache_dir, cached_scene  # noqa: E402
 from uwmap.robot_agent.process import build_agent  # noqa: E402
 

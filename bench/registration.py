@@ -50,7 +50,8 @@ SUCCESS_SCALE_PCT = 2.0
 # their pairs, and on similarity pairs a guess as rough as a robot's pose graph gives.
 GUESS_ROT_SD_DEG = 2.0
 # Straight legs: consecutive frames at the default mission's step (30.68 px) and heading,
-# where a registration bias adds up step after step (the notes' lesson 3).
+# where a registration bias adds up step after step: drift comes from bias, not noise, so
+# the bias is measured apart from the spread.
 LEG_STEP_PX = 30.68
 LEGS, LEG_FRAMES = 12, 8
 GUESS_LOG_SCALE_SD = 0.005
@@ -299,8 +300,8 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 
 def _timed(fn: Callable[[], object], repeats: int) -> float:
-    """CPU time of the fastest of `repeats` calls, in ms: the machine is shared (the lead runs
-    missions on it), and the fastest CPU-time run is the figure least disturbed by that."""
+    """CPU time of the fastest of `repeats` calls, in ms: the machine may be shared with other
+    work, and the fastest CPU-time run is the figure least disturbed by that."""
     best = np.inf
     for _ in range(repeats):
         t0 = time.process_time()

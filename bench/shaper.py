@@ -27,8 +27,8 @@ from pathlib import Path
 import zenoh
 from figures import emit
 
-from uwmap.common.keys import MissionKeys
 from uwmap.common.connection import ConnectionOptions
+from uwmap.common.keys import MissionKeys
 from uwmap.common.session import open_session
 from uwmap.common.wire import PRIORITY_BULK, BacklogReport, ClockTick, DoneReport, Envelope
 from uwmap.link_shaper.stats_wire import StatsReport

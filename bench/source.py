@@ -19,9 +19,9 @@ import numpy as np
 from figures import emit
 
 from uwmap.common.cli_args import add_mission_args, mission_from_args
-from uwmap.mosaic_source.camera import camera_from_config
 from uwmap.mission.path_stats import path_stats
 from uwmap.mission.paths import Pose, team_paths
+from uwmap.mosaic_source.camera import camera_from_config
 from uwmap.mosaic_source.scene import generate_scene
 from uwmap.mosaic_source.scene_cache import read_scene_file
 

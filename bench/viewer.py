@@ -6,7 +6,7 @@ The agent of the reference mission: 438 steps, one new tile per step (JPEG q30, 
 every held tile moved every 10 steps (a re-optimization), the joint graph (4 robots'
 vertices, growing to ~1000 edges) logged every step, plus pose, three peers' trajectories,
 truth and an event now and then. Only the viewer calls are timed; building the inputs is
-the agent's own work either way. Feeds issue 8's "<= 20% more wall time" check.
+the agent's own work either way. Checks the logging budget: <= 20% more wall time.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ times each, alternating. The figures are the launcher's ``wall_s`` from metrics.
 (children started to the last child's exit; the .rrd files are flushed and closed by then),
 median over the repeats (and the minimum: on a shared machine the least disturbed run);
 ``command_s_*`` is the whole command, with the evaluation and, logging on, the merge of
-the parts into recording.rrd. Feeds issue 8's "at most 20% more wall time" check.
+the parts into recording.rrd. Checks the logging budget: at most 20% more wall time.
 """
 
 from __future__ import annotations

@@ -36,7 +36,7 @@ from uwmap.launch.recording import merge_recordings
 from uwmap.mosaic_source.camera import camera_from_config
 from uwmap.mission.paths import team_paths
 from uwmap.mosaic_source.scene_cache import cache_dir, cached_scene
-from uwmap.robot_agent.messages import VertexRef
+from uwmap.common.vertex import VertexRef
 
 run_dir = Path(sys.argv[1])
 mission = load_mission()

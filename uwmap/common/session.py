@@ -4,6 +4,7 @@ signal handling every process uses (``process.process_link`` puts them together)
 from __future__ import annotations
 
 import json
+import re
 import signal
 import threading
 
@@ -27,6 +28,7 @@ def zenoh_config(options: ConnectionOptions) -> zenoh.Config:
             config.insert_json5(key, value)
         except zenoh.ZError as exc:  # an unknown path or a value of the wrong type
             reason = str(exc).split(" at ", 1)[0]  # the rest names Zenoh's source file
+            reason = re.sub(r'^Str\("(.*)"\)$', r"\1", reason)  # Rust's debug form
             raise UsageError(f"--cfg {key}:{value}: Zenoh refused it: {reason}") from None
     return config
 

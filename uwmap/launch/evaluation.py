@@ -1,4 +1,4 @@
-"""Map accuracy against the truth, as DESIGN.md defines it.
+"""Map accuracy against the truth, as docs/design.md defines it ("Evaluation").
 
 Position error of a vertex: Euclidean distance between its estimated and true position
 in scene pixels. Heading error: absolute wrapped heading difference in rad. Per robot:

@@ -2,5 +2,5 @@
 
 Pure parts: ``token_bucket``, ``queues``, ``channel``, ``impairments``, ``topology``,
 ``accounting``, ``stats_wire``, ``gate``, ``shaper`` and ``factory``; ``process`` and
-``entry`` add Zenoh and the command line, ``output`` writes the run folder.
+``cmd_shaper`` add Zenoh and the command line, ``output`` writes the run folder.
 """

@@ -1,6 +1,6 @@
 """Robot paths: pattern generators, resampling at the robot's speed, heading, truth poses.
 
-Conventions (the world frame is the scene image's pixel grid, see ``camera.py``):
+Conventions (the world frame is the scene image's pixel grid, see ``uwmap/common/frames.py``):
 ``x`` right, ``y`` down, origin at the centre of the top-left pixel. ``heading_rad`` is the
 direction of travel, ``atan2(dy, dx)`` in these axes: 0 points along +x and positive angles
 turn towards +y, i.e. clockwise as the image is seen on screen. ``PathConfig.rotation_rad``

@@ -3,10 +3,10 @@
 
 Before step 0 it waits for the mission's other processes (their liveliness tokens
 ``alive/agent/<robot>`` and ``alive/shaper``) so nobody misses the first tick. Then, each
-step k: ``ClockTick(k)`` on ``clock``, every flying robot's ``CameraFrame`` on
-``camera/<robot>`` and its ``TruthPose`` on ``truth/<robot>``; in lockstep it waits for every
-agent's ``DoneReport(robot, k)``, in realtime for the wall-clock slot of step k+1. After the
-last step, ``ClockTick(K, final=True)``.
+step k: every flying robot's ``TruthPose`` on ``truth/<robot>``, ``ClockTick(k)`` on
+``clock``, and every flying robot's ``CameraFrame`` on ``camera/<robot>``; in lockstep it
+waits for every agent's ``DoneReport(robot, k)``, in realtime for the wall-clock slot of
+step k+1. After the last step (or when stopped), ``ClockTick(K, final=True)``.
 """
 
 from __future__ import annotations

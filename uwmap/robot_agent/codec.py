@@ -1,6 +1,6 @@
 """Bytes of Start, Update and Image messages: little-endian, one message-type byte first.
 
-Sizes, type byte included (DESIGN.md, "Wire format"):
+Sizes, type byte included (docs/design.md, "Wire format"):
 
 - Start: type u8, robot u16, position 3 x f32, quat_xyzw 4 x f32 = 31 bytes.
 - Update: type u8, from (robot u16, vertex u32), to (robot u16, vertex u32), pose

@@ -13,8 +13,8 @@ logged before and logs only what is new:
   and the new poses of the tiles whose estimate moved by more than ``MOVE_TOLERANCE_*``
   (transforms only, never the pixels again).
 
-What it costs is measured by ``bench/viewer_mission.py`` (issue 8: at most 20% more wall
-time); the refresh period and the move tolerance are the knobs.
+What it costs is measured by ``bench/viewer_mission.py`` (the budget: at most
+20% more wall time); the refresh period and the move tolerance are the knobs.
 
 Truth is never logged here: an agent does not see it (the source logs it).
 """

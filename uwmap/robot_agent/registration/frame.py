@@ -17,13 +17,13 @@ import cv2
 import numpy as np
 import scipy.fft as sfft
 
+import uwmap.robot_agent.registration.spectral as spectral
 from uwmap.common.errors import UwmapError
-from uwmap.robot_agent.registration import spectral
 
 MIN_SIDE_PX = 32
 # Signal band: rings whose (band-pass corrected) power is above BAND_SNR times the noise floor,
-# the floor being the median power of the rings in the outer part of the spectrum. The notes'
-# lesson 1: choose the band from the spectrum (sand carries little beyond radius ~20 of 64).
+# the floor being the median power of the rings in the outer part of the spectrum: the band is
+# chosen from each frame's own spectrum (sand carries little beyond radius ~20 of 64).
 BAND_SNR = 30.0
 BAND_FLOOR_RINGS = (0.6, 0.95)  # fraction of the short side's Nyquist radius
 BAND_MIN_RADIUS = 8.0

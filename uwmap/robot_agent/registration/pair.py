@@ -45,12 +45,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from uwmap.robot_agent.registration import calibration as calib
-from uwmap.robot_agent.registration import spectral
+import uwmap.robot_agent.registration.calibration as calib
+import uwmap.robot_agent.registration.spectral as spectral
 from uwmap.robot_agent.registration.frame import (
     PreparedFrame,
     RegistrationInputError,
-    prepare_frame,
 )
 from uwmap.robot_agent.registration.refine import (
     ITERATIONS_FROM_COARSE,
@@ -64,15 +63,6 @@ from uwmap.robot_agent.registration.search import (
     rotation_scale_surface,
     spectral_start,
 )
-
-__all__ = [
-    "Guess",
-    "PreparedFrame",
-    "Registration",
-    "RegistrationInputError",
-    "prepare_frame",
-    "register",
-]
 
 # A match is trusted only if the aligned overlap covers at least this fraction of the frame
 # (chosen: below it the few pixels left cannot tell a match from chance) ...

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -67,6 +68,18 @@ class Level:
     px_per_full_px: float  # 0.5 at half resolution
 
 
+Params = tuple[float, float, float, float]  # (dx, dy, rotation, log-scale)
+
+
+class _Resampled(NamedTuple):
+    """The moving frame resampled on the overlap box of the reference grid under T."""
+
+    warped: np.ndarray  # float32, the box's shape
+    mask: np.ndarray | None  # float32 0/1 overlap mask; None: all of the box
+    box: tuple[slice, slice]  # (rows, cols) of the reference grid
+    n: float  # overlap pixels
+
+
 def refine(
     levels: list[Level],
     start: tuple[float, float, float, float],
@@ -82,85 +95,128 @@ def refine(
     full-resolution pixels.
     """
     iterations = ITERATIONS if iterations is None else iterations
-    dx, dy, rot, log_s = start
-    converged = False
-    hess, grad = np.eye(4), np.zeros((4, 1))
+    params = start
     for level, n_iter, tol in zip(levels, iterations, STEP_TOLERANCE_PX, strict=True):
         k = level.px_per_full_px
-        shape = level.geo.shape
-        extent = 0.5 * float(max(shape)) / k  # full-res px from centre to corner
+        extent = 0.5 * float(max(level.geo.shape)) / k  # full-res px from centre to corner
         converged = False
         for _ in range(n_iter):
-            affine = sampling_affine(shape, dx * k, dy * k, rot, log_s)
-            box = overlap_box(affine, shape, EDGE_MARGIN_PX, REFERENCE_MARGIN)
-            if box is None:
+            # 1. Resample the moving frame on the reference grid under the current T.
+            sample = _resample(level, params)
+            if sample is None:
                 return _failed(start)
-            warped, mask = warp_box(level.moving, affine, box, EDGE_MARGIN_PX)
-            n = float(warped.size if mask is None else cv2.sumElems(mask)[0])
-            if n < 0.05 * level.geo.u.size:
-                return _failed(start)
-            # Masked Jacobian of the residual w.r.t. S = (dt_x, dt_y, rotation, log-scale),
-            # from the resampled moving frame's gradient: d/d rot of S(u) is (-v, u), of
-            # log-scale (u, v). u varies along columns only, v along rows only.
-            jm = np.empty((4, *warped.shape), np.float32)
-            gradient(warped, jm[0], jm[1])
-            g = jm[:2]
-            b = GRADIENT_BORDER
-            g[:, :b] = 0
-            g[:, -b:] = 0
-            g[:, :, :b] = 0
-            g[:, :, -b:] = 0
-            if mask is not None:
-                g *= mask
-            gu = g * level.geo.u[0, box[1]]
-            gv = g * level.geo.v[box[0], :1]
-            np.subtract(gu[1], gv[0], out=jm[2])
-            np.add(gu[0], gv[1], out=jm[3])
-            resid = warped - level.ref[box]
-            # Ten dot products beat one (4, N) x (N, 4) sgemm here by 2x.
-            flat = jm.reshape(4, -1)
-            r_flat = resid.reshape(-1)
-            for i in range(4):
-                grad[i, 0] = float(np.dot(flat[i], r_flat))
-                for j in range(i, 4):
-                    hess[i, j] = hess[j, i] = float(np.dot(flat[i], flat[j]))
+            # 2. Linearise the residual W - R in S: the normal equations H s = g.
+            resid = sample.warped - level.ref[sample.box]
+            hess, grad = _normal_equations(_jacobian(sample, level), resid)
+            # 3. Solve for the step S and compose it in front of T.
             ok, step = cv2.solve(hess, grad)
             if not ok:
                 return _failed(start)
-            # Compose the small similarity S(u) = exp(ds) R(dr) u + dt in front of T
-            # (dt is in this level's pixels).
-            sdx, sdy, sdr, sds = step.ravel().tolist()
-            sdx, sdy = sdx / k, sdy / k
-            c, s, e = math.cos(sdr), math.sin(sdr), math.exp(sds)
-            dx, dy = e * (c * dx - s * dy) + sdx, e * (s * dx + c * dy) + sdy
-            rot += sdr
-            log_s += sds
-            if abs(sdx) + abs(sdy) + extent * (abs(sdr) + abs(sds)) < tol:
+            params, moved = _compose(params, step, k, extent)
+            # 4. Stop once every corner moved less than the tolerance; give up if T ran away.
+            if moved < tol:
                 converged = True
                 break
-            if not abs(log_s) < 1.0 or not abs(dx) + abs(dy) < 4 * extent:
+            if _ran_away(params, extent):
                 return _failed(start)
-    ncc, area, resid_var = _fit_figures(warped, mask, resid, n)
-
-    # Covariance of the last step (sigma^2 H^-1, level pixels -> full-res pixels), carried to
-    # (dx, dy, rotation, log-scale) of the composed T: t' = t + dt + dr (-ty, tx) + ds (tx, ty).
-    ok, inv = cv2.invert(hess, flags=cv2.DECOMP_CHOLESKY)
-    if not ok:
+    # 5. Fit figures and covariance of the last step.
+    ncc, area, resid_var = _fit_figures(sample.warped, sample.mask, resid, sample.n)
+    cov = _covariance(hess, area * resid_var, params, k)
+    if cov is None:
         return _failed(start)
-    cov_step = area * resid_var * inv
-    jac = np.diag([1 / k, 1 / k, 1.0, 1.0])
-    jac[0, 2], jac[1, 2], jac[0, 3], jac[1, 3] = -dy, dx, dx, dy
-    cov = jac @ cov_step @ jac.T
+    dx, dy, rot, log_s = params
     return Refined(
         dx_px=float(dx),
         dy_px=float(dy),
         rotation_rad=wrap_angle(rot),
         log_scale=float(log_s),
-        covariance_raw=0.5 * (cov + cov.T),
+        covariance_raw=cov,
         ncc=ncc,
-        overlap_fraction=n / level.geo.u.size,
+        overlap_fraction=sample.n / level.geo.u.size,
         converged=converged,
     )
+
+
+def _resample(level: Level, params: Params) -> _Resampled | None:
+    """W and its overlap mask under T at this level; None when under 5% of the frame overlaps."""
+    dx, dy, rot, log_s = params
+    k = level.px_per_full_px
+    shape = level.geo.shape
+    affine = sampling_affine(shape, dx * k, dy * k, rot, log_s)
+    box = overlap_box(affine, shape, EDGE_MARGIN_PX, REFERENCE_MARGIN)
+    if box is None:
+        return None
+    warped, mask = warp_box(level.moving, affine, box, EDGE_MARGIN_PX)
+    n = float(warped.size if mask is None else cv2.sumElems(mask)[0])
+    if n < 0.05 * level.geo.u.size:
+        return None
+    return _Resampled(warped, mask, box, n)
+
+
+def _jacobian(sample: _Resampled, level: Level) -> np.ndarray:
+    """(4, rows, cols) float32 masked Jacobian of the residual w.r.t. S = (dt_x, dt_y, rot, ds)."""
+    # From the resampled moving frame's gradient: d/d rot of S(u) is (-v, u), of log-scale
+    # (u, v). u varies along columns only, v along rows only.
+    warped, mask, box = sample.warped, sample.mask, sample.box
+    jm = np.empty((4, *warped.shape), np.float32)
+    gradient(warped, jm[0], jm[1])
+    g = jm[:2]
+    b = GRADIENT_BORDER
+    g[:, :b] = 0
+    g[:, -b:] = 0
+    g[:, :, :b] = 0
+    g[:, :, -b:] = 0
+    if mask is not None:
+        g *= mask
+    gu = g * level.geo.u[0, box[1]]
+    gv = g * level.geo.v[box[0], :1]
+    np.subtract(gu[1], gv[0], out=jm[2])
+    np.add(gu[0], gv[1], out=jm[3])
+    return jm
+
+
+def _normal_equations(jm: np.ndarray, resid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(J J^T, J r) as float64 (4, 4) and (4, 1), from ten dot products (2x one sgemm here)."""
+    hess, grad = np.empty((4, 4)), np.empty((4, 1))
+    flat = jm.reshape(4, -1)
+    r_flat = resid.reshape(-1)
+    for i in range(4):
+        grad[i, 0] = float(np.dot(flat[i], r_flat))
+        for j in range(i, 4):
+            hess[i, j] = hess[j, i] = float(np.dot(flat[i], flat[j]))
+    return hess, grad
+
+
+def _compose(params: Params, step: np.ndarray, k: float, extent: float) -> tuple[Params, float]:
+    """T <- S o T, S(u) = exp(ds) R(dr) u + dt (dt: level px), and a bound on S's corner motion."""
+    dx, dy, rot, log_s = params
+    sdx, sdy, sdr, sds = step.ravel().tolist()
+    sdx, sdy = sdx / k, sdy / k
+    c, s, e = math.cos(sdr), math.sin(sdr), math.exp(sds)
+    dx, dy = e * (c * dx - s * dy) + sdx, e * (s * dx + c * dy) + sdy
+    moved = abs(sdx) + abs(sdy) + extent * (abs(sdr) + abs(sds))
+    return (dx, dy, rot + sdr, log_s + sds), moved
+
+
+def _ran_away(params: Params, extent: float) -> bool:
+    """Whether T has left the plausible range: |log-scale| >= 1 or a shift of 4 extents."""
+    dx, dy, _, log_s = params
+    return not abs(log_s) < 1.0 or not abs(dx) + abs(dy) < 4 * extent
+
+
+def _covariance(hess: np.ndarray, var: float, params: Params, k: float) -> np.ndarray | None:
+    """Symmetrised raw covariance of T's parameters from the last step's H; None if singular."""
+    # sigma^2 H^-1 of the step (level pixels -> full-res pixels), carried to (dx, dy,
+    # rotation, log-scale) of the composed T: t' = t + dt + dr (-ty, tx) + ds (tx, ty).
+    dx, dy, _, _ = params
+    ok, inv = cv2.invert(hess, flags=cv2.DECOMP_CHOLESKY)
+    if not ok:
+        return None
+    cov_step = var * inv
+    jac = np.diag([1 / k, 1 / k, 1.0, 1.0])
+    jac[0, 2], jac[1, 2], jac[0, 3], jac[1, 3] = -dy, dx, dx, dy
+    cov = jac @ cov_step @ jac.T
+    return 0.5 * (cov + cov.T)
 
 
 def _fit_figures(

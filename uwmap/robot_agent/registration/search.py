@@ -2,7 +2,7 @@
 
 Rotation and scale come from the correlation of the log-polar magnitudes, which cannot tell a
 rotation from the same plus half a turn, and on soft sand often ranks a side lobe first
-(the notes: 90 and 180 degree ambiguities). So each of the strongest rotation peaks is tried
+(90 and 180 degree ambiguities). So each of the strongest rotation peaks is tried
 with and without half a turn by translation phase correlation, and the highest translation peak
 decides. `exhaustive_start` is the fallback when that answer is not trusted.
 """
@@ -16,8 +16,8 @@ import cv2
 import numpy as np
 import scipy.fft as sfft
 
+import uwmap.robot_agent.registration.spectral as spectral
 from uwmap.common.frames import wrap_angle
-from uwmap.robot_agent.registration import spectral
 from uwmap.robot_agent.registration.frame import PreparedFrame
 from uwmap.robot_agent.registration.warp import sampling_affine
 
