@@ -7,13 +7,13 @@ import gtsam
 import numpy as np
 import pytest
 
-camera = pytest.importorskip("uwmap.mosaic_source.camera")
-paths = pytest.importorskip("uwmap.mission.paths")
-scene_mod = pytest.importorskip("uwmap.mosaic_source.scene")
-
-from uwmap.robot_agent import pose as P  # noqa: E402
-from uwmap.robot_agent import registration  # noqa: E402
-from uwmap.robot_agent.frontend import edge_from_registration  # noqa: E402
+from uwmap.common.frames import wrap_angle
+from uwmap.mission import paths
+from uwmap.mosaic_source import camera
+from uwmap.mosaic_source import scene as scene_mod
+from uwmap.robot_agent import pose as P
+from uwmap.robot_agent import registration
+from uwmap.robot_agent.frontend import edge_from_registration
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +40,6 @@ def test_edge_from_registration_matches_the_truth(scene, ref_pose, mov_pose):
     (dx, dy, dtheta), cov, log_scale = edge_from_registration(reg, reference_scale=1.0)
     truth = gtsam.Pose2(*ref_pose).between(gtsam.Pose2(*mov_pose))
     assert (dx, dy) == pytest.approx((truth.x(), truth.y()), abs=0.5)
-    assert P.wrap_angle(dtheta - truth.theta()) == pytest.approx(0.0, abs=0.01)
+    assert wrap_angle(dtheta - truth.theta()) == pytest.approx(0.0, abs=0.01)
     assert abs(log_scale) < 0.05
     assert cov.shape == (3, 3) and np.all(np.linalg.eigvalsh(cov) > 0)

@@ -8,8 +8,8 @@ import gtsam
 import numpy as np
 import pytest
 
+from uwmap.common.frames import wrap_angle
 from uwmap.common.vertex import VertexRef
-from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.graph import Edge, PoseGraph
 
 R1 = 1
@@ -59,7 +59,7 @@ def test_square_loop_with_exact_edges_recovers_the_truth():
     for v, pose in enumerate(truth):
         got = graph.estimate(ref(v))
         assert got[:2] == pytest.approx(pose[:2], abs=1e-6)
-        assert P.wrap_angle(got[2] - pose[2]) == pytest.approx(0.0, abs=1e-9)
+        assert wrap_angle(got[2] - pose[2]) == pytest.approx(0.0, abs=1e-9)
 
 
 def test_outlier_loop_edge_is_rejected_and_counted():

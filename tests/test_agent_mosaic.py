@@ -4,8 +4,8 @@ import cv2
 import numpy as np
 
 from uwmap.common.vertex import VertexRef
-from uwmap.mosaic_source.camera import Camera
 from uwmap.mission.paths import Pose
+from uwmap.mosaic_source.camera import Camera
 from uwmap.robot_agent.mosaic import render_mosaic
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from uwmap.mission.model import StrategyConfig
 from uwmap.common.wire import PRIORITY_BULK, PRIORITY_GRAPH, Envelope
+from uwmap.mission.model import StrategyConfig
 from uwmap.robot_agent.outbox import ChannelState, Outbox
 from uwmap.robot_agent.strategy import (
     FullExchange,

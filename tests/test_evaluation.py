@@ -5,8 +5,9 @@ import math
 import numpy as np
 import pytest
 
+from uwmap.common.frames import wrap_angle
 from uwmap.common.tum import read_tum, write_tum
-from uwmap.launch.evaluation import map_errors, team_errors, wrap_angle
+from uwmap.launch.evaluation import map_errors, team_errors
 
 
 def synthetic_truth(robot: int, count: int) -> dict:

@@ -2,11 +2,24 @@
 repeatable in lockstep, and evo's APE agreeing with our evaluation."""
 
 import json
-import subprocess
-import sys
+import tomllib
 
 import numpy as np
 import pytest
+from helpers import run_uwmap
+
+from uwmap.common.run_layout import (
+    BANDWIDTH_PLOT,
+    ERRORS_PLOT,
+    GRAPH_FILE,
+    LINK_STATS_FILE,
+    METRICS_FILE,
+    MISSION_FILE,
+    REPORT_FILE,
+    robot_dir,
+    trajectory_file,
+    truth_file,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -14,45 +27,56 @@ SHORT = ["--set", "clock.max_steps=90", "--quiet"]
 TIMING = {"wall_s", "realtime_factor"}
 
 
-def run_mission(out_dir, *extra: str) -> dict:
-    result = subprocess.run(
-        [sys.executable, "-m", "uwmap.cli", "run", "--out", str(out_dir), *SHORT, *extra],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+def run_mission(out_dir, *, where: str) -> dict:
+    """``uwmap run``, its folder given ``where="--out"`` or as the mission's ``output.dir``
+    (no --out); run in an empty folder, so nothing lands in a default ``runs/``."""
+    cwd = out_dir.parent / f"{out_dir.name}_cwd"
+    cwd.mkdir(parents=True)
+    given = ["--out", str(out_dir)] if where == "--out" else ["--set", f"output.dir={out_dir}"]
+    result = run_uwmap("run", *given, *SHORT, cwd=cwd, timeout_s=600)
     assert result.returncode == 0, result.stderr[-3000:]
     assert "report:" in result.stdout
-    return json.loads((out_dir / "metrics.json").read_text())
+    assert list(cwd.iterdir()) == [], "the run went where it was told"
+    return json.loads((out_dir / METRICS_FILE).read_text())
 
 
 @pytest.fixture(scope="module")
 def two_runs(tmp_path_factory):
+    """The same mission twice: once with --out, once with output.dir and no --out."""
     root = tmp_path_factory.mktemp("runs")
-    return root / "a", run_mission(root / "a"), run_mission(root / "b")
+    first = run_mission(root / "a", where="--out")
+    second = run_mission(root / "b", where="output.dir")
+    return root / "a", first, second
 
 
 def test_run_folder_holds_every_output(two_runs):
     out_dir, metrics, _ = two_runs
     for name in (
-        "mission.toml",
-        "metrics.json",
-        "report.md",
-        "errors.png",
-        "bandwidth.png",
-        "link_stats.jsonl",
+        MISSION_FILE,
+        METRICS_FILE,
+        REPORT_FILE,
+        ERRORS_PLOT,
+        BANDWIDTH_PLOT,
+        LINK_STATS_FILE,
     ):
         assert (out_dir / name).stat().st_size > 0, name
     for robot in (1, 2, 3):
-        folder = out_dir / f"robot_{robot}"
-        assert (folder / "graph.g2o").stat().st_size > 0
-        assert (folder / f"trajectory_robot_{robot}.tum").stat().st_size > 0
-        assert (out_dir / "truth" / f"robot_{robot}.tum").stat().st_size > 0
+        folder = robot_dir(out_dir, robot)
+        assert (folder / GRAPH_FILE).stat().st_size > 0
+        assert trajectory_file(folder, robot).stat().st_size > 0
+        assert truth_file(out_dir, robot).stat().st_size > 0
     assert metrics["strategy"] == "multi"
     assert metrics["steps"] == 90
     assert metrics["link"]["over_capacity_steps"] == 0
     assert metrics["link"]["max_bytes_per_channel_step"] <= 600
     assert metrics["inter_robot_edges"] > 0
+
+
+def test_without_out_the_run_folder_is_the_missions_output_dir(two_runs):
+    out_dir = two_runs[0].parent / "b"  # run_mission found its metrics there
+    for name in (MISSION_FILE, REPORT_FILE, LINK_STATS_FILE):
+        assert (out_dir / name).stat().st_size > 0, name
+    assert tomllib.loads((out_dir / MISSION_FILE).read_text())["output"]["dir"] == str(out_dir)
 
 
 def test_lockstep_runs_repeat_exactly(two_runs):
@@ -67,9 +91,8 @@ def test_evo_ape_agrees_with_our_position_error(two_runs):
 
     out_dir, ours, _ = two_runs
     errors, counts = [], []
-    for path in sorted((out_dir / "robot_1").glob("trajectory_robot_*.tum")):
-        owner = path.stem.rsplit("_", 1)[1]
-        truth = out_dir / "truth" / f"robot_{owner}.tum"
+    for owner in (1, 2, 3, 4):
+        path, truth = trajectory_file(robot_dir(out_dir, 1), owner), truth_file(out_dir, owner)
         if not truth.exists():  # a robot known only by its Start: not flown yet
             continue
         reference = file_interface.read_tum_trajectory_file(str(truth))

@@ -5,12 +5,12 @@ from __future__ import annotations
 import pytest
 
 from uwmap.common.errors import MissionError
-from uwmap.mission.model import LinkConfig
 from uwmap.common.wire import PRIORITY_BULK, PRIORITY_GRAPH, BacklogReport, Envelope
 from uwmap.link_shaper.factory import shaper_from_link_config
 from uwmap.link_shaper.shaper import LinkShaper
 from uwmap.link_shaper.stats_wire import StatsReport
 from uwmap.link_shaper.token_bucket import TokenBucket
+from uwmap.mission.model import LinkConfig
 
 ROBOTS = [1, 2, 3, 4]
 

@@ -4,19 +4,14 @@ by the test acting as the mission clock and four agents."""
 from __future__ import annotations
 
 import json
-import signal
-import subprocess
-import sys
 import threading
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from helpers import AliveTokens, PrivateZenoh, UwmapProcesses, subscriptions
 
 from uwmap.common.keys import MissionKeys
-from uwmap.common.connection import ConnectionOptions, free_tcp_port
-from uwmap.common.session import open_session
+from uwmap.common.run_layout import LINK_STATS_FILE, LINK_TOTALS_FILE
 from uwmap.common.wire import (
     PRIORITY_BULK,
     PRIORITY_GRAPH,
@@ -28,15 +23,6 @@ from uwmap.common.wire import (
 from uwmap.link_shaper.stats_wire import StatsReport
 
 pytestmark = pytest.mark.slow
-
-
-def wait_for(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    """Poll ``condition`` until it holds; fail naming ``what`` after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.01)
 
 
 class Inbox:
@@ -69,100 +55,81 @@ class Inbox:
 
 
 def test_shaper_process_lockstep_deliveries_backlogs_and_sigint(tmp_path: Path) -> None:
-    port = free_tcp_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    mission = f"shapertest{port}"
+    net = PrivateZenoh.on_free_port()
+    mission = f"shapertest{net.endpoint.rsplit(':', 1)[1]}"
     keys = MissionKeys(mission)
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "uwmap.cli",
+    inbox = Inbox()
+    handlers = {
+        keys.modem_rx("*"): inbox.on_rx,
+        keys.modem_backlog("*"): inbox.on_backlog,
+        keys.modem_stats: inbox.on_stats,
+    }
+    with (
+        net.open() as session,
+        subscriptions(session, handlers),
+        AliveTokens(session, keys) as alive,
+        UwmapProcesses(tmp_path / "logs", common=net.child_args()) as procs,
+    ):
+        shaper = procs.start(
+            "shaper",
             "shaper",
             "--set",
             f"name={mission}",
             "--set",
             "clock.done_timeout_s=3.0",  # long enough under load, short for the dead agent
-            "--listen",
-            endpoint,
-            "--no-multicast-scouting",
             "--out",
             str(tmp_path),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        inbox = Inbox()
-        options = ConnectionOptions(connect=(endpoint,), multicast_scouting=False)
-        with open_session(options) as session:
-            subs = [
-                session.declare_subscriber(keys.modem_rx("*"), inbox.on_rx),
-                session.declare_subscriber(keys.modem_backlog("*"), inbox.on_backlog),
-                session.declare_subscriber(keys.modem_stats, inbox.on_stats),
-            ]
-            wait_for(
-                lambda: any(
-                    r.ok is not None
-                    for r in session.liveliness().get(keys.alive("shaper"), timeout=0.5)
-                ),
-                30,
-                "the shaper's liveliness token",
-            )
-            tx = {r: session.declare_publisher(keys.modem_tx(r)) for r in (1, 2, 3, 4)}
-            sent = dict.fromkeys((1, 2, 3, 4), 0)
+        )
+        procs.wait_for(lambda: alive.up("shaper"), 30, "the shaper's liveliness token")
+        tx = {r: session.declare_publisher(keys.modem_tx(r)) for r in (1, 2, 3, 4)}
+        sent = dict.fromkeys((1, 2, 3, 4), 0)
 
-            def send(src: int, dst: int, size: int, priority: int) -> None:
-                tx[src].put(Envelope(src, dst, sent[src], priority, bytes(size)).encode())
-                sent[src] += 1
+        def send(src: int, dst: int, size: int, priority: int) -> None:
+            tx[src].put(Envelope(src, dst, sent[src], priority, bytes(size)).encode())
+            sent[src] += 1
 
-            def done(step: int, robots: tuple[int, ...] = (1, 2, 3, 4)) -> None:
-                for r in robots:
-                    session.put(keys.agent_done(r), DoneReport(r, step, sent[r]).encode())
+        def done(step: int, robots: tuple[int, ...] = (1, 2, 3, 4)) -> None:
+            for r in robots:
+                session.put(keys.agent_done(r), DoneReport(r, step, sent[r]).encode())
 
-            session.put(keys.clock, ClockTick(0, 0.0).encode())
-            wait_for(lambda: inbox.step_done(0), 10, "step 0 reports")
+        session.put(keys.clock, ClockTick(0, 0.0).encode())
+        procs.wait_for(lambda: inbox.step_done(0), 10, "step 0 reports")
 
-            # Tick 1 goes out before step 0's traffic: the shaper must wait for it.
-            session.put(keys.clock, ClockTick(1, 1.0).encode())
-            send(1, 2, 92, PRIORITY_GRAPH)
-            send(1, 3, 1000, PRIORITY_BULK)
-            tx[2].put(b"\x01garbage")  # malformed: refused and counted, still counted as sent
-            sent[2] += 1
-            session.put(keys.modem_tx(99), Envelope(99, 1, 0, 0, b"x").encode())
-            done(0)
-            wait_for(lambda: inbox.step_done(1), 10, "step 1 reports")
-            assert [(dst, e.src, len(e.payload)) for dst, e in inbox.rx] == [(2, 1, 92)]
-            assert inbox.backlogs[(2, 1)].delivered == 1
-            queued = {c.peer: c.queued_bytes for c in inbox.backlogs[(1, 1)].channels}
-            assert queued == {2: 0, 3: 1000, 4: 0}
-            assert {r.reason for r in inbox.stats[1].refusals} == {"truncated", "unknown_src"}
+        # Tick 1 goes out before step 0's traffic: the shaper must wait for it.
+        session.put(keys.clock, ClockTick(1, 1.0).encode())
+        send(1, 2, 92, PRIORITY_GRAPH)
+        send(1, 3, 1000, PRIORITY_BULK)
+        tx[2].put(b"\x01garbage")  # malformed: refused and counted, still counted as sent
+        sent[2] += 1
+        session.put(keys.modem_tx(99), Envelope(99, 1, 0, 0, b"x").encode())
+        done(0)
+        procs.wait_for(lambda: inbox.step_done(1), 10, "step 1 reports")
+        assert [(dst, e.src, len(e.payload)) for dst, e in inbox.rx] == [(2, 1, 92)]
+        assert inbox.backlogs[(2, 1)].delivered == 1
+        queued = {c.peer: c.queued_bytes for c in inbox.backlogs[(1, 1)].channels}
+        assert queued == {2: 0, 3: 1000, 4: 0}
+        assert {r.reason for r in inbox.stats[1].refusals} == {"truncated", "unknown_src"}
 
-            done(1)
-            session.put(keys.clock, ClockTick(2, 2.0).encode())
-            wait_for(lambda: inbox.step_done(2), 10, "step 2 reports")
-            assert [(dst, len(e.payload)) for dst, e in inbox.rx][1:] == [(3, 1000)]
-            assert inbox.backlogs[(3, 2)].delivered == 1
-            channel_13 = next(r for r in inbox.stats[2].channels if r.channel == "1-3")
-            assert channel_13.sent_bytes == 400 and channel_13.capacity_bytes == 600
+        done(1)
+        session.put(keys.clock, ClockTick(2, 2.0).encode())
+        procs.wait_for(lambda: inbox.step_done(2), 10, "step 2 reports")
+        assert [(dst, len(e.payload)) for dst, e in inbox.rx][1:] == [(3, 1000)]
+        assert inbox.backlogs[(3, 2)].delivered == 1
+        channel_13 = next(r for r in inbox.stats[2].channels if r.channel == "1-3")
+        assert channel_13.sent_bytes == 400 and channel_13.capacity_bytes == 600
 
-            # Robot 4's agent "dies": the shaper waits its timeout, warns and goes on.
-            done(2, (1, 2, 3))
-            session.put(keys.clock, ClockTick(3, 3.0).encode())
-            wait_for(lambda: inbox.step_done(3), 10, "step 3 reports despite a dead agent")
-            for sub in subs:
-                sub.undeclare()
-        proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=15)
-        assert proc.returncode == 0, stderr
-        assert "robot 4 did not report step 2 done" in stderr
-        lines = (tmp_path / "link_stats.jsonl").read_text().splitlines()
-        rows = [json.loads(line) for line in lines]
-        assert {row["step"] for row in rows} == {0, 1, 2, 3}
-        totals = json.loads((tmp_path / "link_totals.json").read_text())
-        assert totals["end_to_end"]["delivered_bytes"] == 1092
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+        # Robot 4's agent "dies": the shaper waits its timeout, warns and goes on.
+        done(2, (1, 2, 3))
+        session.put(keys.clock, ClockTick(3, 3.0).encode())
+        procs.wait_for(lambda: inbox.step_done(3), 10, "step 3 reports despite a dead agent")
+        for pub in tx.values():
+            pub.undeclare()
+        procs.stop()  # SIGINT: the shaper writes its accounting and exits 0
+    assert shaper.returncode == 0, procs.logs()
+    log = procs.log("shaper")
+    assert "uwmap shaper: warning: robot 4 did not report step 2 done" in log, log
+    lines = (tmp_path / LINK_STATS_FILE).read_text().splitlines()
+    rows = [json.loads(line) for line in lines]
+    assert {row["step"] for row in rows} == {0, 1, 2, 3}
+    totals = json.loads((tmp_path / LINK_TOTALS_FILE).read_text())
+    assert totals["end_to_end"]["delivered_bytes"] == 1092

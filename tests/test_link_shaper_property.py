@@ -6,10 +6,10 @@ from __future__ import annotations
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uwmap.mission.model import LinkConfig
 from uwmap.common.wire import Envelope
 from uwmap.link_shaper.factory import shaper_from_link_config
 from uwmap.link_shaper.gate import StepGate
+from uwmap.mission.model import LinkConfig
 
 ROBOTS = [1, 2, 3, 4]
 

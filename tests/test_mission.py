@@ -1,10 +1,9 @@
 """Mission files: the default loads, overrides apply, bad ones fail with one clear line."""
 
-import subprocess
-import sys
 import tomllib
 
 import pytest
+from helpers import run_uwmap
 
 from uwmap.common.errors import MissionError
 from uwmap.mission.loading import load_mission, mission_to_toml, validate_mission
@@ -66,21 +65,15 @@ def test_bad_files_fail_clearly(tmp_path):
         validate_mission({"name": "x"})
 
 
-def _uwmap(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "uwmap.cli", *args], capture_output=True, text=True, timeout=60
-    )
-
-
 def test_command_line_shows_the_mission_and_fails_in_one_line(tmp_path):
-    version = _uwmap("--version")
+    version = run_uwmap("--version")
     assert version.returncode == 0 and version.stdout.startswith("uwmap ")
-    shown = _uwmap("mission", "show", "--set", "link.rate_bps=1200")
+    shown = run_uwmap("mission", "show", "--set", "link.rate_bps=1200")
     assert shown.returncode == 0, shown.stderr
     assert tomllib.loads(shown.stdout)["link"]["rate_bps"] == 1200
-    bad = _uwmap("mission", "show", "--set", "link.nope=1")
+    bad = run_uwmap("mission", "show", "--set", "link.nope=1")
     assert bad.returncode == 2
     assert bad.stderr.count("\n") == 1 and "link.nope: unknown key" in bad.stderr
     assert "Traceback" not in bad.stderr
-    unknown = _uwmap("mission", "frobnicate")
+    unknown = run_uwmap("mission", "frobnicate")
     assert unknown.returncode == 2 and unknown.stderr.count("\n") == 1

@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from uwmap.mosaic_source.camera import Camera, frame_to_world
 from uwmap.mission.paths import Pose
+from uwmap.mosaic_source.camera import Camera, frame_to_world
 from uwmap.mosaic_source.scene_cache import cached_scene
 
 N = 128

@@ -2,19 +2,15 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import threading
 import uuid
 from pathlib import Path
 
 import pytest
-from helpers import wait_until
+from helpers import PrivateZenoh, UwmapProcesses, subscriptions, wait_until
 
+from uwmap.common.errors import EXIT_TIMEOUT
 from uwmap.common.keys import MissionKeys
-from uwmap.common.connection import ConnectionOptions, free_tcp_port
-from uwmap.common.session import open_session
 from uwmap.common.wire import CameraFrame, ClockTick, DoneReport, TruthPose
 
 MISSION = """
@@ -43,12 +39,11 @@ def run_source(tmp_path: Path, *, answer: tuple[int, ...], timeout_s: float) -> 
     name = f"t{uuid.uuid4().hex[:10]}"  # a mission of its own: other tests cannot interfere
     mission = tmp_path / "mission.toml"
     mission.write_text(MISSION.format(name=name, cache=tmp_path / "cache", timeout=timeout_s))
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    net = PrivateZenoh.on_free_port()
     keys = MissionKeys(name)
     got: dict = {"ticks": [], "frames": [], "truth": []}
     final = threading.Event()
-    options = ConnectionOptions(listen=(endpoint,), multicast_scouting=False)
-    with open_session(options) as session:
+    with net.open() as session:
         done_pubs = {r: session.declare_publisher(keys.agent_done(r)) for r in answer}
 
         def on_tick(sample) -> None:
@@ -60,52 +55,45 @@ def run_source(tmp_path: Path, *, answer: tuple[int, ...], timeout_s: float) -> 
             for robot, pub in done_pubs.items():
                 pub.put(DoneReport(robot, tick.step, 0).encode())
 
-        subs = [
-            session.declare_subscriber(keys.clock, on_tick),
-            session.declare_subscriber(
-                keys.camera("*"),
-                lambda s: got["frames"].append(CameraFrame.decode(s.payload.to_bytes())),
+        handlers = {
+            keys.clock: on_tick,
+            keys.camera("*"): lambda s: got["frames"].append(
+                CameraFrame.decode(s.payload.to_bytes())
             ),
-            session.declare_subscriber(
-                keys.truth("*"),
-                lambda s: got["truth"].append(TruthPose.decode(s.payload.to_bytes())),
-            ),
-        ]
-        tokens = [
-            session.liveliness().declare_token(keys.alive(p))
-            for p in ("agent/1", "agent/2", "shaper")
-        ]
-        env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path / "xdg"))
-        command = [
-            sys.executable,
-            "-m",
-            "uwmap.cli",
-            "source",
-            "--mission",
-            str(mission),
-            "--set",
-            "clock.max_steps=20",
-            "--connect",
-            endpoint,
-            "--no-multicast-scouting",
-        ]
-        proc = subprocess.Popen(command, env=env, stderr=subprocess.PIPE, text=True)
-        try:
-            got["returncode"] = proc.wait(timeout=90)
-            got["stderr"] = proc.stderr.read()
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-        wait_until(final.is_set, 5)
-        wait_until(lambda: len(got["truth"]) >= 35, 2)
-        del subs, tokens
+            keys.truth("*"): lambda s: got["truth"].append(TruthPose.decode(s.payload.to_bytes())),
+        }
+        with (
+            subscriptions(session, handlers),
+            UwmapProcesses(
+                tmp_path / "logs", env={"XDG_CACHE_HOME": str(tmp_path / "xdg")}
+            ) as procs,
+        ):
+            tokens = [
+                session.liveliness().declare_token(keys.alive(p))
+                for p in ("agent/1", "agent/2", "shaper")
+            ]
+            procs.start(
+                "source",
+                "source",
+                "--mission",
+                str(mission),
+                "--set",
+                "clock.max_steps=20",
+                *net.child_args(),
+            )
+            got["returncode"] = procs.wait_all(90)["source"]
+            got["log"] = procs.log("source")
+            wait_until(final.is_set, 5)
+            wait_until(lambda: len(got["truth"]) >= 35, 2)
+            for token in tokens:
+                token.undeclare()
     return got
 
 
 @pytest.mark.slow
 def test_twenty_lockstep_steps_on_loopback(tmp_path: Path) -> None:
     got = run_source(tmp_path, answer=(1, 2), timeout_s=20)
-    assert got["returncode"] == 0, got["stderr"]
+    assert got["returncode"] == 0, got["log"]
     steps = [t.step for t in got["ticks"] if not t.final]
     assert steps == list(range(20))
     assert [t.step for t in got["ticks"] if t.final] == [20]
@@ -122,6 +110,8 @@ def test_twenty_lockstep_steps_on_loopback(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_an_agent_that_never_reports_is_named(tmp_path: Path) -> None:
     got = run_source(tmp_path, answer=(1,), timeout_s=1.5)
-    assert got["returncode"] != 0
-    lines = got["stderr"].strip().splitlines()
+    assert got["returncode"] == EXIT_TIMEOUT, got["log"]
+    lines = got["log"].strip().splitlines()
+    assert lines[-1].startswith("uwmap source: error: lockstep: no done report"), lines
     assert "no done report for step 0 from agent 2" in lines[-1]
+    assert [t.step for t in got["ticks"] if t.final] == [1], "the final tick, once the clock ran"

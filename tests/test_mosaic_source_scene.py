@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from uwmap.cli import main as uwmap
+from uwmap.common.errors import EXIT_USAGE
 from uwmap.mission.model import SceneConfig
 from uwmap.mosaic_source.scene import SceneError, generate_scene
 from uwmap.mosaic_source.scene_cache import cached_scene, read_scene_file, scene_from_config
@@ -62,4 +63,6 @@ def test_bad_user_scene_is_one_clear_error(tmp_path: Path, case: str, capsys) ->
         ]
     )
     err = capsys.readouterr().err
-    assert code == 2 and err.count("\n") == 1 and expected[case] in err
+    assert err.count("\n") == 1 and expected[case] in err, err
+    # the user's scene file is what the user wrote, as a mission is: a usage error
+    assert code == EXIT_USAGE, (code, err)

@@ -1,27 +1,17 @@
 """ROS 2 ships a top-level ``launch`` package: ours, ``uwmap.launch``, neither shadows it
 nor is shadowed by it when ROS's site-packages come first on PYTHONPATH."""
 
-import os
-import subprocess
-import sys
+from helpers import run_python, run_uwmap
 
 
 def test_a_sourced_ros_launch_package_changes_nothing(tmp_path):
     ros = tmp_path / "ros_site_packages" / "launch"
     ros.mkdir(parents=True)
     (ros / "__init__.py").write_text("ROS_LAUNCH = True\n")
-    env = {**os.environ, "PYTHONPATH": str(ros.parent)}
-    shown = subprocess.run(
-        [sys.executable, "-m", "uwmap.cli", "mission", "show"],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=60,
-    )
+    env = {"PYTHONPATH": str(ros.parent)}
+    shown = run_uwmap("mission", "show", env=env, timeout_s=60)
     assert shown.returncode == 0, shown.stderr
     assert 'name = "paper"' in shown.stdout
     probe = "import launch, uwmap.launch; print(launch.ROS_LAUNCH, uwmap.launch.__name__)"
-    both = subprocess.run(
-        [sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=60
-    )
+    both = run_python("-c", probe, env=env, timeout_s=60)
     assert both.stdout.split() == ["True", "uwmap.launch"], both.stderr

@@ -240,17 +240,24 @@ def test_real_sand_photo() -> None:
     assert_close(r, dx, dy, rot, scale, tol_px=0.2, tol_rad=0.003, tol_scale=0.004)
 
 
-@settings(max_examples=12, deadline=None)
-@given(
-    dx=st.floats(-35, 35),
-    dy=st.floats(-35, 35),
-    rot=st.floats(-np.pi, np.pi),
-    scale=st.floats(0.87, 1.13),
+SIMILARITY = st.tuples(
+    st.floats(-35, 35), st.floats(-35, 35), st.floats(-np.pi, np.pi), st.floats(0.87, 1.13)
 )
-def test_trusted_results_are_right(dx: float, dy: float, rot: float, scale: float) -> None:
-    r = reg(*similar_pair(dx, dy, rot, scale, heading=0.7))
-    if r.trusted:  # never trusted and wrong
-        assert_close(r, dx, dy, rot, scale, tol_px=0.3, tol_rad=0.005, tol_scale=0.006)
+BATCH = 10
+
+
+@settings(max_examples=12, deadline=None)
+@given(cases=st.lists(SIMILARITY, min_size=BATCH, max_size=BATCH))
+def test_trusted_results_are_right(cases: list[tuple[float, float, float, float]]) -> None:
+    trusted = 0
+    for dx, dy, rot, scale in cases:
+        r = reg(*similar_pair(dx, dy, rot, scale, heading=0.7))
+        if r.trusted:  # never trusted and wrong
+            trusted += 1
+            assert_close(r, dx, dy, rot, scale, tol_px=0.3, tol_rad=0.005, tol_scale=0.006)
+    # ... and not right by trusting nothing: 300 random draws from this range and the 243
+    # corners of its grid (dx, dy in {-35, 0, 35}, 9 angles, 3 scales) are all trusted
+    assert trusted >= BATCH - 1, f"only {trusted} of {BATCH} trusted: {cases}"
 
 
 # ---------------------------------------------------------------- covariance and trust

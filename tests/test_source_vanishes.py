@@ -8,28 +8,30 @@ as processes on loopback, the source SIGKILLed a few steps in (lockstep and real
 from __future__ import annotations
 
 import json
-import os
-import queue
 import re
 import signal
-import subprocess
-import sys
 import time
 import uuid
 from pathlib import Path
 
 import pytest
-from helpers import wait_until
+from helpers import AliveTokens, PrivateZenoh, UwmapProcesses, subscriptions, wait_until
 
+from uwmap.common.errors import EXIT_SOURCE_GONE
 from uwmap.common.keys import MissionKeys
-from uwmap.common.liveliness import SOURCE_GONE_EXIT_CODE, TokenWatch
-from uwmap.common.connection import ConnectionOptions, free_tcp_port
-from uwmap.common.session import open_session
+from uwmap.common.liveliness import TokenWatch
+from uwmap.common.run_layout import (
+    COUNTERS_FILE,
+    GRAPH_FILE,
+    LINK_STATS_FILE,
+    LINK_TOTALS_FILE,
+    robot_dir,
+    trajectory_file,
+)
 from uwmap.common.wire import ClockTick
 
 MISSION = """
 name = "{name}"
-seed = 1
 [scene]
 width_px = 1024
 height_px = 1024
@@ -61,20 +63,23 @@ ROBOTS = (1, 2)
 KILL_AFTER_STEP = 4  # the source is killed once the clock has reached this step
 EXIT_WITHIN_S = 20.0  # after the kill; a loaded 2-core machine, and the agents' final solve
 LINE = re.compile(
-    r"^(agent \d|shaper): mission source went away at step (\d+) "
+    r"^uwmap (agent \d|shaper): warning: mission source went away at step (\d+) "
     r"\(its liveliness token dropped\); outputs written to (.+)$",
     re.MULTILINE,
 )
 
 
+def _alive(session, key: str) -> bool:
+    """Whether ``session`` can see the liveliness token ``key`` now."""
+    return any(reply.ok is not None for reply in session.liveliness().get(key, timeout=0.5))
+
+
 def test_token_watch_sees_a_drop_only_of_a_token_it_saw() -> None:
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    net = PrivateZenoh.on_free_port()
     keys = MissionKeys(f"watch{uuid.uuid4().hex[:8]}")
-    listen = ConnectionOptions(listen=(endpoint,), multicast_scouting=False)
-    connect = ConnectionOptions(connect=(endpoint,), multicast_scouting=False)
-    with open_session(listen) as watcher, open_session(connect) as other:
+    with net.open() as watcher, net.open(listening=False) as other:
         early = other.liveliness().declare_token(keys.alive("early"))
-        time.sleep(0.2)
+        assert wait_until(lambda: _alive(watcher, keys.alive("early")), 5)
         before = TokenWatch(watcher, keys.alive("early"))  # declared before the watch
         after = TokenWatch(watcher, keys.alive("late"))
         never = TokenWatch(watcher, keys.alive("never"))
@@ -106,94 +111,57 @@ def test_shaper_and_agents_exit_3_with_their_outputs_when_the_source_is_killed(
     )
     keys = MissionKeys(name)
     out = tmp_path / "run"
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    hub = ConnectionOptions(listen=(endpoint,), multicast_scouting=False)
-    child = ConnectionOptions(
-        connect=(endpoint,), listen=("tcp/127.0.0.1:0",), multicast_scouting=False
-    ).to_args()
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
-
-    def start(label: str, *args: str) -> subprocess.Popen:
-        log = open(tmp_path / f"{label}.log", "wb")  # noqa: SIM115 (closed with the process)
-        argv = [sys.executable, "-m", "uwmap.cli", *args, "--mission", str(mission_path), *child]
-        return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env)
-
-    def logs() -> dict[str, str]:
-        return {n: (tmp_path / f"{n}.log").read_text(errors="replace")[-3000:] for n in procs}
-
-    procs: dict[str, subprocess.Popen] = {}
-    events: queue.SimpleQueue = queue.SimpleQueue()
-    alive: set[str] = set()
+    net = PrivateZenoh.on_free_port()
+    common = ["--mission", str(mission_path), *net.child_args()]
     ticks: list[ClockTick] = []
-    with open_session(hub) as session:
-        subs = [
-            session.liveliness().declare_subscriber(
-                keys.alive_all, lambda s: events.put((str(s.key_expr), str(s.kind))), history=True
-            ),
-            session.declare_subscriber(
-                keys.clock, lambda s: ticks.append(ClockTick.decode(s.payload.to_bytes()))
-            ),
-        ]
+    on_tick = {keys.clock: lambda s: ticks.append(ClockTick.decode(s.payload.to_bytes()))}
+    with (
+        net.open() as session,
+        AliveTokens(session, keys) as alive,
+        subscriptions(session, on_tick),
+        UwmapProcesses(tmp_path / "logs", common=common) as procs,
+    ):
+        procs.start("shaper", "shaper", "--out", str(out))
+        for robot in ROBOTS:
+            procs.start(f"agent_{robot}", "agent", "--robot", str(robot), "--out", str(out))
+        procs.wait_for(lambda: alive.up("shaper", *(f"agent/{r}" for r in ROBOTS)), 90, "up")
+        source = procs.start("source", "source")
+        procs.wait_for(
+            lambda: any(t.step >= KILL_AFTER_STEP for t in ticks) or source.poll() is not None,
+            120,
+            f"step {KILL_AFTER_STEP}",
+        )
+        assert source.poll() is None, ("source ended early", procs.logs())
+        source.send_signal(signal.SIGKILL)
+        killed_at = time.monotonic()
+        others = [n for n in procs.procs if n != "source"]
+        exited = wait_until(lambda: procs.exited(others), EXIT_WITHIN_S)
+        took_s = time.monotonic() - killed_at
+        assert exited, (f"still running {EXIT_WITHIN_S:g} s after the kill", procs.logs())
+        codes = procs.returncodes()
 
-        def up() -> set[str]:
-            while not events.empty():
-                key, kind = events.get()
-                (alive.add if kind.endswith("PUT") else alive.discard)(key)
-            return alive
-
-        try:
-            procs["shaper"] = start("shaper", "shaper", "--out", str(out))
-            for robot in ROBOTS:
-                procs[f"agent_{robot}"] = start(
-                    f"agent_{robot}", "agent", "--robot", str(robot), "--out", str(out)
-                )
-            wanted = {keys.alive("shaper")} | {keys.alive(f"agent/{r}") for r in ROBOTS}
-            assert wait_until(lambda: wanted <= up(), 90), ("not up", alive, logs())
-            procs["source"] = start("source", "source")
-            assert wait_until(
-                lambda: (
-                    any(t.step >= KILL_AFTER_STEP for t in ticks)
-                    or procs["source"].poll() is not None
-                ),
-                120,
-            ), ("no steps", logs())
-            assert procs["source"].poll() is None, ("source ended early", logs())
-            procs["source"].send_signal(signal.SIGKILL)
-            killed_at = time.monotonic()
-            others = [p for n, p in procs.items() if n != "source"]
-            exited = wait_until(lambda: all(p.poll() is not None for p in others), EXIT_WITHIN_S)
-            took_s = time.monotonic() - killed_at
-            assert exited, (f"still running {EXIT_WITHIN_S:g} s after the kill", logs())
-        finally:
-            for proc in procs.values():
-                if proc.poll() is None:
-                    proc.kill()
-            for proc in procs.values():
-                proc.wait(timeout=30)
-            del subs
-
-    text = logs()
+    text = procs.logs()
     assert not any(t.final for t in ticks), "a killed source sent no final tick"
     last_step = max(t.step for t in ticks)
     for label in ("shaper", *(f"agent_{r}" for r in ROBOTS)):
-        assert procs[label].returncode == SOURCE_GONE_EXIT_CODE, (label, took_s, text[label])
+        assert codes[label] == EXIT_SOURCE_GONE, (label, took_s, text[label])
         lines = LINE.findall(text[label])
         assert len(lines) == 1, (label, text[label])
         process, step, where = lines[0]
         assert process == label.replace("_", " ")
         # the last tick out of a dying source may reach a child and not this test
         assert KILL_AFTER_STEP <= int(step) <= last_step + 1, (label, step, last_step)
-        assert Path(where) == (out if label == "shaper" else out / f"robot_{label[6:]}")
+        assert Path(where) == (out if label == "shaper" else robot_dir(out, int(label[6:])))
 
-    totals = json.loads((out / "link_totals.json").read_text())
+    totals = json.loads((out / LINK_TOTALS_FILE).read_text())
     assert totals["steps"] >= KILL_AFTER_STEP
-    assert (out / "link_stats.jsonl").stat().st_size > 0
+    assert (out / LINK_STATS_FILE).stat().st_size > 0
     for robot in ROBOTS:
-        folder = out / f"robot_{robot}"
-        counters = json.loads((folder / "counters.json").read_text())
+        folder = robot_dir(out, robot)
+        counters = json.loads((folder / COUNTERS_FILE).read_text())
         assert isinstance(counters, dict) and counters
-        assert (folder / "graph.g2o").read_text().count("VERTEX_SE2") >= KILL_AFTER_STEP
-        own = (folder / f"trajectory_robot_{robot}.tum").read_text().splitlines()
+        assert (folder / GRAPH_FILE).read_text().count("VERTEX_SE2") >= KILL_AFTER_STEP
+        own = trajectory_file(folder, robot).read_text().splitlines()
         assert len(own) >= KILL_AFTER_STEP
 
 
@@ -203,4 +171,4 @@ def test_the_exit_code_is_in_the_commands_help(command: str, capsys) -> None:
 
     with pytest.raises(SystemExit):
         main([command, "--help"])
-    assert f"{SOURCE_GONE_EXIT_CODE}  " in capsys.readouterr().out.split("exit codes:")[1]
+    assert f"{EXIT_SOURCE_GONE}  " in capsys.readouterr().out.split("exit codes:")[1]

@@ -10,19 +10,18 @@ import argparse
 import inspect
 import json
 import math
-import subprocess
 import sys
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import rrd_rows
+from helpers import UwmapProcesses, rrd_rows
 
 from uwmap.common.errors import UwmapError
 from uwmap.viewer import NullViewer, Viewer
 from uwmap.viewer.flags import add_viewer_args, viewer_from_args
-from uwmap.viewer.recording import recording_id_for
+from uwmap.viewer.recording import APPLICATION_ID, recording_id_for
 
 MISSION = "synthetic"
 RUN_ID = "run-42"
@@ -103,7 +102,7 @@ def _rows(path: Path) -> dict[str, Counter[str]]:
     reader = rc.RrdReader(path)
     (store,) = reader.recordings()  # both processes landed in ONE recording
     assert store.recording_id == recording_id_for(MISSION, RUN_ID)
-    assert store.application_id == "uwmap"
+    assert store.application_id == APPLICATION_ID
     rows = rrd_rows(reader, store)
     assert reader.blueprints(), "the launcher's blueprint is in the merged recording"
     return rows
@@ -113,16 +112,16 @@ def test_two_processes_one_recording(tmp_path: Path) -> None:
     from uwmap.common.run_layout import RECORDING_FILE
     from uwmap.launch.recording import merge_recordings
 
-    children = [
-        subprocess.Popen([sys.executable, __file__, role, str(tmp_path)])
-        for role in ("agent_1", "shaper")
-    ]
-    launcher = viewer_from_args(
-        _parse(["--run-id", RUN_ID]), mission=MISSION, process="launch", recording_dir=tmp_path
-    )
-    launcher.send_blueprint([1, 2, 3], scene_size_px=(1024, 768))
-    launcher.close()
-    assert [child.wait(timeout=60) for child in children] == [0, 0]
+    with UwmapProcesses(tmp_path / "logs") as children:
+        for role in ("agent_1", "shaper"):
+            children.start_argv(role, [sys.executable, __file__, role, str(tmp_path)])
+        launcher = viewer_from_args(
+            _parse(["--run-id", RUN_ID]), mission=MISSION, process="launch", recording_dir=tmp_path
+        )
+        launcher.send_blueprint([1, 2, 3], scene_size_px=(1024, 768))
+        launcher.close()
+        codes = children.wait_all(60)
+        assert codes == {"agent_1": 0, "shaper": 0}, children.logs()
 
     merged = merge_recordings(tmp_path)
     assert merged == tmp_path / RECORDING_FILE
@@ -194,8 +193,8 @@ def test_recording_id_is_shared_per_run() -> None:
 
 def test_tile_transform_agrees_with_the_camera() -> None:
     """An image point q (Rerun image coordinates) lands where the camera put pixel q - 0.5."""
-    from uwmap.mosaic_source.camera import frame_to_world
     from uwmap.mission.paths import Pose
+    from uwmap.mosaic_source.camera import frame_to_world
     from uwmap.viewer.rerun_viewer import tile_transform
 
     pose = Pose(x_px=500.0, y_px=300.0, heading_rad=0.7, scale=1.3)

@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import json
 import re
-import subprocess
-import sys
 from collections import Counter
 from itertools import combinations
 from pathlib import Path
 
 import pytest
-from helpers import rrd_rows
+from helpers import rrd_rows, run_uwmap
+
+from uwmap.common.run_layout import COUNTERS_FILE, RECORDING_FILE, robot_dir
+from uwmap.viewer.recording import APPLICATION_ID
 
 pytestmark = pytest.mark.slow
 
@@ -27,12 +28,8 @@ TILE = re.compile(r"^/robot_(\d+)/mosaic/robot_(\d+)/(\d+)$")
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out_dir = tmp_path_factory.mktemp("viewer_mission") / "run"
-    result = subprocess.run(
-        [sys.executable, "-m", "uwmap.cli", "run", "--out", str(out_dir), "--quiet"]
-        + ["--set", f"clock.max_steps={STEPS}"],
-        capture_output=True,
-        text=True,
-        timeout=300,
+    result = run_uwmap(
+        "run", "--out", str(out_dir), "--quiet", "--set", f"clock.max_steps={STEPS}", timeout_s=300
     )
     assert result.returncode == 0, result.stderr[-3000:]
     assert "recording:" in result.stdout
@@ -44,9 +41,9 @@ def recording(run_dir: Path) -> dict:
     """entity path -> non-null rows per column, and every event text by process."""
     import rerun.chunk as rc
 
-    reader = rc.RrdReader(run_dir / "recording.rrd")
+    reader = rc.RrdReader(run_dir / RECORDING_FILE)
     (store,) = reader.recordings()  # every process landed in ONE recording
-    assert store.application_id == "uwmap"
+    assert store.application_id == APPLICATION_ID == "uwmap"
     rows = rrd_rows(reader, store)
     events: dict[str, list[str]] = {}
     for chunk in reader.stream(store=store):
@@ -58,12 +55,12 @@ def recording(run_dir: Path) -> dict:
 
 
 def _counters(run_dir: Path, robot: int) -> dict:
-    return json.loads((run_dir / f"robot_{robot}" / "counters.json").read_text())
+    return json.loads((robot_dir(run_dir, robot) / COUNTERS_FILE).read_text())
 
 
 def test_the_parts_are_merged_into_one_file(run_dir: Path) -> None:
-    assert (run_dir / "recording.rrd").stat().st_size > 0
-    assert sorted(p.name for p in run_dir.glob("*.rrd")) == ["recording.rrd"]
+    assert (run_dir / RECORDING_FILE).stat().st_size > 0
+    assert sorted(p.name for p in run_dir.glob("*.rrd")) == [RECORDING_FILE]
 
 
 def test_every_image_held_is_one_tile(run_dir: Path, recording: dict) -> None:

@@ -81,6 +81,6 @@ class MissionKeys:
     def process_of(self, alive_key: str) -> str | None:
         """The process a liveliness key names (``alive/agent/2`` -> ``agent/2``), or None."""
         leaves = self._leaves(alive_key)
-        if not leaves or leaves[0] != "alive" or len(leaves) < 2:
+        if not leaves or leaves[0] != "alive" or not "".join(leaves[1:]):
             return None
         return "/".join(leaves[1:])

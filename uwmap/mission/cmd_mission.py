@@ -14,7 +14,12 @@ EPILOG = exit_codes_epilog({0: "the mission is valid (printed)", 2: None})
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     actions = parser.add_subparsers(dest="action", metavar="ACTION")
     actions.required = True
-    show = actions.add_parser("show", help="print the mission as it would be used (TOML)")
+    show = actions.add_parser(
+        "show",
+        help="print the mission as it would be used (TOML)",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_mission_args(show, positional=True)
 
 

@@ -14,13 +14,14 @@ import math
 import cv2
 import numpy as np
 
-from uwmap.common.errors import UwmapError
+from uwmap.common.errors import MissionError
 
 GENERATOR_VERSION = 1  # bump when the picture changes: it keys the on-disk cache
 
 
-class SceneError(UwmapError):
-    """A scene cannot be made or read; the message says which file and why."""
+class SceneError(MissionError):
+    """The scene a mission names cannot be read or used; the message says which file and why
+    (a bad mission, as the user gave it: exit code 2)."""
 
 
 def smooth_noise(
