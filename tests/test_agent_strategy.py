@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from uwmap.common.wire import PRIORITY_BULK, PRIORITY_GRAPH, Envelope
+from uwmap.common.wire import PRIORITY_BULK, PRIORITY_GRAPH
 from uwmap.mission.model import StrategyConfig
 from uwmap.robot_agent.outbox import ChannelState, Outbox
 from uwmap.robot_agent.strategy import (
@@ -65,7 +65,7 @@ def test_full_sends_everything_and_none_nothing():
     assert make_strategy(StrategyConfig(name="none")).name == "none"
 
 
-def test_outbox_sends_graph_first_and_respects_the_backlog():
+def test_outbox_respects_the_backlog_and_shares_airtime():
     outbox = Outbox(1, [2, 3], default_capacity_bytes_per_step=600.0, horizon_steps=4.0)
     update = b"u" * 92
     for _ in range(30):
@@ -76,29 +76,42 @@ def test_outbox_sends_graph_first_and_respects_the_backlog():
         asked.append((peer, count))
         return [b"i" * 1200]
 
-    # peer 2's channel already holds 2000 of its 2400 bytes: 3 updates fit, no image
+    # peer 2's channel already holds 2000 of its 2400 bytes: a few segments, no more
     outbox.set_channels({2: ChannelState(2000, 600.0), 3: ChannelState(0, 600.0)})
-    out = outbox.step(pick)
-    to2 = [e for e in out if e.dst == 2]
-    assert len(to2) == (2400 - 2000) // (92 + Envelope.HEADER_BYTES)
-    assert all(e.priority == PRIORITY_GRAPH for e in to2)
+    out = outbox.step(0, pick)
+    for peer, queued in ((2, 2000), (3, 0)):
+        handed = [len(e.encode()) for e in out if e.dst == peer]
+        # segments go while the horizon is not full: at most one segment beyond it
+        assert queued + sum(handed[:-1]) < 2400 <= queued + sum(handed) + 256
+    # both classes waited on peer 3's link: images got their share, graph the larger one
     to3 = [e for e in out if e.dst == 3]
-    assert len(to3) == 2400 // (92 + Envelope.HEADER_BYTES)  # budget full of updates
-    assert asked == []  # images never overtake queued graph messages
+    graph = sum(len(e.payload) for e in to3 if e.priority == PRIORITY_GRAPH)
+    bulk = sum(len(e.payload) for e in to3 if e.priority == PRIORITY_BULK)
+    assert 0 < bulk < graph
+    assert asked == [(2, 1), (3, 1)]  # once per peer and step, when no image was waiting
     assert sum(len(e.encode()) for e in out) == outbox.counters.bytes_sent
 
     # without a new report, only what one step drains: what was handed over counts as queued
-    out = outbox.step(pick)
+    out = outbox.step(1, pick)
     for peer in (2, 3):
         handed = sum(len(e.encode()) for e in out if e.dst == peer)
-        assert 0 < handed <= 600 + 92 + Envelope.HEADER_BYTES  # plus last step's slack
-
-    # once peer 2's graph queue is empty and its channel drained, one image fits
-    outbox.graph_queues[2].clear()
-    outbox.set_channels({2: ChannelState(0, 600.0), 3: ChannelState(2400, 600.0)})
-    out = outbox.step(pick)
-    images = [e for e in out if e.priority == PRIORITY_BULK]
-    assert [e.dst for e in images] == [2] and asked == [(2, 1)]
+        assert 0 < handed <= 600 + 256
+    assert asked[2:] == []  # the first images are still going out: no new one asked for
     seqs = [e.seq for e in out]
     assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
     assert outbox.tx_total == outbox.counters.envelopes_sent
+
+
+def test_an_image_crosses_a_slow_link_over_many_steps():
+    # 300 bit/s: 37.5 B per step; a 1,200-byte image cannot go in one step, yet it goes
+    outbox = Outbox(1, [2], default_capacity_bytes_per_step=37.5, frame_bytes=64)
+    image = bytes(range(256)) * 5  # 1,280 B
+    sent = []
+    for step in range(200):
+        out = outbox.step(step, lambda peer, n: [image] if not sent else [])
+        sent += [e for e in out if e.priority == PRIORITY_BULK]
+        outbox.set_channels({2: ChannelState(0, 37.5)})  # the shaper drained it
+    assert outbox.counters.images_sent == 1
+    segments = len(sent)
+    assert segments >= 1280 // 64  # many segments, each one modem frame
+    assert all(len(e.payload) <= 64 for e in sent)

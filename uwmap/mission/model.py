@@ -134,7 +134,16 @@ class StrategyConfig(_Section):
     name: StrategyName = "multi"
     d_max_px: float = Field(128.0, gt=0, description="Algorithm 1: only nearer images are sent")
     jpeg_quality: int = Field(30, ge=1, le=100)
-    update_encoding: Literal["reference", "compact"] = "reference"
+    update_encoding: Literal["reference", "compact", "auto"] = Field(
+        "auto",
+        description="Updates as the seed paper sends them (reference, ~92 B), compact "
+        "(34-38 B), or auto: reference at 4800 bit/s and more, compact on slower links",
+    )
+    image_encoding: Literal["full", "lean"] = Field(
+        "lean",
+        description="images as whole JPEG files (full), or without the JPEG header that the "
+        "receiver rebuilds from the frame size and quality (lean: 330 B less per image)",
+    )
 
 
 # In lockstep each wait sits behind the one before it (the shaper waits for the agents, the

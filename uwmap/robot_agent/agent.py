@@ -54,14 +54,19 @@ class RobotAgent:
         frame_shape: tuple[int, int],
         strategy: ExchangeStrategy,
         default_capacity_bytes_per_step: float,
+        frame_bytes: int = 256,
         jpeg_quality: int = 30,
         compact_updates: bool = False,
+        lean_images: bool = False,
         prepare: PrepareFn | None = None,
         register: RegisterFn | None = None,
     ) -> None:
         peers = sorted(set(robot_ids) - {robot})
         self.codec = MessageCodec(
-            robot_ids=[robot, *peers], frame_shape=frame_shape, compact_updates=compact_updates
+            robot_ids=[robot, *peers],
+            frame_shape=frame_shape,
+            compact_updates=compact_updates,
+            lean_images=lean_images,
         )
         self.frame_shape = tuple(frame_shape)
         self.jpeg_quality = jpeg_quality
@@ -74,7 +79,10 @@ class RobotAgent:
             frontend=Frontend(robot, scales=dict(scales), prepare=prepare, register=register),
             strategy=strategy,
             outbox=Outbox(
-                robot, peers, default_capacity_bytes_per_step=default_capacity_bytes_per_step
+                robot,
+                peers,
+                default_capacity_bytes_per_step=default_capacity_bytes_per_step,
+                frame_bytes=frame_bytes,
             ),
         )
         self.state.graph.set_prior(VertexRef(robot, 0), start_pose)
@@ -128,7 +136,7 @@ class RobotAgent:
         accepted += s.graph.optimize()
         isam_ms += (time.perf_counter() - t) * 1e3
         self._broadcast(accepted)
-        out = s.outbox.step(self._pick_images)
+        out = s.outbox.step(step, self._pick_images)
 
         s.times.step_ms.append((time.perf_counter() - t0) * 1e3)
         s.times.isam2_ms.append(isam_ms)
@@ -170,7 +178,7 @@ class RobotAgent:
             if image is None:
                 continue
             jpeg = encode_jpeg(image, self.jpeg_quality)
-            payloads.append(self.codec.encode(ImageMessage(ref, jpeg)))
+            payloads.append(self.codec.encode(ImageMessage(ref, jpeg, self.jpeg_quality)))
             s.sent_images.add(ref)
         return payloads
 
@@ -194,7 +202,9 @@ class RobotAgent:
         envelopes.sort(key=lambda e: (e.src, e.seq))
         for envelope in envelopes:
             try:
-                self._handle(envelope.src, self.codec.decode(envelope.payload))
+                message = s.outbox.take(envelope.src, envelope.payload, s.step)
+                if message is not None:
+                    self._handle(envelope.src, self.codec.decode(message))
             except WireError as exc:
                 s.counters.bad_messages[exc.reason] += 1
 

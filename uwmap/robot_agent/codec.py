@@ -10,6 +10,9 @@ Sizes, type byte included (docs/design.md, "Wire format"):
   symmetric, so the upper triangle says it all) and an f32. 42 + 5 n bytes; a
   registration edge (10 entries) is 92 bytes, dense is 238.
 - Image: type u8, robot u16, vertex u32, length u32, JPEG = 11 + JPEG bytes.
+- Lean image: type u8, robot u16, vertex u32, quality u8, the JPEG's scan data = 8 + scan
+  bytes. Its header (330 bytes for a grey frame), which both ends can make from the frame
+  size and the quality, is left out and rebuilt by the receiver (``lean_jpeg``).
 - Compact Update (``compact`` module): a registration edge in 34 or 38 bytes.
 
 Decoding validates everything and raises ``WireError`` with a reason tag to count by.
@@ -25,7 +28,7 @@ import cv2
 import numpy as np
 
 from uwmap.common.errors import WireError
-from uwmap.robot_agent import compact
+from uwmap.robot_agent import compact, lean_jpeg
 from uwmap.robot_agent.messages import (
     POSE_DIM,
     ImageMessage,
@@ -35,7 +38,7 @@ from uwmap.robot_agent.messages import (
     VertexRef,
 )
 
-START, UPDATE, IMAGE, UPDATE_COMPACT = 1, 2, 3, 4
+START, UPDATE, IMAGE, UPDATE_COMPACT, IMAGE_LEAN = 1, 2, 3, 4, 5
 DENSE = 0xFF
 QUAT_NORM_TOLERANCE = 1e-3
 PSD_TOLERANCE = 1e-6  # relative to the largest eigenvalue
@@ -45,6 +48,7 @@ _UPDATE_HEAD = struct.Struct("<BHIHI7f")  # the covariance format byte follows
 _SPARSE_ENTRY = struct.Struct("<Bf")
 _DENSE_BODY = struct.Struct(f"<{POSE_DIM * POSE_DIM}f")
 _IMAGE_HEAD = struct.Struct("<BHII")
+_LEAN_HEAD = struct.Struct("<BHIB")
 _UPPER = np.triu_indices(POSE_DIM)
 
 START_BYTES = _START.size
@@ -61,10 +65,12 @@ class MessageCodec:
         robot_ids: Collection[int],
         frame_shape: tuple[int, int],
         compact_updates: bool = False,
+        lean_images: bool = False,
     ) -> None:
         self.robot_ids = frozenset(robot_ids)
         self.frame_shape = tuple(frame_shape)
         self.compact_updates = compact_updates
+        self.lean_images = lean_images
 
     # --- encoding -----------------------------------------------------------------
 
@@ -82,6 +88,16 @@ class MessageCodec:
             return _encode_update(message, dense=dense)
         if isinstance(message, ImageMessage):
             ref = message.ref
+            if self.lean_images and message.jpeg_quality is not None:
+                try:
+                    scan = lean_jpeg.strip_header(
+                        message.jpeg, self.frame_shape, message.jpeg_quality
+                    )
+                except ValueError:
+                    pass  # not the header the receiver would rebuild: send it whole
+                else:
+                    head = _LEAN_HEAD.pack(IMAGE_LEAN, ref.robot, ref.vertex, message.jpeg_quality)
+                    return head + scan
             head = _IMAGE_HEAD.pack(IMAGE, ref.robot, ref.vertex, len(message.jpeg))
             return head + message.jpeg
         raise TypeError(f"not a message: {type(message).__name__}")
@@ -103,6 +119,8 @@ class MessageCodec:
             return message
         if kind == IMAGE:
             return self._decode_image(data)
+        if kind == IMAGE_LEAN:
+            return self._decode_lean_image(data)
         raise WireError("unknown_type", f"message type {kind}")
 
     def _decode_start(self, data: bytes) -> StartMessage:
@@ -140,6 +158,20 @@ class MessageCodec:
         jpeg = bytes(data[_IMAGE_HEAD.size :])
         check_jpeg(jpeg, self.frame_shape)
         return ImageMessage(VertexRef(robot, vertex), jpeg)
+
+    def _decode_lean_image(self, data: bytes) -> ImageMessage:
+        if len(data) <= _LEAN_HEAD.size:
+            raise WireError("truncated", f"lean image message of {len(data)} bytes")
+        _, robot, vertex, quality = _LEAN_HEAD.unpack_from(data)
+        self._check_robot(robot)
+        if not 1 <= quality <= 100:
+            raise WireError("bad_quality", f"JPEG quality {quality}")
+        try:
+            jpeg = lean_jpeg.rebuild(bytes(data[_LEAN_HEAD.size :]), self.frame_shape, quality)
+        except ValueError as exc:
+            raise WireError("bad_jpeg", str(exc)) from None
+        check_jpeg(jpeg, self.frame_shape)
+        return ImageMessage(VertexRef(robot, vertex), jpeg, quality)
 
     def _check_robot(self, robot: int) -> None:
         if robot not in self.robot_ids:

@@ -139,10 +139,12 @@ def similarity_update(
 
 @dataclass(frozen=True)
 class ImageMessage:
-    """A vertex's camera image as JPEG, sent so the peer can register it."""
+    """A vertex's camera image as JPEG, sent so the peer can register it. ``jpeg_quality``
+    is the quality it was encoded at, when known (a lean encoding needs it)."""
 
     ref: VertexRef
     jpeg: bytes
+    jpeg_quality: int | None = None
 
 
 Message = Union[StartMessage, UpdateMessage, ImageMessage]  # noqa: UP007

@@ -1,24 +1,36 @@
-"""What the agent hands its modem each step, per peer: graph messages first, then images,
-never more than the channel can carry soon.
+"""What the agent hands its modem each step, per peer, and what it makes of what arrives.
 
-The link shaper reports, per channel, the bytes still queued and the capacity per step.
-The outbox keeps everything it has not handed over yet (so nothing is lost when the link
-is busy) and hands a peer's channel at most ``horizon_steps`` steps' worth of bytes,
-counting what is already queued. Graph messages (Start, Updates) go first, in the order
-they were made; an image is only asked for when the rest of the budget can carry one.
+Every message goes to a peer through that peer's reliable stream (``reliable``): cut into
+segments of one modem frame, numbered, acknowledged, sent again until the peer has it. The
+link shaper reports, per channel, the bytes still queued and the capacity per step; the
+outbox hands a peer's channel segments while less than ``horizon_steps`` steps' worth is
+queued, so a message of any size crosses a slow link over as many steps as it needs.
+
+At most ``SEND_WINDOW`` segments are in flight to a peer, so that its acks (a cumulative
+number and a few ranges) can always say what arrived. Airtime policy, per peer and step:
+first the segments due again (the oldest first), then
+graph messages (Start, Updates) and image segments, shared by bytes in the ratio
+``GRAPH_SHARE`` : 1 - ``GRAPH_SHARE`` whenever both wait, so that neither class starves the
+other; a class with nothing to send leaves its share to the other and earns no credit for
+it. The strategy is asked for an image at most once per peer and step, when no image
+segment to that peer is waiting. Acknowledgements ride on the first segment to a peer, or
+go alone (tiny, graph priority) when nothing else does.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 from uwmap.common.wire import PRIORITY_BULK, PRIORITY_GRAPH, Envelope
+from uwmap.robot_agent import reliable as R
 
-HORIZON_STEPS = 4.0  # "soon": an image of ~1.2 kB takes two steps at 4800 bit/s
-IMAGE_BYTES_GUESS = 1300.0  # before the first image is encoded
+HORIZON_STEPS = 4.0  # how much the shaper may hold for one peer, in steps of capacity
+GRAPH_SHARE = 2.0 / 3.0  # of the bytes to a peer, when graph messages and images both wait
+ACK_MARGIN_STEPS = 3  # lockstep round trip: to the peer in one step, its ack back in the next
+SEND_WINDOW = 96  # segments in flight to a peer (unacknowledged): what its acks can describe
+DEFAULT_FRAME_BYTES = 256
 
 
 @dataclass(frozen=True)
@@ -31,10 +43,14 @@ class ChannelState:
 
 @dataclass
 class OutboxCounters:
-    bytes_sent: int = 0
+    bytes_sent: int = 0  # envelopes, headers included
     envelopes_sent: int = 0
-    graph_messages_sent: int = 0
+    graph_messages_sent: int = 0  # messages given to the reliable streams
     images_sent: int = 0
+    segments_sent: int = 0  # first transmissions
+    resent_msgs: int = 0  # segments sent again
+    acks_sent: int = 0  # acks alone
+    recovery_bytes: int = 0  # what recovery costs: resent segments, ack blocks, acks alone
     bytes_by_peer: dict[int, int] = field(default_factory=dict)
 
 
@@ -43,7 +59,7 @@ ImagePicker = Callable[[int, int], list[bytes]]
 
 
 class Outbox:
-    """Per-peer queues of messages not yet handed to the modem (pure: no I/O)."""
+    """Per-peer reliable streams and the airtime they get (pure: no I/O)."""
 
     def __init__(
         self,
@@ -52,23 +68,29 @@ class Outbox:
         *,
         default_capacity_bytes_per_step: float,
         horizon_steps: float = HORIZON_STEPS,
+        frame_bytes: int = DEFAULT_FRAME_BYTES,
     ) -> None:
         self.robot = robot
         self.peers = sorted(peers)
         self.default_capacity = default_capacity_bytes_per_step
         self.horizon_steps = horizon_steps
-        self.graph_queues: dict[int, deque[bytes]] = {p: deque() for p in self.peers}
+        body = frame_bytes - R.SEGMENT_HEADER_BYTES - R.MAX_ACK_BYTES
+        self.send = {p: R.SendStream(body_bytes=max(body, 16)) for p in self.peers}
+        self.receive = {p: R.ReceiveStream() for p in self.peers}
         self.channels: dict[int, ChannelState] = {}
         self._unreported: dict[int, float] = {p: 0 for p in self.peers}  # bytes since report
         self._reported: set[int] = set()  # peers with a report since the last step
-        self.next_seq = 0  # per-sender sequence number of the next envelope
-        self.image_bytes_mean = IMAGE_BYTES_GUESS
+        self._class_bytes = {p: {"graph": 0.0, "bulk": 0.0} for p in self.peers}
+        self.next_seq = 0  # per-sender number of the next envelope
         self.counters = OutboxCounters()
+
+    # --- what goes out ------------------------------------------------------------
 
     def queue_graph(self, payload: bytes, peers: Iterable[int] | None = None) -> None:
         """Queue a graph message for ``peers`` (default: every peer)."""
         for peer in self.peers if peers is None else peers:
-            self.graph_queues[peer].append(payload)
+            self.send[peer].push(payload, "graph")
+            self.counters.graph_messages_sent += 1
 
     def set_channels(self, channels: dict[int, ChannelState]) -> None:
         """The shaper's latest backlog report (peers it does not list keep their last).
@@ -81,41 +103,97 @@ class Outbox:
     def budget(self, peer: int) -> float:
         """Bytes that may be handed to ``peer``'s channel now: the horizon's capacity, less
         what the shaper last reported queued and what was handed over since."""
-        state = self.channels.get(peer, ChannelState(0, self.default_capacity))
+        state = self._state(peer)
         queued = state.queued_bytes + self._unreported.get(peer, 0)
         return self.horizon_steps * state.capacity_bytes_per_step - queued
 
     def pending_graph_bytes(self, peer: int) -> int:
-        return sum(len(p) + Envelope.HEADER_BYTES for p in self.graph_queues[peer])
+        return self.send[peer].queued_bytes("graph")
 
-    def step(self, pick_images: ImagePicker) -> list[Envelope]:
-        """The envelopes to hand the modem this step, in order."""
+    def step(self, step: int, pick_images: ImagePicker) -> list[Envelope]:
+        """The envelopes to hand the modem at ``step``, in order."""
         out: list[Envelope] = []
         for peer in self.peers:
             if peer not in self._reported:  # no word from the shaper: assume a step drained
-                capacity = self.channels.get(peer, ChannelState(0, self.default_capacity))
-                drained = self._unreported[peer] - capacity.capacity_bytes_per_step
-                self._unreported[peer] = max(0.0, drained)
-            budget = self.budget(peer)
-            queue = self.graph_queues[peer]
-            while queue and len(queue[0]) + Envelope.HEADER_BYTES <= budget:
-                payload = queue.popleft()
-                budget -= len(payload) + Envelope.HEADER_BYTES
-                out.append(self._envelope(peer, PRIORITY_GRAPH, payload))
-                self.counters.graph_messages_sent += 1
-            if queue:
-                continue  # images never overtake graph messages
-            image_cost = self.image_bytes_mean + Envelope.HEADER_BYTES
-            fits = budget / image_cost if math.isfinite(budget) else 1000.0
-            if fits < 1.0:
-                continue
-            for payload in pick_images(peer, int(min(fits, 1000.0))):
-                out.append(self._envelope(peer, PRIORITY_BULK, payload))
-                self.counters.images_sent += 1
-                # running mean of the image size, so the next budget check is realistic
-                self.image_bytes_mean += 0.1 * (len(payload) - self.image_bytes_mean)
+                capacity = self._state(peer).capacity_bytes_per_step
+                self._unreported[peer] = max(0.0, self._unreported[peer] - capacity)
+            out += self._peer_step(peer, step, pick_images)
         self._reported.clear()
         return out
+
+    def _peer_step(self, peer: int, step: int, pick_images: ImagePicker) -> list[Envelope]:
+        stream, receive = self.send[peer], self.receive[peer]
+        stream.mark_due(step)
+        out: list[Envelope] = []
+        asked = False
+        while self.budget(peer) > 0:
+            segment = stream.next_due()
+            if segment is None and self._window_full(peer):
+                break
+            if segment is None:
+                if not asked and not stream.queues["bulk"]:
+                    asked = True
+                    for payload in pick_images(peer, 1):
+                        stream.push(payload, "bulk")
+                        self.counters.images_sent += 1
+                segment = self._next_new(peer)
+            if segment is None:
+                break
+            ack = receive.ack() if receive.ack_owed else None
+            payload = segment.encode(ack)
+            allowance = self._allowance_steps(peer, len(payload))
+            if stream.handed(segment, step, allowance):
+                self.counters.resent_msgs += 1
+                self.counters.recovery_bytes += len(payload) + Envelope.HEADER_BYTES
+            else:
+                self.counters.segments_sent += 1
+            if ack is not None:
+                self.counters.recovery_bytes += len(ack.encode())
+            self._class_bytes[peer][segment.cls] += len(payload)
+            priority = PRIORITY_GRAPH if segment.cls == "graph" else PRIORITY_BULK
+            out.append(self._envelope(peer, priority, payload))
+        if receive.ack_owed:  # nothing carried it: the ack goes alone
+            payload = R.ack_only(receive.ack())
+            self.counters.acks_sent += 1
+            self.counters.recovery_bytes += len(payload) + Envelope.HEADER_BYTES
+            out.append(self._envelope(peer, PRIORITY_GRAPH, payload))
+        return out
+
+    def _window_full(self, peer: int) -> bool:
+        """Whether ``peer`` has as many segments in flight as its acks can describe (an
+        unlimited link has no window: it loses nothing and acknowledges at once)."""
+        unlimited = not math.isfinite(self._state(peer).capacity_bytes_per_step)
+        return not unlimited and len(self.send[peer].outstanding) >= SEND_WINDOW
+
+    def _next_new(self, peer: int) -> R.Segment | None:
+        """The next first transmission to ``peer``, by the airtime policy."""
+        queues, sent = self.send[peer].queues, self._class_bytes[peer]
+        if queues["graph"] and queues["bulk"]:
+            behind = sent["graph"] * (1 - GRAPH_SHARE) <= sent["bulk"] * GRAPH_SHARE
+            cls = "graph" if behind else "bulk"
+        elif queues["graph"] or queues["bulk"]:
+            cls = "graph" if queues["graph"] else "bulk"
+            other = "bulk" if cls == "graph" else "graph"
+            # the idle class earns no credit: it restarts level with the busy one
+            share = GRAPH_SHARE if other == "graph" else 1 - GRAPH_SHARE
+            level = sent[cls] * share / (1 - share)
+            sent[other] = max(sent[other], level)
+        else:
+            return None
+        return queues[cls].popleft()
+
+    def _allowance_steps(self, peer: int, size: int) -> int:
+        """Steps to wait for the ack of a segment handed now: through our queue to the
+        peer, about as long back, and the lockstep round trip."""
+        state = self._state(peer)
+        capacity = state.capacity_bytes_per_step
+        if not math.isfinite(capacity) or capacity <= 0:
+            return ACK_MARGIN_STEPS
+        ahead = state.queued_bytes + self._unreported.get(peer, 0) + size
+        return 2 * math.ceil(ahead / capacity) + ACK_MARGIN_STEPS
+
+    def _state(self, peer: int) -> ChannelState:
+        return self.channels.get(peer, ChannelState(0, self.default_capacity))
 
     def _envelope(self, peer: int, priority: int, payload: bytes) -> Envelope:
         envelope = Envelope(self.robot, peer, self.next_seq, priority, payload)
@@ -126,6 +204,23 @@ class Outbox:
         self.counters.bytes_by_peer[peer] = self.counters.bytes_by_peer.get(peer, 0) + size
         self._unreported[peer] = self._unreported.get(peer, 0) + size
         return envelope
+
+    # --- what comes in ------------------------------------------------------------
+
+    def take(self, peer: int, payload: bytes, step: int | None = None) -> bytes | None:
+        """One envelope's payload from ``peer``, received at ``step``: its ack is applied,
+        and the message its segment completes (if any) returned. Raises ``WireError`` on a
+        malformed payload."""
+        received = R.decode(payload)
+        if received.ack_cumulative16 is not None:
+            self.send[peer].on_ack(received.ack_cumulative16, received.ack_ranges, step)
+        if received.segment is None:
+            return None
+        return self.receive[peer].on_segment(received.segment)
+
+    def unacked(self, peer: int) -> int:
+        """Segments to ``peer`` not confirmed yet (queued, in flight or lost)."""
+        return self.send[peer].unacked
 
     @property
     def tx_total(self) -> int:

@@ -47,6 +47,17 @@ def own_start_pose(mission: Mission, robot: int) -> tuple[float, float, float]:
     return (first.x_px, first.y_px, P.camera_angle_from_heading(first.heading_rad))
 
 
+REFERENCE_RATE_BPS = 4800.0  # the seed paper's link: below it, the lean Updates
+
+
+def compact_updates(mission: Mission) -> bool:
+    """Whether the agents send compact Updates: asked for, or ``auto`` on a slow link."""
+    encoding = mission.strategy.update_encoding
+    if encoding == "auto":
+        return not mission.link.unlimited and mission.link.rate_bps < REFERENCE_RATE_BPS
+    return encoding == "compact"
+
+
 def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAgent:
     """The agent of ``robot`` as the mission describes it (``registration`` may replace the
     prepare / register functions, for tests)."""
@@ -60,8 +71,10 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         frame_shape=(frame_px, frame_px),
         strategy=make_strategy(mission.strategy),
         default_capacity_bytes_per_step=mission.link.rate_bps / 8.0 * mission.clock.step_s,
+        frame_bytes=mission.link.frame_bytes,  # one segment per modem frame
         jpeg_quality=mission.strategy.jpeg_quality,
-        compact_updates=mission.strategy.update_encoding == "compact",
+        compact_updates=compact_updates(mission),
+        lean_images=mission.strategy.image_encoding == "lean",
         **registration,  # type: ignore[arg-type]
     )
 

@@ -1,0 +1,167 @@
+"""Reliable delivery between two outboxes over a link that loses, repeats and reorders:
+every message arrives exactly once, only lost segments are sent again, the bytes balance."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from uwmap.common.errors import WireError
+from uwmap.common.wire import Envelope
+from uwmap.robot_agent import reliable as R
+from uwmap.robot_agent.outbox import ChannelState, Outbox
+
+CAPACITY = 150.0  # bytes per step: a slow link, so messages cross over many steps
+
+
+def _run(
+    seed: int,
+    loss: float,
+    duplicate: float,
+    max_delay: int,
+    messages: int,
+    image_every: int,
+    steps: int = 4000,
+) -> dict:
+    """Robots 1 and 2 exchange Updates and images through a link that drops, repeats and
+    delays each envelope at random; returns what each delivered and what was sent."""
+    rng = random.Random(seed)
+    boxes = {
+        r: Outbox(r, [3 - r], default_capacity_bytes_per_step=CAPACITY, frame_bytes=64)
+        for r in (1, 2)
+    }
+    sent: dict[int, list[bytes]] = {1: [], 2: []}
+    got: dict[int, list[bytes]] = {1: [], 2: []}
+    in_flight: list[tuple[int, int, bytes]] = []  # (due step, order, payload of an envelope)
+    handed_bytes = {1: 0, 2: 0}
+    images = {
+        r: [rng.randbytes(rng.randint(300, 1300)) for _ in range(messages // 5)] for r in (1, 2)
+    }
+    for step in range(steps):
+        for robot, box in boxes.items():
+            if step < messages:  # one Update a step for a while
+                update = f"update {robot} {step} ".encode() + rng.randbytes(rng.randint(20, 120))
+                box.queue_graph(update)
+                sent[robot].append(update)
+
+            def pick(peer: int, count: int, robot: int = robot, step: int = step) -> list[bytes]:
+                if step % image_every or not images[robot]:
+                    return []
+                image = images[robot].pop()
+                sent[robot].append(image)
+                return [image]
+
+            for envelope in box.step(step, pick):
+                handed_bytes[robot] += len(envelope.encode())
+                if rng.random() < loss:
+                    continue
+                copies = 2 if rng.random() < duplicate else 1
+                for _ in range(copies):
+                    due = step + 1 + rng.randint(0, max_delay)
+                    in_flight.append((due, rng.random(), envelope.encode()))
+            box.set_channels({3 - robot: ChannelState(0, CAPACITY)})
+        arriving = sorted(item for item in in_flight if item[0] <= step + 1)
+        in_flight = [item for item in in_flight if item[0] > step + 1]
+        for _, _, raw in arriving:
+            envelope = Envelope.decode(raw)
+            message = boxes[envelope.dst].take(envelope.src, envelope.payload, step + 1)
+            if message is not None:
+                got[envelope.dst].append(message)
+        done = all(len(got[3 - r]) == len(sent[r]) for r in (1, 2)) and step >= messages
+        if done and not in_flight and all(b.unacked(3 - r) == 0 for r, b in boxes.items()):
+            break
+    return {"sent": sent, "got": got, "boxes": boxes, "handed": handed_bytes, "step": step}
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**31),
+    loss=st.floats(0.0, 0.5),
+    duplicate=st.floats(0.0, 0.3),
+    max_delay=st.integers(0, 6),
+)
+def test_every_message_arrives_exactly_once(seed, loss, duplicate, max_delay) -> None:
+    run = _run(seed, loss, duplicate, max_delay, messages=60, image_every=7)
+    for robot in (1, 2):
+        # exactly once: the same multiset, nothing missing, nothing twice
+        assert sorted(run["got"][3 - robot]) == sorted(run["sent"][robot])
+        box = run["boxes"][robot]
+        assert box.unacked(3 - robot) == 0  # and the sender knows it
+        assert box.counters.bytes_sent == run["handed"][robot]  # every byte counted
+        if loss == 0 and duplicate == 0 and max_delay == 0:
+            assert box.counters.resent_msgs == 0
+
+
+def test_only_the_lost_segment_is_sent_again() -> None:
+    stream = R.SendStream(body_bytes=10)
+    assert stream.push(bytes(35), "bulk") == 4  # one image, four segments
+    receive = R.ReceiveStream()
+    segments = [stream.queues["bulk"].popleft() for _ in range(4)]
+    for segment in segments:
+        stream.handed(segment, step=0, allowance_steps=3)
+    for segment in (segments[0], segments[1], segments[3]):  # fragment 2 is lost
+        assert receive.on_segment(segment) is None
+    ack = receive.ack()
+    assert ack.cumulative == 2 and ack.holds(3) and not ack.holds(2)
+    assert ack.ranges == ((3, 4),)
+    assert stream.on_ack(ack.cumulative, ((1, 1),)) == 3
+    stream.mark_due(step=2)
+    assert stream.next_due() is None  # not yet due
+    stream.mark_due(step=3)
+    assert stream.next_due() == segments[2]  # only the lost one, not the whole image
+    stream.handed(segments[2], step=3, allowance_steps=3)
+    assert stream.counters.resent == 1 and stream.counters.resent_bytes == 10 + 5
+    assert receive.on_segment(segments[2]) == bytes(35)  # the image, whole, once
+    assert receive.on_segment(segments[2]) is None and receive.counters.duplicates == 1
+
+
+def test_sequence_numbers_wrap_on_the_wire() -> None:
+    stream, receive = R.SendStream(body_bytes=4), R.ReceiveStream()
+    stream.next_seq = receive.cumulative = 65_530  # near the 16-bit wrap
+    for k in range(20):
+        stream.push(k.to_bytes(2, "little"), "graph")
+    got = []
+    while stream.queues["graph"]:
+        segment = stream.queues["graph"].popleft()
+        stream.handed(segment, 0, 3)
+        decoded = R.decode(segment.encode(receive.ack()))
+        assert decoded.segment is not None
+        message = receive.on_segment(decoded.segment)
+        got.append(int.from_bytes(message, "little"))
+    assert got == list(range(20)) and receive.cumulative == 65_550
+    ack = receive.ack()
+    assert stream.on_ack(ack.cumulative % 65_536, ()) == 20
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (b"", "truncated"),
+        (b"\x01abc", "bad_type"),
+        (bytes([R.SEGMENT, 0, 0]), "truncated"),
+        (bytes([R.SEGMENT, 0, 0, 2, 2]) + b"x", "bad_fragment"),
+        (bytes([R.SEGMENT, 0, 0, 0, 0]) + b"x", "bad_fragment"),
+        (bytes([R.SEGMENT, 0, 0, 0, 1]), "truncated"),
+        (bytes([R.ACK, 0, 0, 9]) + bytes(36), "bad_ack"),
+        (bytes([R.ACK, 0, 0, 2, 1, 0, 1, 0]), "truncated"),
+        (bytes([R.ACK, 0, 0, 1, 0, 0, 1, 0]), "bad_ack"),  # a range at offset 0
+        (bytes([R.ACK, 0, 0, 2, 2, 0, 2, 0, 3, 0, 1, 0]), "bad_ack"),  # ranges overlap
+        (bytes([R.ACK, 0, 0, 0, 7]), "bad_length"),
+    ],
+)
+def test_malformed_link_payloads_are_refused_by_reason(payload: bytes, reason: str) -> None:
+    with pytest.raises(WireError) as error:
+        R.decode(payload)
+    assert error.value.reason == reason
+
+
+def test_a_receiver_keeps_bounded_state_against_segments_from_the_future() -> None:
+    receive = R.ReceiveStream()
+    for seq in range(0, 60_000, 7):  # mostly far ahead of anything held
+        receive.on_segment(R.Segment(seq % 65_536, 0, 2, b"x"))
+    assert len(receive.partial) <= R.MAX_PARTIAL_MESSAGES
+    assert len(receive.above) <= R.RECEIVE_WINDOW
+    assert receive.counters.out_of_window > 0

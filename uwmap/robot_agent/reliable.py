@@ -1,0 +1,374 @@
+"""Reliable delivery of an agent's messages to each peer over a lossy acoustic link.
+
+Pure: bytes in, bytes out. Every message for a peer (a Start, an Update, an Image) is cut
+into segments that each fit one modem frame, so that a lost frame costs one segment, not the
+whole message. Each sender numbers its segments to each peer (a 16-bit sequence number on the
+wire, unwrapped against a window); the peer acknowledges what it holds with a cumulative
+number and a bitmap of what it holds beyond it, piggybacked on its own segments or sent alone
+when it has nothing else for that peer. A segment that is not acknowledged in time is sent
+again (only that segment), with its allowance doubled each time; the first allowance is
+the larger of the caller's estimate (the queue ahead) and the round trips measured so far
+(smoothed mean plus four deviations, from segments acknowledged at their first try, as
+TCP does). Duplicates and reordering
+are harmless: a segment is taken once, and a message is handed to the application as soon as
+all its segments are in, in whatever order they came.
+
+Segment on the wire (inside an envelope's payload), little-endian:
+
+    type u8 (SEGMENT or SEGMENT_ACK), seq u16, fragment index u8, fragment count u8,
+    [ack block if SEGMENT_ACK], body
+    ACK alone: type u8 (ACK), ack block
+    ack block: cumulative u16 (every seq below it is held), range count u8 (0..8), then per
+    range of seqs held beyond it: offset from cumulative u16, length u16 (as TCP's SACK)
+
+Segment header: 5 bytes, plus 3 to 35 when an ack rides along (3 with no hole). The type
+bytes lie apart from the codec's message types (1..5), so a stray codec message is told
+apart.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Literal
+
+from uwmap.common.errors import WireError
+
+SEGMENT, SEGMENT_ACK, ACK = 0x10, 0x11, 0x12
+_SEGMENT = struct.Struct("<BHBB")
+_ACK = struct.Struct("<HB")
+_RANGE = struct.Struct("<HH")
+SEGMENT_HEADER_BYTES = _SEGMENT.size
+MAX_RANGES = 8
+MAX_ACK_BYTES = _ACK.size + MAX_RANGES * _RANGE.size
+MAX_FRAGMENTS = 255
+SEQ_MODULO = 1 << 16
+HALF_WINDOW = 1 << 15
+RECEIVE_WINDOW = 4096  # segments ahead of the cumulative ack a receiver keeps
+MAX_PARTIAL_MESSAGES = 1024  # messages in reassembly per sender (memory bound)
+MAX_ALLOWANCE_STEPS = 64  # the retry allowance stops doubling here
+
+SegmentClass = Literal["graph", "bulk"]
+
+
+def unwrap(seq16: int, near: int) -> int:
+    """The full sequence number whose low 16 bits are ``seq16``, nearest to ``near``."""
+    return near + ((seq16 - near + HALF_WINDOW) % SEQ_MODULO) - HALF_WINDOW
+
+
+@dataclass(frozen=True)
+class Ack:
+    """What a receiver holds of one sender's segments: all below ``cumulative`` and those in
+    ``ranges`` ((first, end) pairs, end exclusive, ascending). Full numbers."""
+
+    cumulative: int
+    ranges: tuple[tuple[int, int], ...] = ()
+
+    def holds(self, seq: int) -> bool:
+        return seq < self.cumulative or any(first <= seq < end for first, end in self.ranges)
+
+    def encode(self) -> bytes:
+        head = _ACK.pack(self.cumulative % SEQ_MODULO, len(self.ranges))
+        body = b"".join(
+            _RANGE.pack(first - self.cumulative, end - first) for first, end in self.ranges
+        )
+        return head + body
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One piece of a message: fragment ``index`` of ``count``, sequence number ``seq``."""
+
+    seq: int
+    index: int
+    count: int
+    body: bytes
+    cls: SegmentClass = "graph"
+
+    def encode(self, ack: Ack | None = None) -> bytes:
+        kind = SEGMENT if ack is None else SEGMENT_ACK
+        head = _SEGMENT.pack(kind, self.seq % SEQ_MODULO, self.index, self.count)
+        return head + (ack.encode() if ack is not None else b"") + self.body
+
+
+@dataclass(frozen=True)
+class Received:
+    """A decoded payload: a segment (its 16-bit seq as sent), an ack, or both. The ack's
+    ranges are offsets from its 16-bit cumulative number: (offset, length) pairs."""
+
+    segment: Segment | None
+    ack_cumulative16: int | None
+    ack_ranges: tuple[tuple[int, int], ...] = ()
+
+
+def decode(payload: bytes) -> Received:
+    """Parse a payload; raises ``WireError`` naming what is wrong."""
+    if not payload:
+        raise WireError("truncated", "empty payload")
+    kind = payload[0]
+    if kind == ACK:
+        cumulative, ranges, end = _decode_ack(payload, 1)
+        if len(payload) != end:
+            raise WireError("bad_length", f"ack of {len(payload)} B")
+        return Received(None, cumulative, ranges)
+    if kind not in (SEGMENT, SEGMENT_ACK):
+        raise WireError("bad_type", f"link message type {kind}")
+    if len(payload) < _SEGMENT.size:
+        raise WireError("truncated", f"segment of {len(payload)} B")
+    _, seq, index, count = _SEGMENT.unpack_from(payload)
+    if count == 0 or index >= count:
+        raise WireError("bad_fragment", f"fragment {index} of {count}")
+    offset = _SEGMENT.size
+    cumulative, ranges = None, ()
+    if kind == SEGMENT_ACK:
+        cumulative, ranges, offset = _decode_ack(payload, offset)
+    body = bytes(payload[offset:])
+    if not body:
+        raise WireError("truncated", "segment without a body")
+    return Received(Segment(seq, index, count, body), cumulative, ranges)
+
+
+def _decode_ack(payload: bytes, offset: int) -> tuple[int, tuple[tuple[int, int], ...], int]:
+    """The ack block at ``offset``: cumulative (16 bits), ranges, where the block ends."""
+    if len(payload) < offset + _ACK.size:
+        raise WireError("truncated", "ack block")
+    cumulative, count = _ACK.unpack_from(payload, offset)
+    if count > MAX_RANGES:
+        raise WireError("bad_ack", f"ack of {count} ranges")
+    start = offset + _ACK.size
+    end = start + count * _RANGE.size
+    if len(payload) < end:
+        raise WireError("truncated", "ack ranges")
+    ranges = tuple(_RANGE.unpack_from(payload, start + i * _RANGE.size) for i in range(count))
+    last = 0
+    for first, length in ranges:
+        if first <= last or length == 0:
+            raise WireError("bad_ack", "ack ranges overlap, touch or are empty")
+        last = first + length
+    if last >= HALF_WINDOW:
+        raise WireError("bad_ack", "ack range beyond the window")
+    return cumulative, ranges, end
+
+
+def ack_only(ack: Ack) -> bytes:
+    """The payload of an ack sent alone."""
+    return bytes([ACK]) + ack.encode()
+
+
+# --- the sending side ---------------------------------------------------------------------
+
+
+@dataclass
+class Outstanding:
+    """A segment handed to the modem and not acknowledged yet."""
+
+    segment: Segment
+    handed_step: int
+    due_step: int
+    allowance_steps: int
+    tries: int = 1
+
+
+@dataclass
+class SendCounters:
+    segments: int = 0  # first transmissions
+    resent: int = 0  # retransmissions
+    resent_bytes: int = 0
+    acked: int = 0
+
+
+class SendStream:
+    """One sender's segments to one peer: queued, handed over and waiting for an ack, due
+    again. The caller decides when a segment goes (``next_segment``) and says when it did
+    (``handed``)."""
+
+    def __init__(self, body_bytes: int) -> None:
+        if body_bytes < 1:
+            raise ValueError(f"segment body must hold at least 1 byte, got {body_bytes}")
+        self.body_bytes = body_bytes
+        self.next_seq = 0
+        self.queues: dict[SegmentClass, deque[Segment]] = {"graph": deque(), "bulk": deque()}
+        self.outstanding: dict[int, Outstanding] = {}
+        self.due: deque[int] = deque()  # outstanding seqs to send again, oldest first
+        self.rtt_steps: float | None = None  # smoothed round trip, first tries only
+        self.rtt_deviation = 0.0
+        self.counters = SendCounters()
+
+    def push(self, message: bytes, cls: SegmentClass) -> int:
+        """Queue ``message`` as segments of class ``cls``; how many."""
+        chunks = [
+            message[i : i + self.body_bytes] for i in range(0, len(message), self.body_bytes)
+        ]
+        if not chunks or len(chunks) > MAX_FRAGMENTS:
+            raise ValueError(f"a message of {len(message)} B does not fit {MAX_FRAGMENTS} segments")
+        for index, chunk in enumerate(chunks):
+            self.queues[cls].append(Segment(self.next_seq, index, len(chunks), chunk, cls))
+            self.next_seq += 1
+        return len(chunks)
+
+    def queued_bytes(self, cls: SegmentClass) -> int:
+        return sum(len(s.body) + SEGMENT_HEADER_BYTES for s in self.queues[cls])
+
+    def has_due(self) -> bool:
+        return bool(self.due)
+
+    def mark_due(self, step: int) -> None:
+        """Move the outstanding segments whose ack is overdue at ``step`` to the due list."""
+        waiting = set(self.due)
+        for seq in sorted(self.outstanding):
+            entry = self.outstanding[seq]
+            if entry.due_step <= step and seq not in waiting:
+                self.due.append(seq)
+
+    def next_due(self) -> Segment | None:
+        """The oldest segment due again (dropping those acknowledged meanwhile)."""
+        while self.due:
+            seq = self.due[0]
+            if seq in self.outstanding:
+                return self.outstanding[seq].segment
+            self.due.popleft()
+        return None
+
+    def handed(self, segment: Segment, step: int, allowance_steps: int) -> bool:
+        """``segment`` went to the modem at ``step``; expect its ack within the allowance.
+        True if it was a retransmission."""
+        entry = self.outstanding.get(segment.seq)
+        size = len(segment.body) + SEGMENT_HEADER_BYTES
+        allowance_steps = max(1, allowance_steps, self.measured_allowance())
+        if entry is None:
+            self.counters.segments += 1
+            self.outstanding[segment.seq] = Outstanding(
+                segment, step, step + allowance_steps, allowance_steps
+            )
+            return False
+        if self.due and self.due[0] == segment.seq:
+            self.due.popleft()
+        entry.tries += 1
+        entry.allowance_steps = min(
+            MAX_ALLOWANCE_STEPS, max(2 * entry.allowance_steps, allowance_steps)
+        )
+        entry.due_step = step + entry.allowance_steps
+        self.counters.resent += 1
+        self.counters.resent_bytes += size
+        return True
+
+    def on_ack(
+        self,
+        cumulative16: int,
+        ranges: tuple[tuple[int, int], ...] = (),
+        step: int | None = None,
+    ) -> int:
+        """Forget every outstanding segment the peer holds (``ranges`` as on the wire:
+        offsets from the cumulative number); how many were new to us. With ``step`` (when
+        the ack came), segments acknowledged at their first try time the round trip."""
+        if not self.outstanding:
+            return 0
+        cumulative = unwrap(cumulative16, min(self.outstanding))
+        held_ranges = tuple((cumulative + o, cumulative + o + n) for o, n in ranges)
+        ack = Ack(cumulative, held_ranges)
+        held = [seq for seq in self.outstanding if ack.holds(seq)]
+        for seq in held:
+            entry = self.outstanding.pop(seq)
+            if step is not None and entry.tries == 1:
+                self._sample_rtt(step - entry.handed_step)
+        self.counters.acked += len(held)
+        return len(held)
+
+    def _sample_rtt(self, steps: int) -> None:
+        if self.rtt_steps is None:
+            self.rtt_steps, self.rtt_deviation = float(steps), steps / 2.0
+            return
+        self.rtt_deviation += 0.25 * (abs(steps - self.rtt_steps) - self.rtt_deviation)
+        self.rtt_steps += 0.125 * (steps - self.rtt_steps)
+
+    def measured_allowance(self) -> int:
+        """Steps to wait for an ack, from the round trips measured (0 before the first)."""
+        if self.rtt_steps is None:
+            return 0
+        return min(MAX_ALLOWANCE_STEPS, math.ceil(self.rtt_steps + 4.0 * self.rtt_deviation))
+
+    @property
+    def unacked(self) -> int:
+        """Segments handed over or queued that the peer has not confirmed yet."""
+        return len(self.outstanding) + sum(len(q) for q in self.queues.values())
+
+
+# --- the receiving side -------------------------------------------------------------------
+
+
+@dataclass
+class ReceiveCounters:
+    segments: int = 0
+    duplicates: int = 0
+    out_of_window: int = 0
+    messages: int = 0
+    inconsistent: int = 0
+
+
+@dataclass
+class _Partial:
+    count: int
+    bodies: dict[int, bytes] = field(default_factory=dict)
+
+
+class ReceiveStream:
+    """One peer's segments to us: which are in, which messages are complete."""
+
+    def __init__(self) -> None:
+        self.cumulative = 0  # every seq below is in
+        self.above: set[int] = set()  # seqs in beyond it
+        self.partial: dict[int, _Partial] = {}  # by the message's first seq
+        self.ack_owed = False
+        self.counters = ReceiveCounters()
+
+    def on_segment(self, segment: Segment) -> bytes | None:
+        """Take one segment (its ``seq`` as on the wire, 16 bits); the whole message once
+        its last missing segment is in, else None."""
+        seq = unwrap(segment.seq, self.cumulative)
+        self.ack_owed = True  # even a duplicate: its sender missed our ack
+        if seq < self.cumulative or seq in self.above:
+            self.counters.duplicates += 1
+            return None
+        if seq >= self.cumulative + RECEIVE_WINDOW:
+            self.counters.out_of_window += 1
+            return None
+        first = seq - segment.index
+        partial = self.partial.get(first)
+        if partial is None:
+            if len(self.partial) >= MAX_PARTIAL_MESSAGES:
+                self.counters.out_of_window += 1
+                return None
+            partial = self.partial[first] = _Partial(segment.count)
+        elif partial.count != segment.count:
+            self.counters.inconsistent += 1
+            return None
+        self._mark(seq)
+        self.counters.segments += 1
+        partial.bodies[segment.index] = segment.body
+        if len(partial.bodies) < partial.count:
+            return None
+        del self.partial[first]
+        self.counters.messages += 1
+        return b"".join(partial.bodies[i] for i in range(partial.count))
+
+    def _mark(self, seq: int) -> None:
+        self.above.add(seq)
+        while self.cumulative in self.above:
+            self.above.discard(self.cumulative)
+            self.cumulative += 1
+
+    def ack(self) -> Ack:
+        """What we hold: the cumulative number and the first ``MAX_RANGES`` runs beyond
+        it; clears ``ack_owed``."""
+        self.ack_owed = False
+        ranges: list[tuple[int, int]] = []
+        for seq in sorted(self.above):
+            if ranges and ranges[-1][1] == seq:
+                ranges[-1] = (ranges[-1][0], seq + 1)
+            elif len(ranges) == MAX_RANGES:
+                break
+            else:
+                ranges.append((seq, seq + 1))
+        return Ack(self.cumulative, tuple(ranges))
