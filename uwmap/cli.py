@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "scene": ("uwmap.mosaic_source.cmd_scene", "draw the scene with every robot's path"),
     "run": ("uwmap.launch.cmd_run", "run a mission: every process, evaluated, with a report"),
     "experiment": ("uwmap.launch.cmd_experiment", "run none, full and multi: the seed's Table I"),
+    "sweep": ("uwmap.launch.cmd_sweep", "run a grid of link settings x strategies x seeds"),
     "shaper": (
         "uwmap.link_shaper.cmd_shaper",
         "the acoustic channel: shape robot-to-robot traffic",

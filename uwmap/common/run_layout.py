@@ -64,3 +64,19 @@ def frame_time_s(start_step: int, vertex: int, step_s: float) -> float:
 def vertex_at_time(start_step: int, time_s: float, step_s: float) -> int:
     """Inverse of ``frame_time_s``."""
     return int(round(time_s / step_s)) - start_step
+
+
+# uwmap sweep: one folder per cell under <sweep>/cells/, each a run folder of `uwmap run`
+#     <sweep>/sweep.json, sweep.md, sweep_rate.png, sweep_loss.png
+#     <sweep>/cells/<cell>/run.log (the child's stdout and stderr), then its run folder
+SWEEP_FILE = "sweep.json"
+SWEEP_TABLE_FILE = "sweep.md"
+SWEEP_RATE_PLOT = "sweep_rate.png"
+SWEEP_LOSS_PLOT = "sweep_loss.png"
+SWEEP_CELLS_DIR = "cells"
+RUN_LOG_FILE = "run.log"
+
+
+def sweep_cell_dir(sweep_dir: Path, cell: str) -> Path:
+    """The run folder of one cell of a sweep."""
+    return Path(sweep_dir) / SWEEP_CELLS_DIR / cell

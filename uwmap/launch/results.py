@@ -74,6 +74,24 @@ def load_counters(out_dir: Path, robot: int) -> dict:
         raise UwmapError(f"{path}: cannot read the agent's counters: {exc}") from None
 
 
+def graph_completeness(counters: dict[int, dict]) -> dict[str, float | None]:
+    """The smallest share, over robots, of the edges the team made that a robot holds
+    (its own and the peers' it received), when the last frame was taken and at the end.
+    None where no robot made an edge."""
+    out: dict[str, float | None] = {}
+    for moment, key in (("at_last_frame", "graph_at_last_frame"), ("after_drain", "graph_at_end")):
+        held = {r: c.get(key) for r, c in counters.items()}
+        if any(h is None for h in held.values()):
+            out[moment] = None
+            continue
+        made = sum(h["edges_created"] for h in held.values())
+        shares = [
+            min(1.0, (h["edges_created"] + h["peer_edges_received"]) / made) for h in held.values()
+        ]
+        out[moment] = min(shares) if made else None
+    return out
+
+
 def evaluate_run(mission: Mission, outcome: RunOutcome) -> dict:
     """Evaluate every robot's final map against the truth and write the run's outputs."""
     out_dir = outcome.out_dir
@@ -97,6 +115,10 @@ def evaluate_run(mission: Mission, outcome: RunOutcome) -> dict:
         "inter_robot_edges": sum(c.get("inter_robot_edges_found", 0) for c in counters.values()),
         "images_sent": sum(c.get("images_sent", 0) for c in counters.values()),
         "images_useful": sum(c.get("images_useful", 0) for c in counters.values()),
+        "graph_completeness": graph_completeness(counters),
+        "recovery_bytes": sum(c.get("recovery_bytes", 0) for c in counters.values()),
+        "resent_msgs": sum(c.get("resent_msgs", 0) for c in counters.values()),
+        "vertices_held": {str(r): c.get("vertices_held") for r, c in counters.items()},
         "link": link.summary(),
         "wall_s": outcome.wall_s,
         "mission_s": outcome.mission_s,

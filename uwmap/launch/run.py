@@ -26,7 +26,7 @@ from uwmap.launch.progress import ProgressLine
 from uwmap.link_shaper.stats_wire import StatsReport
 from uwmap.mission.loading import mission_to_toml
 from uwmap.mission.model import Mission
-from uwmap.mission.paths import mission_paths, mission_steps
+from uwmap.mission.paths import clock_steps, mission_paths
 
 STARTUP_TIMEOUT_S = 60.0
 SHUTDOWN_TIMEOUT_S = 120.0
@@ -99,7 +99,7 @@ def run_processes(
         recording_dir=recording_dir,
     )
     record = MissionRecord()
-    steps = mission_steps(list(mission_paths(mission).values()), mission.clock.max_steps)
+    steps = clock_steps(mission, list(mission_paths(mission).values()))
     progress = ProgressLine(steps, f"{mission.name}/{mission.strategy.name}")
     started = time.monotonic()
     with open_session(hub) as session:

@@ -165,7 +165,15 @@ class ClockConfig(_Section):
         description="lockstep: the shaper waits this long for the agents' step; the agents "
         "wait twice as long for the shaper, the source three times for the agents",
     )
-    max_steps: int | None = Field(None, ge=1)
+    max_steps: int | None = Field(None, ge=1, description="frames stop at this step")
+    drain_steps: int = Field(
+        0,
+        ge=0,
+        le=100_000,
+        description="steps after the last frame in which the links keep running, so that "
+        "the team can finish exchanging: images go on in its first half, its second half "
+        "only finishes what was started",
+    )
 
 
 class OutputConfig(_Section):

@@ -153,9 +153,15 @@ def path_from_config(
 
 
 def mission_steps(paths: list[RobotPath], max_steps: int | None = None) -> int:
-    """Number of steps in the mission: until the last frame of any robot (or ``max_steps``)."""
+    """Steps with frames: until the last frame of any robot (or ``max_steps``). The mission
+    runs ``clock.drain_steps`` more (``clock_steps``)."""
     steps = max(path.end_step for path in paths)
     return min(steps, max_steps) if max_steps is not None else steps
+
+
+def clock_steps(mission: Mission, paths: list[RobotPath]) -> int:
+    """Steps the mission clock runs: the steps with frames, then the drain."""
+    return mission_steps(paths, mission.clock.max_steps) + mission.clock.drain_steps
 
 
 def team_paths(

@@ -25,7 +25,7 @@ from uwmap.common.errors import WaitTimeout, WireError
 from uwmap.common.process import ProcessLink, process_link
 from uwmap.common.wire import CameraFrame, ClockTick, DoneReport, TruthPose
 from uwmap.mission.model import SOURCE_WAIT_FACTOR, Mission
-from uwmap.mission.paths import RobotPath, mission_paths, mission_steps
+from uwmap.mission.paths import RobotPath, clock_steps, mission_paths
 from uwmap.mosaic_source.camera import Camera, camera_from_config
 from uwmap.mosaic_source.clock import DoneTracker, Presence, RealtimePacer
 from uwmap.mosaic_source.scene_cache import scene_from_config
@@ -58,7 +58,7 @@ class World:
     def from_mission(cls, mission: Mission) -> World:
         scene = scene_from_config(mission.scene, frame_px=mission.camera.frame_px)
         paths = list(mission_paths(mission, (scene.shape[1], scene.shape[0])).values())
-        steps = mission_steps(paths, mission.clock.max_steps)
+        steps = clock_steps(mission, paths)
         return cls(scene, paths, camera_from_config(mission.camera), steps)
 
     def render(self, step: int, time_s: float) -> list[tuple[CameraFrame, TruthPose]]:

@@ -24,13 +24,15 @@ from uwmap.common.errors import WireError
 from uwmap.common.frames import wrap_angle
 from uwmap.common.vertex import VertexRef
 from uwmap.common.wire import BacklogReport, Envelope
+from uwmap.robot_agent import reliable as R
 from uwmap.robot_agent import updates as U
 from uwmap.robot_agent.codec import MessageCodec, check_jpeg, encode_jpeg
 from uwmap.robot_agent.frontend import Frontend, PrepareFn, Proposal, RegisterFn
 from uwmap.robot_agent.graph import Edge, PoseGraph
 from uwmap.robot_agent.loop_search import search_radius_px
 from uwmap.robot_agent.messages import ImageMessage, StartMessage, UpdateMessage
-from uwmap.robot_agent.outbox import ChannelState, Outbox
+from uwmap.robot_agent.odometry import PeerChain, backbone_parent
+from uwmap.robot_agent.outbox import GRAPH_SHARE, ChannelState, Outbox
 from uwmap.robot_agent.state import AgentState
 from uwmap.robot_agent.strategy import ExchangeStrategy
 
@@ -38,6 +40,7 @@ LOOP_MIN_GAP = 5  # frames this close along the own path are neighbours, not loo
 LOOP_CANDIDATES = 2  # registrations per new frame against older own frames
 IMAGE_CANDIDATES = 3  # registrations of a received image against own frames
 PEER_IMAGE_CANDIDATES = 2  # registrations of a new own frame against held peer images
+UPDATE_RATE_MEMORY = 0.05  # weight of the newest step in the mean Update bytes per step
 IMAGE_MAX_WAIT_STEPS = 60  # a received image whose vertex is not placed by then is dropped
 
 
@@ -58,6 +61,8 @@ class RobotAgent:
         jpeg_quality: int = 30,
         compact_updates: bool = False,
         lean_images: bool = False,
+        last_frame_step: int | None = None,
+        drain_steps: int = 0,
         prepare: PrepareFn | None = None,
         register: RegisterFn | None = None,
     ) -> None:
@@ -70,6 +75,12 @@ class RobotAgent:
         )
         self.frame_shape = tuple(frame_shape)
         self.jpeg_quality = jpeg_quality
+        self.last_frame_step = last_frame_step
+        self.update_bytes_per_step = 0.0  # mean bytes of own Updates made per step
+        # images go on in the drain's first half; its second half finishes what was started
+        self.last_image_step = (
+            None if last_frame_step is None else last_frame_step + drain_steps // 2
+        )
         self.start_pose = start_pose
         self.footprint_px = float(frame_shape[1]) * scales.get(robot, 1.0)
         self.state = AgentState(
@@ -86,6 +97,7 @@ class RobotAgent:
             ),
         )
         self.state.graph.set_prior(VertexRef(robot, 0), start_pose)
+        self.state.chains = {peer: PeerChain(robot) for peer in peers}
 
     # --- one step -----------------------------------------------------------------
 
@@ -136,13 +148,27 @@ class RobotAgent:
         accepted += s.graph.optimize()
         isam_ms += (time.perf_counter() - t) * 1e3
         self._broadcast(accepted)
+        if self.last_frame_step is not None and step > self.last_frame_step:
+            s.outbox.graph_share = 1.0  # the drain: the graph first, images with what is left
         out = s.outbox.step(step, self._pick_images)
+        if step == self.last_frame_step:
+            s.counters.at_last_frame = self.graph_holdings()
 
         s.times.step_ms.append((time.perf_counter() - t0) * 1e3)
         s.times.isam2_ms.append(isam_ms)
         s.times.loop_search_ms.append(loop_ms)
         s.times.registrations.append(s.frontend.counters.registrations - regs0)
         return out
+
+    def graph_holdings(self) -> dict[str, int]:
+        """What the graph holds now: the edges this agent made and broadcast, the distinct
+        peers' edges it received, its vertices (for the team's graph completeness)."""
+        s = self.state
+        return {
+            "edges_created": sum(s.counters.found_edges.values()),
+            "peer_edges_received": len(s.received_edges),
+            "vertices_held": len(s.graph.vertices()),
+        }
 
     # --- sending ------------------------------------------------------------------
 
@@ -154,8 +180,12 @@ class RobotAgent:
             s.outbox.queue_graph(self.codec.encode(U.start_of(s.robot, self.start_pose, scale)))
 
     def _broadcast(self, accepted: list[Edge]) -> None:
-        """Updates for the edges this agent found and its graph accepted, to every peer."""
+        """Updates for the edges this agent found and its graph accepted, to every peer.
+        The own backbone goes as composed odometry (``odometry``): every new vertex at once
+        while a peer's link keeps up, fewer and longer compositions when it does not. An
+        edge goes to a peer once it can place the edge's own vertices."""
         s = self.state
+        made = 0
         for edge in accepted:
             similarity = s.found.get(edge.key)
             if similarity is None:
@@ -166,17 +196,73 @@ class RobotAgent:
                 if image_ref not in s.useful_images:
                     s.useful_images.add(image_ref)
                     s.counters.images_useful += 1
-            if s.strategy.sends_updates:
-                s.outbox.queue_graph(self.codec.encode(U.update_of(edge, similarity)))
+            if not s.strategy.sends_updates:
+                continue
+            message = self.codec.encode(U.update_of(edge, similarity))
+            made += len(message) + R.SEGMENT_HEADER_BYTES
+            vertex = backbone_parent(edge, s.robot)
+            if vertex is not None:
+                s.backbone[vertex] = (edge, similarity)
+                s.last_backbone_vertex = max(s.last_backbone_vertex, vertex)
+                continue
+            self._send_edge(edge, message)
+        memory = UPDATE_RATE_MEMORY
+        self.update_bytes_per_step += memory * (made - self.update_bytes_per_step)
+        if s.strategy.sends_updates:
+            for peer in s.peers:
+                if self._link_keeps_up(peer):
+                    self._tell_chain(peer, s.last_backbone_vertex)
+
+    def _send_edge(self, edge: Edge, message: bytes) -> None:
+        """A loop or inter-robot edge to every peer that can place its own vertices; an
+        inter-robot edge (what the link bought) makes them placeable, a loop only while
+        the peer's link keeps up."""
+        s = self.state
+        own = [ref.vertex for ref in (edge.from_ref, edge.to_ref) if ref.robot == s.robot]
+        for peer in s.peers:
+            if edge.kind == "inter_robot" or self._link_keeps_up(peer):
+                for vertex in own:
+                    self._tell_chain(peer, vertex)
+            if all(s.chains[peer].knows(vertex) for vertex in own):
+                s.outbox.queue_graph(message, [peer])
+            else:
+                s.counters.updates_withheld += 1
+
+    def _tell_chain(self, peer: int, vertex: int) -> None:
+        """Queue what ``peer`` needs to place own ``vertex`` (nothing if it can already)."""
+        s = self.state
+        scale = s.frontend.scale_of(s.robot)
+        update = s.chains[peer].update_to(vertex, s.backbone, reference_scale=scale)
+        if update is None:
+            return
+        if update.to_ref.vertex != update.from_ref.vertex + 1:
+            s.counters.composed_updates += 1
+        s.outbox.queue_graph(self.codec.encode(update), [peer])
+
+    def _link_keeps_up(self, peer: int) -> bool:
+        """Whether ``peer``'s link carries the own edges one by one: it does if its graph
+        share (of a half-duplex channel's two ends) exceeds the bytes of Updates this agent
+        makes per step (a burst then just waits its turn); else while no more than one step
+        of capacity waits in its graph queue."""
+        outbox = self.state.outbox
+        capacity = outbox.capacity_bytes_per_step(peer)
+        if self.update_bytes_per_step <= GRAPH_SHARE * capacity / 2.0:
+            return True
+        return outbox.pending_graph_bytes(peer) <= capacity
 
     def _pick_images(self, peer: int, max_images: int) -> list[bytes]:
         s = self.state
+        if self.last_image_step is not None and s.step > self.last_image_step:
+            return []  # the end of the drain: finish what was started, start nothing new
         payloads = []
         for vertex in s.strategy.choose(s.robot, peer, s.graph, max_images):
             ref = VertexRef(s.robot, vertex)
             image = s.frontend.frames.get(ref)
             if image is None:
                 continue
+            # every peer must be able to place it: the edges found on it go to them all
+            for other in s.peers:
+                self._tell_chain(other, vertex)
             jpeg = encode_jpeg(image, self.jpeg_quality)
             payloads.append(self.codec.encode(ImageMessage(ref, jpeg, self.jpeg_quality)))
             s.sent_images.add(ref)
@@ -221,6 +307,7 @@ class RobotAgent:
                 raise WireError("not_similarity", "update is not a 2-D similarity")
             scale = s.frontend.scale_of(message.from_ref.robot)
             s.counters.updates_received += 1
+            s.received_edges.add((message.from_ref, message.to_ref))
             s.graph.add_edge(U.edge_of(message, reference_scale=scale))
         elif isinstance(message, ImageMessage):
             if message.ref.robot != sender:

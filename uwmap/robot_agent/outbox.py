@@ -81,6 +81,7 @@ class Outbox:
         self._unreported: dict[int, float] = {p: 0 for p in self.peers}  # bytes since report
         self._reported: set[int] = set()  # peers with a report since the last step
         self._class_bytes = {p: {"graph": 0.0, "bulk": 0.0} for p in self.peers}
+        self.graph_share = GRAPH_SHARE  # 1.0: graph messages strictly first
         self.next_seq = 0  # per-sender number of the next envelope
         self.counters = OutboxCounters()
 
@@ -109,6 +110,10 @@ class Outbox:
 
     def pending_graph_bytes(self, peer: int) -> int:
         return self.send[peer].queued_bytes("graph")
+
+    def capacity_bytes_per_step(self, peer: int) -> float:
+        """``peer``'s channel capacity as last reported (infinite on an unlimited link)."""
+        return self._state(peer).capacity_bytes_per_step
 
     def step(self, step: int, pick_images: ImagePicker) -> list[Envelope]:
         """The envelopes to hand the modem at ``step``, in order."""
@@ -168,16 +173,18 @@ class Outbox:
     def _next_new(self, peer: int) -> R.Segment | None:
         """The next first transmission to ``peer``, by the airtime policy."""
         queues, sent = self.send[peer].queues, self._class_bytes[peer]
+        share = self.graph_share
         if queues["graph"] and queues["bulk"]:
-            behind = sent["graph"] * (1 - GRAPH_SHARE) <= sent["bulk"] * GRAPH_SHARE
+            behind = sent["graph"] * (1 - share) <= sent["bulk"] * share
             cls = "graph" if behind else "bulk"
         elif queues["graph"] or queues["bulk"]:
             cls = "graph" if queues["graph"] else "bulk"
             other = "bulk" if cls == "graph" else "graph"
             # the idle class earns no credit: it restarts level with the busy one
-            share = GRAPH_SHARE if other == "graph" else 1 - GRAPH_SHARE
-            level = sent[cls] * share / (1 - share)
-            sent[other] = max(sent[other], level)
+            other_share = share if other == "graph" else 1 - share
+            if other_share < 1.0:
+                level = sent[cls] * other_share / (1 - other_share)
+                sent[other] = max(sent[other], level)
         else:
             return None
         return queues[cls].popleft()

@@ -29,7 +29,7 @@ from uwmap.common.process import ProcessLink, process_link
 from uwmap.common.run_layout import robot_dir
 from uwmap.common.wire import BacklogReport, CameraFrame, ClockTick, DoneReport, Envelope
 from uwmap.mission.model import AGENT_WAIT_FACTOR, Mission
-from uwmap.mission.paths import mission_paths
+from uwmap.mission.paths import mission_paths, mission_steps
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.agent import RobotAgent
 from uwmap.robot_agent.outputs import write_outputs
@@ -63,6 +63,7 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
     prepare / register functions, for tests)."""
     mission.robot(robot)  # raises MissionError naming the robots if it is not one of them
     frame_px = mission.camera.frame_px
+    paths = list(mission_paths(mission).values())
     return RobotAgent(
         robot,
         robot_ids=mission.robot_ids,
@@ -74,6 +75,8 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         frame_bytes=mission.link.frame_bytes,  # one segment per modem frame
         jpeg_quality=mission.strategy.jpeg_quality,
         compact_updates=compact_updates(mission),
+        last_frame_step=mission_steps(paths, mission.clock.max_steps) - 1,
+        drain_steps=mission.clock.drain_steps,
         lean_images=mission.strategy.image_encoding == "lean",
         **registration,  # type: ignore[arg-type]
     )

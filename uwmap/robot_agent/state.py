@@ -12,8 +12,9 @@ from dataclasses import dataclass, field
 
 from uwmap.common.vertex import VertexRef
 from uwmap.robot_agent.frontend import Frontend
-from uwmap.robot_agent.graph import PoseGraph
+from uwmap.robot_agent.graph import Edge, PoseGraph
 from uwmap.robot_agent.loop_search import FootprintIndex
+from uwmap.robot_agent.odometry import PeerChain
 from uwmap.robot_agent.outbox import Outbox
 from uwmap.robot_agent.strategy import ExchangeStrategy
 from uwmap.robot_agent.updates import Similarity
@@ -30,8 +31,12 @@ class AgentCounters:
     images_received: int = 0
     images_useful: int = 0  # received images that produced an accepted inter-robot edge
     images_expired: int = 0  # received images whose vertex never got placed
+    composed_updates: int = 0  # Updates that compose a run of own backbone edges
+    updates_withheld: int = 0  # own loop edges a peer could not place (slow link), per peer
     bad_messages: Counter = field(default_factory=Counter)  # by reason
     found_edges: Counter = field(default_factory=Counter)  # own edges accepted, by kind
+    # what the graph held when the team's last frame was taken (before any drain)
+    at_last_frame: dict[str, int] | None = None
 
 
 @dataclass
@@ -61,6 +66,13 @@ class AgentState:
     found: dict[tuple[VertexRef, VertexRef], Similarity] = field(default_factory=dict)
     pending_images: dict[VertexRef, int] = field(default_factory=dict)  # -> step received
     useful_images: set[VertexRef] = field(default_factory=set)
+    # the own backbone (each vertex's parent edge, as registered) and what each peer can
+    # place of it (composed odometry)
+    backbone: dict[int, tuple[Edge, Similarity]] = field(default_factory=dict)
+    last_backbone_vertex: int = 0
+    chains: dict[int, PeerChain] = field(default_factory=dict)
+    # keys of the peers' edges this agent has received (whether its graph took them or not)
+    received_edges: set[tuple[VertexRef, VertexRef]] = field(default_factory=set)
     sent_images: set[VertexRef] = field(default_factory=set)
     counters: AgentCounters = field(default_factory=AgentCounters)
     times: StepTimes = field(default_factory=StepTimes)

@@ -1,0 +1,114 @@
+"""Composed odometry: when a link cannot carry every consecutive edge, a peer is told the
+composition of a run of them, with its covariance propagated to first order.
+
+Pure (gtsam's Pose2 for the algebra). Each robot's backbone (its incremental, skip and
+bridge edges) is a tree: every vertex but the first has one parent edge, from the vertex
+before it or the one before that. ``PeerChain`` keeps, for one peer, the own vertices that
+peer can place (its "keys", vertex 0 by the Start) and turns the edges from the nearest key
+ancestor of a vertex into one Update, so that the vertex becomes a key too. On a fast link
+every new vertex becomes a key at once and the Update is the edge itself, as registered; on
+a slow one the keys thin out to what the link can carry, and to the vertices the peer needs
+(those whose images it gets, those in an edge it is told).
+
+Composition, in gtsam's convention (a perturbation on the right): for T = A o B,
+Sigma_T = Ad(B^-1) Sigma_A Ad(B^-1)^T + Sigma_B.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import gtsam
+import numpy as np
+
+from uwmap.common.vertex import VertexRef
+from uwmap.robot_agent import pose as P
+from uwmap.robot_agent.graph import Edge
+from uwmap.robot_agent.messages import UpdateMessage, similarity_update
+from uwmap.robot_agent.updates import Similarity, update_of
+
+BACKBONE_KINDS = ("incremental", "skip", "bridge")
+
+
+def compose(edges: Sequence[Edge]) -> tuple[tuple[float, float, float], np.ndarray]:
+    """The Pose2 (x, y, theta) and 3x3 covariance of a chain of edges, first to last."""
+    pose = gtsam.Pose2()
+    covariance = np.zeros((3, 3))
+    for edge in edges:
+        step = gtsam.Pose2(*edge.measurement)
+        adjoint = step.inverse().AdjointMap()
+        covariance = adjoint @ covariance @ adjoint.T + np.asarray(edge.covariance)
+        pose = pose.compose(step)
+    return (pose.x(), pose.y(), pose.theta()), 0.5 * (covariance + covariance.T)
+
+
+def composed_update(
+    chain: Sequence[tuple[Edge, Similarity]], *, reference_scale: float
+) -> UpdateMessage:
+    """One Update for a chain of own backbone edges (first to last): the registration as
+    registered when the chain is one edge, else the composition in the first vertex's
+    pixels, its log-scale variance the sum of the chain's."""
+    if len(chain) == 1:
+        edge, similarity = chain[0]
+        return update_of(edge, similarity)
+    edges = [edge for edge, _ in chain]
+    (x, y, theta), covariance = compose(edges)
+    dx, dy, rotation = P.similarity_from_relative_pose(
+        gtsam.Pose2(x, y, theta), reference_scale=reference_scale
+    )
+    cov4 = np.zeros((4, 4))
+    to_pixels = np.diag([1.0 / reference_scale, 1.0 / reference_scale, 1.0])
+    cov4[:3, :3] = to_pixels @ covariance @ to_pixels.T
+    cov4[3, 3] = sum(float(similarity[4][3, 3]) for _, similarity in chain)
+    log_scale = sum(float(similarity[3]) for _, similarity in chain)
+    return similarity_update(
+        edges[0].from_ref,
+        edges[-1].to_ref,
+        dx_px=dx,
+        dy_px=dy,
+        rotation_rad=rotation,
+        log_scale=log_scale,
+        covariance=cov4,
+    )
+
+
+class PeerChain:
+    """What one peer can follow of the own trajectory: the vertices it can place."""
+
+    def __init__(self, robot: int) -> None:
+        self.robot = robot
+        self.keys: set[int] = {0}  # placed by the Start
+
+    def knows(self, vertex: int) -> bool:
+        return vertex in self.keys
+
+    def update_to(
+        self,
+        vertex: int,
+        parents: dict[int, tuple[Edge, Similarity]],
+        *,
+        reference_scale: float,
+    ) -> UpdateMessage | None:
+        """The Update that lets the peer place ``vertex`` (from its nearest key ancestor),
+        or None if it already can, or the backbone does not reach it yet."""
+        if vertex in self.keys:
+            return None
+        chain: list[tuple[Edge, Similarity]] = []
+        current = vertex
+        while current not in self.keys:
+            link = parents.get(current)
+            if link is None:
+                return None  # not on the backbone (yet): nothing to tell
+            chain.append(link)
+            current = link[0].from_ref.vertex
+        chain.reverse()
+        self.keys.add(vertex)
+        return composed_update(chain, reference_scale=reference_scale)
+
+
+def backbone_parent(edge: Edge, robot: int) -> int | None:
+    """The vertex whose parent edge ``edge`` is, if it is an own backbone edge."""
+    ref: VertexRef = edge.to_ref
+    if edge.kind in BACKBONE_KINDS and ref.robot == robot and edge.from_ref.robot == robot:
+        return ref.vertex
+    return None
