@@ -75,19 +75,22 @@ def load_counters(out_dir: Path, robot: int) -> dict:
 
 
 def graph_completeness(counters: dict[int, dict]) -> dict[str, float | None]:
-    """The smallest share, over robots, of the edges the team made that a robot holds
-    (its own and the peers' it received), when the last frame was taken and at the end.
-    None where no robot made an edge."""
+    """The smallest share, over robots, of the edges the team made that a robot holds, when
+    the last frame was taken and at the end. A robot holds its own edges and those each
+    peer knows it has: every edge of a message it acknowledged, a composed odometry Update
+    counting as the edges it composes. None where no robot made an edge."""
     out: dict[str, float | None] = {}
-    for moment, key in (("at_last_frame", "graph_at_last_frame"), ("after_drain", "graph_at_end")):
-        held = {r: c.get(key) for r, c in counters.items()}
-        if any(h is None for h in held.values()):
+    moments = (("at_last_frame", "graph_at_last_frame"), ("after_drain", "graph_at_end"))
+    for moment, key in moments:
+        held = {str(robot): c.get(key) for robot, c in counters.items()}
+        if any(h is None or "edges_confirmed_by" not in h for h in held.values()):
             out[moment] = None
             continue
         made = sum(h["edges_created"] for h in held.values())
-        shares = [
-            min(1.0, (h["edges_created"] + h["peer_edges_received"]) / made) for h in held.values()
-        ]
+        shares = []
+        for robot, own in held.items():
+            told = sum(h["edges_confirmed_by"].get(robot, 0) for r, h in held.items() if r != robot)
+            shares.append(min(1.0, (own["edges_created"] + told) / made) if made else 1.0)
         out[moment] = min(shares) if made else None
     return out
 

@@ -16,6 +16,7 @@ and gets back the envelopes to hand the modem. Order within a step (repeatable i
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Iterable
 
 import numpy as np
@@ -98,6 +99,7 @@ class RobotAgent:
         )
         self.state.graph.set_prior(VertexRef(robot, 0), start_pose)
         self.state.chains = {peer: PeerChain(robot) for peer in peers}
+        self.state.deferred = {peer: deque() for peer in peers}
 
     # --- one step -----------------------------------------------------------------
 
@@ -166,6 +168,7 @@ class RobotAgent:
         s = self.state
         return {
             "edges_created": sum(s.counters.found_edges.values()),
+            "edges_confirmed_by": {str(peer): s.outbox.confirmed_covers(peer) for peer in s.peers},
             "peer_edges_received": len(s.received_edges),
             "vertices_held": len(s.graph.vertices()),
         }
@@ -212,21 +215,36 @@ class RobotAgent:
             for peer in s.peers:
                 if self._link_keeps_up(peer):
                     self._tell_chain(peer, s.last_backbone_vertex)
+                self._send_deferred(peer)
 
     def _send_edge(self, edge: Edge, message: bytes) -> None:
-        """A loop or inter-robot edge to every peer that can place its own vertices; an
-        inter-robot edge (what the link bought) makes them placeable, a loop only while
-        the peer's link keeps up."""
+        """A loop or inter-robot edge to every peer, with what the peer needs to place its
+        own vertices; a loop waits (``deferred``) while a peer's link does not keep up,
+        an inter-robot edge (what the link bought) never does."""
         s = self.state
-        own = [ref.vertex for ref in (edge.from_ref, edge.to_ref) if ref.robot == s.robot]
         for peer in s.peers:
             if edge.kind == "inter_robot" or self._link_keeps_up(peer):
-                for vertex in own:
-                    self._tell_chain(peer, vertex)
-            if all(s.chains[peer].knows(vertex) for vertex in own):
-                s.outbox.queue_graph(message, [peer])
+                self._queue_edge(peer, edge, message)
             else:
-                s.counters.updates_withheld += 1
+                s.deferred[peer].append((edge, message))
+                s.counters.updates_deferred += 1
+
+    def _queue_edge(self, peer: int, edge: Edge, message: bytes) -> None:
+        s = self.state
+        for ref in (edge.from_ref, edge.to_ref):
+            if ref.robot == s.robot:
+                self._tell_chain(peer, ref.vertex)
+        s.outbox.queue_graph(message, [peer], covers=1)
+
+    def _send_deferred(self, peer: int) -> None:
+        """The loops that waited for ``peer``, oldest first, in the drain and while its
+        link keeps up (during the mission a slow link's airtime goes to the trajectory,
+        the inter-robot edges and the images)."""
+        waiting = self.state.deferred[peer]
+        in_drain = self.last_frame_step is not None and self.state.step > self.last_frame_step
+        while waiting and in_drain and self._link_keeps_up(peer):
+            edge, message = waiting.popleft()
+            self._queue_edge(peer, edge, message)
 
     def _tell_chain(self, peer: int, vertex: int) -> None:
         """Queue what ``peer`` needs to place own ``vertex`` (nothing if it can already)."""
@@ -235,9 +253,10 @@ class RobotAgent:
         update = s.chains[peer].update_to(vertex, s.backbone, reference_scale=scale)
         if update is None:
             return
-        if update.to_ref.vertex != update.from_ref.vertex + 1:
+        covers = s.chains[peer].last_chain_edges
+        if covers > 1:
             s.counters.composed_updates += 1
-        s.outbox.queue_graph(self.codec.encode(update), [peer])
+        s.outbox.queue_graph(self.codec.encode(update), [peer], covers=covers)
 
     def _link_keeps_up(self, peer: int) -> bool:
         """Whether ``peer``'s link carries the own edges one by one: it does if its graph

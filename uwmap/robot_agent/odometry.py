@@ -78,6 +78,7 @@ class PeerChain:
     def __init__(self, robot: int) -> None:
         self.robot = robot
         self.keys: set[int] = {0}  # placed by the Start
+        self.last_chain_edges = 0  # backbone edges in the last Update made
 
     def knows(self, vertex: int) -> bool:
         return vertex in self.keys
@@ -103,6 +104,7 @@ class PeerChain:
             current = link[0].from_ref.vertex
         chain.reverse()
         self.keys.add(vertex)
+        self.last_chain_edges = len(chain)
         return composed_update(chain, reference_scale=reference_scale)
 
 

@@ -87,10 +87,13 @@ class Outbox:
 
     # --- what goes out ------------------------------------------------------------
 
-    def queue_graph(self, payload: bytes, peers: Iterable[int] | None = None) -> None:
-        """Queue a graph message for ``peers`` (default: every peer)."""
+    def queue_graph(
+        self, payload: bytes, peers: Iterable[int] | None = None, *, covers: int = 0
+    ) -> None:
+        """Queue a graph message for ``peers`` (default: every peer); ``covers``: the own
+        edges it carries (for the count of what each peer has confirmed)."""
         for peer in self.peers if peers is None else peers:
-            self.send[peer].push(payload, "graph")
+            self.send[peer].push(payload, "graph", covers)
             self.counters.graph_messages_sent += 1
 
     def set_channels(self, channels: dict[int, ChannelState]) -> None:
@@ -224,6 +227,10 @@ class Outbox:
         if received.segment is None:
             return None
         return self.receive[peer].on_segment(received.segment)
+
+    def confirmed_covers(self, peer: int) -> int:
+        """Own edges ``peer`` has confirmed it holds (whole messages acknowledged)."""
+        return self.send[peer].counters.confirmed_covers
 
     def unacked(self, peer: int) -> int:
         """Segments to ``peer`` not confirmed yet (queued, in flight or lost)."""

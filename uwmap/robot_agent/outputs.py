@@ -104,7 +104,7 @@ def counters_of(agent: RobotAgent) -> dict:
         "images_received": c.images_received,
         "images_useful": c.images_useful,
         "composed_updates": c.composed_updates,
-        "updates_withheld": c.updates_withheld,
+        "updates_deferred": c.updates_deferred,
         "images_expired": c.images_expired,
         "starts_received": c.starts_received,
         "updates_received": c.updates_received,

@@ -77,6 +77,15 @@ class Ack:
         return head + body
 
 
+@dataclass(eq=False)
+class MessageTracker:
+    """How many of a message's segments the peer has not confirmed, and how many facts
+    (own edges) the message carries, counted once the peer has it all."""
+
+    unconfirmed: int
+    covers: int = 0
+
+
 @dataclass(frozen=True)
 class Segment:
     """One piece of a message: fragment ``index`` of ``count``, sequence number ``seq``."""
@@ -86,6 +95,7 @@ class Segment:
     count: int
     body: bytes
     cls: SegmentClass = "graph"
+    tracker: MessageTracker | None = field(default=None, compare=False, repr=False)
 
     def encode(self, ack: Ack | None = None) -> bytes:
         kind = SEGMENT if ack is None else SEGMENT_ACK
@@ -177,6 +187,8 @@ class SendCounters:
     resent: int = 0  # retransmissions
     resent_bytes: int = 0
     acked: int = 0
+    confirmed_messages: int = 0  # messages the peer has confirmed whole
+    confirmed_covers: int = 0  # the facts those messages carry
 
 
 class SendStream:
@@ -196,15 +208,16 @@ class SendStream:
         self.rtt_deviation = 0.0
         self.counters = SendCounters()
 
-    def push(self, message: bytes, cls: SegmentClass) -> int:
-        """Queue ``message`` as segments of class ``cls``; how many."""
-        chunks = [
-            message[i : i + self.body_bytes] for i in range(0, len(message), self.body_bytes)
-        ]
+    def push(self, message: bytes, cls: SegmentClass, covers: int = 0) -> int:
+        """Queue ``message`` as segments of class ``cls``; how many. ``covers``: the facts
+        it carries, counted in ``confirmed_covers`` once the peer confirms it whole."""
+        chunks = [message[i : i + self.body_bytes] for i in range(0, len(message), self.body_bytes)]
         if not chunks or len(chunks) > MAX_FRAGMENTS:
             raise ValueError(f"a message of {len(message)} B does not fit {MAX_FRAGMENTS} segments")
+        tracker = MessageTracker(len(chunks), covers)
         for index, chunk in enumerate(chunks):
-            self.queues[cls].append(Segment(self.next_seq, index, len(chunks), chunk, cls))
+            segment = Segment(self.next_seq, index, len(chunks), chunk, cls, tracker)
+            self.queues[cls].append(segment)
             self.next_seq += 1
         return len(chunks)
 
@@ -273,6 +286,12 @@ class SendStream:
             entry = self.outstanding.pop(seq)
             if step is not None and entry.tries == 1:
                 self._sample_rtt(step - entry.handed_step)
+            tracker = entry.segment.tracker
+            if tracker is not None:
+                tracker.unconfirmed -= 1
+                if tracker.unconfirmed == 0:
+                    self.counters.confirmed_messages += 1
+                    self.counters.confirmed_covers += tracker.covers
         self.counters.acked += len(held)
         return len(held)
 

@@ -7,7 +7,7 @@ the outbox queues and sequence number, and the counters. Nothing else carries st
 
 from __future__ import annotations
 
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 from uwmap.common.vertex import VertexRef
@@ -32,7 +32,7 @@ class AgentCounters:
     images_useful: int = 0  # received images that produced an accepted inter-robot edge
     images_expired: int = 0  # received images whose vertex never got placed
     composed_updates: int = 0  # Updates that compose a run of own backbone edges
-    updates_withheld: int = 0  # own loop edges a peer could not place (slow link), per peer
+    updates_deferred: int = 0  # own loop edges that waited for a peer's slow link, per peer
     bad_messages: Counter = field(default_factory=Counter)  # by reason
     found_edges: Counter = field(default_factory=Counter)  # own edges accepted, by kind
     # what the graph held when the team's last frame was taken (before any drain)
@@ -71,6 +71,8 @@ class AgentState:
     backbone: dict[int, tuple[Edge, Similarity]] = field(default_factory=dict)
     last_backbone_vertex: int = 0
     chains: dict[int, PeerChain] = field(default_factory=dict)
+    # own loop edges (and their Updates) waiting for each peer's link to keep up
+    deferred: dict[int, deque[tuple[Edge, bytes]]] = field(default_factory=dict)
     # keys of the peers' edges this agent has received (whether its graph took them or not)
     received_edges: set[tuple[VertexRef, VertexRef]] = field(default_factory=set)
     sent_images: set[VertexRef] = field(default_factory=set)
