@@ -109,7 +109,7 @@ def test_an_image_crosses_a_slow_link_over_many_steps():
     sent = []
     for step in range(200):
         out = outbox.step(step, lambda peer, n: [image] if not sent else [])
-        sent += [e for e in out if e.priority == PRIORITY_BULK]
+        sent.extend(e for e in out if e.priority == PRIORITY_BULK)
         outbox.set_channels({2: ChannelState(0, 37.5)})  # the shaper drained it
     assert outbox.counters.images_sent == 1
     segments = len(sent)

@@ -24,6 +24,15 @@ class LinkTable:
     capacity_bytes: np.ndarray  # (S, C)
     unlimited: bool
 
+    def over_capacity(self) -> np.ndarray:
+        """(S, C) whether a channel carried more in a step than its line allows. A line
+        sends whole bytes: at 37.5 B per step a step may carry 38 (byte 38 ends 1.013 s
+        in), so a step is over when it carries more than its capacity rounded up, or when
+        the bytes up to its end exceed the whole bytes the rate allows up to then."""
+        per_step = self.sent_bytes > np.ceil(self.capacity_bytes - 1e-9)
+        allowed = np.floor(np.cumsum(self.capacity_bytes, axis=0) + 1e-6)
+        return per_step | (np.cumsum(self.sent_bytes, axis=0) > allowed)
+
     def summary(self) -> dict:
         """The ``link`` block of metrics.json."""
         if self.sent_bytes.size == 0:
@@ -38,7 +47,7 @@ class LinkTable:
         # the first tick covers no interval, so its capacity is 0: leave it out
         positive = self.capacity_bytes[self.capacity_bytes > 0]
         capacity = float(np.median(positive)) if positive.size else 0.0
-        over = np.any(self.sent_bytes > self.capacity_bytes + 1e-9, axis=1)
+        over = np.any(self.over_capacity(), axis=1)
         return {
             "capacity_bytes_per_channel_step": capacity,
             "mean_bytes_per_channel_step": float(self.sent_bytes.mean()),
