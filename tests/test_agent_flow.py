@@ -209,3 +209,30 @@ def test_the_view_moves_exactly_the_tiles_whose_estimate_moved() -> None:
     assert viewer.moves[0][far][:2] == pytest.approx(tuple(estimate[:2]), abs=1e-6)
     view.refresh()
     assert len(viewer.moves) == 1  # once moved, it is where its estimate is
+
+
+def test_a_peer_image_near_a_start_before_the_first_frame_is_no_crash():
+    # robot 2 starts late, at robot 1's path; robot 1's images of that place arrive
+    # while robot 2's first vertex is placed (by its start pose) but has no frame yet
+    world = FakeWorld()
+    path1 = line(100, 300, 30, 0, 12)
+    start2 = (190.0, 300.0, 0.0)  # on robot 1's path
+    agents = {1: make_agent(world, 1, path1[0]), 2: make_agent(world, 2, start2)}
+    frames1 = [world.frame(p) for p in path1]
+    frames2 = [world.frame((190.0 + 30 * i, 300.0, 0.0)) for i in range(4)]
+    inbox: dict[int, list[bytes]] = {1: [], 2: [], 3: []}
+    for k in range(16):
+        out = []
+        for robot, agent in agents.items():
+            received, inbox[robot] = inbox[robot], []
+            if robot == 1:
+                frame = (k, float(k), frames1[k]) if k < 12 else None
+            else:
+                frame = (k - 12, float(k), frames2[k - 12]) if k >= 12 else None
+            out += agent.step(k, frame=frame, received=received, backlog=None)
+        for envelope in out:
+            inbox[envelope.dst].append(envelope.encode())
+    late = agents[2]
+    assert late.state.counters.images_received > 0
+    assert late.state.frontend.counters.no_frame > 0  # the condition came, and was counted
+    assert late.state.counters.found_edges["inter_robot"] > 0  # and edges formed later

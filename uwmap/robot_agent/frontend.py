@@ -78,6 +78,7 @@ class FrontendCounters:
     scale_inconsistent: int = 0
     skip_edges: int = 0
     bridge_edges: int = 0
+    no_frame: int = 0  # candidates without a frame yet (a vertex placed before its frame)
 
 
 @dataclass
@@ -139,7 +140,11 @@ class Frontend:
     ) -> Proposal:
         """Register ``moving`` onto ``reference``: an edge reference -> moving, or why not.
         ``rotation_guess`` (moving heading minus reference heading) guides the registration,
-        with the scale the altitudes give."""
+        with the scale the altitudes give. A vertex without a frame here yet (a robot's
+        first vertex is placed by its start pose before its first frame) is no edge."""
+        if reference not in self.frames or moving not in self.frames:
+            self.counters.no_frame += 1
+            return Proposal(None, "no_frame")
         self.counters.registrations += 1
         s_ref, s_mov = self.scale_of(reference.robot), self.scale_of(moving.robot)
         guess = None if rotation_guess is None else (rotation_guess, s_mov / s_ref)
