@@ -154,3 +154,24 @@ def test_a_line_of_37_5_bytes_a_step_may_carry_38_in_one_step_but_not_more_in_al
     assert table([37, 38, 37, 38]).summary()["over_capacity_steps"] == 0
     assert table([39, 30]).summary()["over_capacity_steps"] == 1  # 39 whole bytes in a step
     assert table([38, 38, 0]).summary()["over_capacity_steps"] == 2  # 76 > 75 by step 2
+
+
+def test_a_half_image_is_a_third_of_the_bytes_and_comes_back_at_the_frame_size() -> None:
+    import cv2
+
+    lean = C.MessageCodec(robot_ids=[1, 2], frame_shape=FRAME, lean_images=True)
+    frame = _frame(5)
+    whole = lean.encode(ImageMessage(VertexRef(2, 3), C.encode_jpeg(frame, 30), 30))
+    small = cv2.resize(frame, (64, 64), interpolation=cv2.INTER_AREA)
+    half = lean.encode(ImageMessage(VertexRef(2, 3), C.encode_jpeg(small, 50), 50, reduction=2))
+    assert half[0] == C.IMAGE_LEAN_HALF and len(half) < 0.6 * len(whole)
+    message = lean.decode(half)
+    assert message.reduction == 2 and message.jpeg_quality == 50
+    restored = lean.frame_of(message)
+    assert restored.shape == FRAME
+    # the texture (contrast ~40 grey levels) comes back, less its finest detail
+    assert np.abs(restored.astype(float) - frame.astype(float)).mean() < 8.0
+    with pytest.raises(ValueError):  # a half image has no whole-JPEG form
+        C.MessageCodec(robot_ids=[1, 2], frame_shape=FRAME).encode(
+            ImageMessage(VertexRef(2, 3), C.encode_jpeg(small, 50), None, reduction=2)
+        )

@@ -9,6 +9,7 @@ these names.
     <run>/metrics.json, report.md, errors.png, bandwidth.png, mosaic.png
     <run>/<process>.rrd -> recording.rrd   the Rerun recording, merged after the run
     <run>/experiment.json, table.md        uwmap experiment (one sub-folder per strategy)
+    <sweep>/sweep.json, sweep.md, plots, cells/<cell>/   uwmap sweep (a run folder per cell)
 """
 
 from pathlib import Path

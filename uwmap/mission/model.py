@@ -139,6 +139,12 @@ class StrategyConfig(_Section):
         description="Updates as the seed paper sends them (reference, ~92 B), compact "
         "(34-38 B), or auto: reference at 4800 bit/s and more, compact on slower links",
     )
+    image_size: Literal["full", "half", "auto"] = Field(
+        "auto",
+        description="images at the frame's size, at half its sides (a third of the bytes; "
+        "the receiver enlarges them for registration), or auto: half below 1200 bit/s",
+    )
+    half_image_quality: int = Field(50, ge=1, le=100, description="JPEG quality of half images")
     image_encoding: Literal["full", "lean"] = Field(
         "lean",
         description="images as whole JPEG files (full), or without the JPEG header that the "

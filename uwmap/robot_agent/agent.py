@@ -19,6 +19,7 @@ import time
 from collections import deque
 from collections.abc import Iterable
 
+import cv2
 import numpy as np
 
 from uwmap.common.errors import WireError
@@ -27,7 +28,7 @@ from uwmap.common.vertex import VertexRef
 from uwmap.common.wire import BacklogReport, Envelope
 from uwmap.robot_agent import reliable as R
 from uwmap.robot_agent import updates as U
-from uwmap.robot_agent.codec import MessageCodec, check_jpeg, encode_jpeg
+from uwmap.robot_agent.codec import MessageCodec, encode_jpeg
 from uwmap.robot_agent.frontend import Frontend, PrepareFn, Proposal, RegisterFn
 from uwmap.robot_agent.graph import Edge, PoseGraph
 from uwmap.robot_agent.loop_search import search_radius_px
@@ -62,6 +63,8 @@ class RobotAgent:
         jpeg_quality: int = 30,
         compact_updates: bool = False,
         lean_images: bool = False,
+        half_images: bool = False,
+        half_image_quality: int = 50,
         last_frame_step: int | None = None,
         drain_steps: int = 0,
         prepare: PrepareFn | None = None,
@@ -76,6 +79,11 @@ class RobotAgent:
         )
         self.frame_shape = tuple(frame_shape)
         self.jpeg_quality = jpeg_quality
+        self.half_images = half_images  # images at half their sides (slow links)
+        self.half_image_quality = half_image_quality
+        # what this step sent and received of images (for the live view: whole JPEGs)
+        self.step_images_sent: list[tuple[VertexRef, int]] = []
+        self.step_images_received: dict[VertexRef, bytes] = {}
         self.last_frame_step = last_frame_step
         self.update_bytes_per_step = 0.0  # mean bytes of own Updates made per step
         # images go on in the drain's first half; its second half finishes what was started
@@ -118,6 +126,7 @@ class RobotAgent:
         isam_ms = 0.0
         s.step = step
         s.counters.steps += 1
+        self.step_images_sent, self.step_images_received = [], {}
         if not s.started:
             self._queue_start()
         if backlog is not None:
@@ -282,10 +291,19 @@ class RobotAgent:
             # every peer must be able to place it: the edges found on it go to them all
             for other in s.peers:
                 self._tell_chain(other, vertex)
-            jpeg = encode_jpeg(image, self.jpeg_quality)
-            payloads.append(self.codec.encode(ImageMessage(ref, jpeg, self.jpeg_quality)))
+            payloads.append(self.codec.encode(self._image_message(ref, image)))
+            self.step_images_sent.append((ref, peer))
             s.sent_images.add(ref)
         return payloads
+
+    def _image_message(self, ref: VertexRef, image: np.ndarray) -> ImageMessage:
+        """The Image of an own frame: whole, or at half its sides on a slow link."""
+        if not self.half_images:
+            return ImageMessage(ref, encode_jpeg(image, self.jpeg_quality), self.jpeg_quality)
+        rows, cols = self.codec.image_shape(2)
+        small = cv2.resize(image, (cols, rows), interpolation=cv2.INTER_AREA)
+        quality = self.half_image_quality
+        return ImageMessage(ref, encode_jpeg(small, quality), quality, reduction=2)
 
     # --- receiving ----------------------------------------------------------------
 
@@ -333,7 +351,9 @@ class RobotAgent:
                 raise WireError("not_sender", f"image of robot {message.ref.robot} from {sender}")
             if message.ref in s.frontend.frames:
                 return  # a repeat changes nothing
-            image = check_jpeg(message.jpeg, self.frame_shape)
+            image = self.codec.frame_of(message)
+            if message.reduction == 1:  # a half image's tile shows the frame as held
+                self.step_images_received[message.ref] = message.jpeg
             s.counters.images_received += 1
             s.frontend.add_frame(message.ref, image)
             s.pending_images[message.ref] = s.step

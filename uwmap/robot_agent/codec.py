@@ -12,7 +12,8 @@ Sizes, type byte included (docs/design.md, "Wire format"):
 - Image: type u8, robot u16, vertex u32, length u32, JPEG = 11 + JPEG bytes.
 - Lean image: type u8, robot u16, vertex u32, quality u8, the JPEG's scan data = 8 + scan
   bytes. Its header (330 bytes for a grey frame), which both ends can make from the frame
-  size and the quality, is left out and rebuilt by the receiver (``lean_jpeg``).
+  size and the quality, is left out and rebuilt by the receiver (``lean_jpeg``). A half
+  image (its own type) is the same for a frame reduced to half its sides.
 - Compact Update (``compact`` module): a registration edge in 34 or 38 bytes.
 
 Decoding validates everything and raises ``WireError`` with a reason tag to count by.
@@ -38,7 +39,8 @@ from uwmap.robot_agent.messages import (
     VertexRef,
 )
 
-START, UPDATE, IMAGE, UPDATE_COMPACT, IMAGE_LEAN = 1, 2, 3, 4, 5
+START, UPDATE, IMAGE, UPDATE_COMPACT, IMAGE_LEAN, IMAGE_LEAN_HALF = 1, 2, 3, 4, 5, 6
+IMAGE_TYPES = (IMAGE, IMAGE_LEAN, IMAGE_LEAN_HALF)
 DENSE = 0xFF
 QUAT_NORM_TOLERANCE = 1e-3
 PSD_TOLERANCE = 1e-6  # relative to the largest eigenvalue
@@ -88,16 +90,20 @@ class MessageCodec:
             return _encode_update(message, dense=dense)
         if isinstance(message, ImageMessage):
             ref = message.ref
-            if self.lean_images and message.jpeg_quality is not None:
+            if message.reduction not in (1, 2):
+                raise ValueError(f"image reduction must be 1 or 2, got {message.reduction}")
+            kind = IMAGE_LEAN if message.reduction == 1 else IMAGE_LEAN_HALF
+            if (self.lean_images or message.reduction == 2) and message.jpeg_quality is not None:
                 try:
-                    scan = lean_jpeg.strip_header(
-                        message.jpeg, self.frame_shape, message.jpeg_quality
-                    )
+                    shape = self.image_shape(message.reduction)
+                    scan = lean_jpeg.strip_header(message.jpeg, shape, message.jpeg_quality)
                 except ValueError:
                     pass  # not the header the receiver would rebuild: send it whole
                 else:
-                    head = _LEAN_HEAD.pack(IMAGE_LEAN, ref.robot, ref.vertex, message.jpeg_quality)
+                    head = _LEAN_HEAD.pack(kind, ref.robot, ref.vertex, message.jpeg_quality)
                     return head + scan
+            if message.reduction != 1:
+                raise ValueError("a half image goes lean only: encode it with its quality")
             head = _IMAGE_HEAD.pack(IMAGE, ref.robot, ref.vertex, len(message.jpeg))
             return head + message.jpeg
         raise TypeError(f"not a message: {type(message).__name__}")
@@ -119,8 +125,8 @@ class MessageCodec:
             return message
         if kind == IMAGE:
             return self._decode_image(data)
-        if kind == IMAGE_LEAN:
-            return self._decode_lean_image(data)
+        if kind in (IMAGE_LEAN, IMAGE_LEAN_HALF):
+            return self._decode_lean_image(data, reduction=1 if kind == IMAGE_LEAN else 2)
         raise WireError("unknown_type", f"message type {kind}")
 
     def _decode_start(self, data: bytes) -> StartMessage:
@@ -159,19 +165,33 @@ class MessageCodec:
         check_jpeg(jpeg, self.frame_shape)
         return ImageMessage(VertexRef(robot, vertex), jpeg)
 
-    def _decode_lean_image(self, data: bytes) -> ImageMessage:
+    def image_shape(self, reduction: int) -> tuple[int, int]:
+        """The shape of an image ``reduction`` times smaller than a frame."""
+        rows, cols = self.frame_shape
+        return (rows // reduction, cols // reduction)
+
+    def _decode_lean_image(self, data: bytes, *, reduction: int) -> ImageMessage:
         if len(data) <= _LEAN_HEAD.size:
             raise WireError("truncated", f"lean image message of {len(data)} bytes")
         _, robot, vertex, quality = _LEAN_HEAD.unpack_from(data)
         self._check_robot(robot)
         if not 1 <= quality <= 100:
             raise WireError("bad_quality", f"JPEG quality {quality}")
+        shape = self.image_shape(reduction)
         try:
-            jpeg = lean_jpeg.rebuild(bytes(data[_LEAN_HEAD.size :]), self.frame_shape, quality)
+            jpeg = lean_jpeg.rebuild(bytes(data[_LEAN_HEAD.size :]), shape, quality)
         except ValueError as exc:
             raise WireError("bad_jpeg", str(exc)) from None
-        check_jpeg(jpeg, self.frame_shape)
-        return ImageMessage(VertexRef(robot, vertex), jpeg, quality)
+        check_jpeg(jpeg, shape)
+        return ImageMessage(VertexRef(robot, vertex), jpeg, quality, reduction)
+
+    def frame_of(self, message: ImageMessage) -> np.ndarray:
+        """The frame an Image carries, at the frame size (a half image is enlarged)."""
+        image = check_jpeg(message.jpeg, self.image_shape(message.reduction))
+        if message.reduction == 1:
+            return image
+        rows, cols = self.frame_shape
+        return cv2.resize(image, (cols, rows), interpolation=cv2.INTER_CUBIC)
 
     def _check_robot(self, robot: int) -> None:
         if robot not in self.robot_ids:

@@ -140,11 +140,13 @@ def similarity_update(
 @dataclass(frozen=True)
 class ImageMessage:
     """A vertex's camera image as JPEG, sent so the peer can register it. ``jpeg_quality``
-    is the quality it was encoded at, when known (a lean encoding needs it)."""
+    is the quality it was encoded at, when known (a lean encoding needs it); ``reduction``
+    is how many times smaller than the frame its sides are (1, or 2 on a slow link)."""
 
     ref: VertexRef
     jpeg: bytes
     jpeg_quality: int | None = None
+    reduction: int = 1
 
 
 Message = Union[StartMessage, UpdateMessage, ImageMessage]  # noqa: UP007

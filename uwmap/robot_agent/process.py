@@ -58,6 +58,19 @@ def compact_updates(mission: Mission) -> bool:
     return encoding == "compact"
 
 
+HALF_IMAGE_BELOW_BPS = 1200.0  # slower links get images at half their sides
+
+
+def half_images(mission: Mission) -> bool:
+    """Whether the agents send images at half their sides: asked for, or ``auto`` on a
+    link slower than 1200 bit/s (a whole lean frame would take over 20 steps of the image
+    share of a channel there)."""
+    size = mission.strategy.image_size
+    if size == "auto":
+        return not mission.link.unlimited and mission.link.rate_bps < HALF_IMAGE_BELOW_BPS
+    return size == "half"
+
+
 def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAgent:
     """The agent of ``robot`` as the mission describes it (``registration`` may replace the
     prepare / register functions, for tests)."""
@@ -78,6 +91,8 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         last_frame_step=mission_steps(paths, mission.clock.max_steps) - 1,
         drain_steps=mission.clock.drain_steps,
         lean_images=mission.strategy.image_encoding == "lean",
+        half_images=half_images(mission),
+        half_image_quality=mission.strategy.half_image_quality,
         **registration,  # type: ignore[arg-type]
     )
 

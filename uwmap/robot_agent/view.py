@@ -27,14 +27,12 @@ from itertools import islice
 
 import numpy as np
 
-from uwmap.common.errors import WireError
 from uwmap.common.frames import wrap_angle
 from uwmap.common.vertex import VertexRef
 from uwmap.common.wire import Envelope
 from uwmap.robot_agent import codec as C
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.agent import RobotAgent
-from uwmap.robot_agent.messages import ImageMessage
 from uwmap.viewer.protocol import Edge as ViewEdge
 from uwmap.viewer.protocol import EdgeKind as ViewEdgeKind
 from uwmap.viewer.protocol import NullViewer, TilePose, Viewer
@@ -53,21 +51,6 @@ VIEW_KIND: dict[str, ViewEdgeKind] = {
     "loop": "loop",
     "inter_robot": "inter_robot",
 }
-
-
-def _images_in(payloads: Sequence[bytes], codec: C.MessageCodec) -> dict[VertexRef, bytes]:
-    """The Image messages among ``payloads``: vertex -> JPEG (the rest is skipped)."""
-    images = {}
-    for payload in payloads:
-        if not payload or payload[0] != C.IMAGE:
-            continue
-        try:
-            message = codec.decode(payload)
-        except WireError:
-            continue  # the agent counted it already
-        if isinstance(message, ImageMessage):
-            images[message.ref] = message.jpeg
-    return images
 
 
 class AgentView:
@@ -148,13 +131,7 @@ class AgentView:
                 self._last_own = ref
                 continue
             if came_in is None:
-                payloads = []
-                for data in received:
-                    try:
-                        payloads.append(Envelope.decode(data).payload)
-                    except WireError:
-                        continue
-                came_in = _images_in(payloads, self.agent.codec)
+                came_in = self.agent.step_images_received
             jpeg = came_in.get(ref)
             if jpeg is None:  # not from this step's envelopes: re-encode what is held
                 jpeg = C.encode_jpeg(frames[ref], self.agent.jpeg_quality)
@@ -250,11 +227,10 @@ class AgentView:
     # --- events -----------------------------------------------------------------------
 
     def _sent_events(self, sent: Sequence[Envelope]) -> None:
-        for envelope in sent:
-            for ref in _images_in([envelope.payload], self.agent.codec):
-                self.viewer.log_event(
-                    f"robot {self.robot}: image {ref.robot}/{ref.vertex} sent to {envelope.dst}"
-                )
+        for ref, peer in self.agent.step_images_sent:
+            self.viewer.log_event(
+                f"robot {self.robot}: image {ref.robot}/{ref.vertex} sent to {peer}"
+            )
 
     def _rejected_events(self) -> None:
         bad = self.agent.state.counters.bad_messages
