@@ -177,8 +177,7 @@ class ClockConfig(_Section):
         ge=0,
         le=100_000,
         description="steps after the last frame in which the links keep running, so that "
-        "the team can finish exchanging: images go on in its first half, its second half "
-        "only finishes what was started",
+        "the team can finish exchanging: no new image starts, graph messages go first",
     )
 
 

@@ -66,7 +66,6 @@ class RobotAgent:
         half_images: bool = False,
         half_image_quality: int = 50,
         last_frame_step: int | None = None,
-        drain_steps: int = 0,
         prepare: PrepareFn | None = None,
         register: RegisterFn | None = None,
     ) -> None:
@@ -86,10 +85,6 @@ class RobotAgent:
         self.step_images_received: dict[VertexRef, bytes] = {}
         self.last_frame_step = last_frame_step
         self.update_bytes_per_step = 0.0  # mean bytes of own Updates made per step
-        # images go on in the drain's first half; its second half finishes what was started
-        self.last_image_step = (
-            None if last_frame_step is None else last_frame_step + drain_steps // 2
-        )
         self.start_pose = start_pose
         self.footprint_px = float(frame_shape[1]) * scales.get(robot, 1.0)
         self.state = AgentState(
@@ -280,8 +275,8 @@ class RobotAgent:
 
     def _pick_images(self, peer: int, max_images: int) -> list[bytes]:
         s = self.state
-        if self.last_image_step is not None and s.step > self.last_image_step:
-            return []  # the end of the drain: finish what was started, start nothing new
+        if self.last_frame_step is not None and s.step > self.last_frame_step:
+            return []  # the drain: finish what was started, start nothing new
         payloads = []
         for vertex in s.strategy.choose(s.robot, peer, s.graph, max_images):
             ref = VertexRef(s.robot, vertex)

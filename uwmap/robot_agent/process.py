@@ -89,7 +89,6 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         jpeg_quality=mission.strategy.jpeg_quality,
         compact_updates=compact_updates(mission),
         last_frame_step=mission_steps(paths, mission.clock.max_steps) - 1,
-        drain_steps=mission.clock.drain_steps,
         lean_images=mission.strategy.image_encoding == "lean",
         half_images=half_images(mission),
         half_image_quality=mission.strategy.half_image_quality,
