@@ -107,6 +107,14 @@ def test_two_agents_exchange_images_and_make_inter_robot_edges():
     assert any(
         e.kind == "inter_robot" and e.from_ref.robot == 2 for e in a1.state.graph.accepted.values()
     )
+    # and each knows its peer has most of them (the last steps' acks are still on their
+    # way); robot 3 of the mission never answers, so it confirmed none
+    for agent in (a1, a2):
+        held = agent.graph_holdings()
+        peer = "2" if agent.state.robot == 1 else "1"
+        confirmed = held["edges_confirmed_by"][peer]
+        assert held["edges_created"] // 2 < confirmed < held["edges_created"]
+        assert held["edges_confirmed_by"]["3"] == 0
 
 
 def test_updates_are_idempotent_and_order_free():

@@ -111,10 +111,10 @@ def test_a_peer_is_told_what_it_needs_to_place_a_vertex() -> None:
     parents = {e.to_ref.vertex: (e, s) for e, s in zip(edges, similarities, strict=True)}
     chain = PeerChain(robot=1)
     one = chain.update_to(1, parents, reference_scale=1.0)  # one edge: as registered
-    assert one == U.update_of(edges[0], similarities[0]) and chain.last_chain_edges == 1
+    assert one == U.update_of(edges[0], similarities[0]) and chain.last_chain == edges[:1]
     composed = chain.update_to(6, parents, reference_scale=1.0)  # 1 -> 6: five edges
     assert composed.from_ref == VertexRef(1, 1) and composed.to_ref == VertexRef(1, 6)
-    assert chain.last_chain_edges == 5 and chain.knows(6) and not chain.knows(4)
+    assert chain.last_chain == edges[1:6] and chain.knows(6) and not chain.knows(4)
     edge = U.edge_of(composed, reference_scale=1.0)
     (x, y, theta), _ = compose(edges[1:6])
     assert edge.measurement == pytest.approx((x, y, theta), abs=1e-3)  # float32 on the wire

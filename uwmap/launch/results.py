@@ -77,8 +77,8 @@ def load_counters(out_dir: Path, robot: int) -> dict:
 def graph_completeness(counters: dict[int, dict]) -> dict[str, float | None]:
     """The smallest share, over robots, of the edges the team made that a robot holds, when
     the last frame was taken and at the end. A robot holds its own edges and those each
-    peer knows it has: every edge of a message it acknowledged, a composed odometry Update
-    counting as the edges it composes. None where no robot made an edge."""
+    peer knows it has: the distinct edges of the messages it acknowledged whole, a composed
+    odometry Update holding the edges it composes. None where no robot made an edge."""
     out: dict[str, float | None] = {}
     moments = (("at_last_frame", "graph_at_last_frame"), ("after_drain", "graph_at_end"))
     for moment, key in moments:

@@ -172,7 +172,7 @@ class RobotAgent:
         s = self.state
         return {
             "edges_created": sum(s.counters.found_edges.values()),
-            "edges_confirmed_by": {str(peer): s.outbox.confirmed_covers(peer) for peer in s.peers},
+            "edges_confirmed_by": {str(peer): s.outbox.confirmed_facts(peer) for peer in s.peers},
             "peer_edges_received": len(s.received_edges),
             "vertices_held": len(s.graph.vertices()),
         }
@@ -238,7 +238,7 @@ class RobotAgent:
         for ref in (edge.from_ref, edge.to_ref):
             if ref.robot == s.robot:
                 self._tell_chain(peer, ref.vertex)
-        s.outbox.queue_graph(message, [peer], covers=1)
+        s.outbox.queue_graph(message, [peer], facts=(edge.key,))
 
     def _send_deferred(self, peer: int) -> None:
         """The loops that waited for ``peer``, oldest first, in the drain and while its
@@ -257,10 +257,11 @@ class RobotAgent:
         update = s.chains[peer].update_to(vertex, s.backbone, reference_scale=scale)
         if update is None:
             return
-        covers = s.chains[peer].last_chain_edges
-        if covers > 1:
+        chain = s.chains[peer].last_chain
+        if len(chain) > 1:
             s.counters.composed_updates += 1
-        s.outbox.queue_graph(self.codec.encode(update), [peer], covers=covers)
+        facts = tuple(edge.key for edge in chain)
+        s.outbox.queue_graph(self.codec.encode(update), [peer], facts=facts)
 
     def _link_keeps_up(self, peer: int) -> bool:
         """Whether ``peer``'s link carries the own edges one by one: it does if its graph

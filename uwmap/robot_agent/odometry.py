@@ -78,7 +78,7 @@ class PeerChain:
     def __init__(self, robot: int) -> None:
         self.robot = robot
         self.keys: set[int] = {0}  # placed by the Start
-        self.last_chain_edges = 0  # backbone edges in the last Update made
+        self.last_chain: list[Edge] = []  # the backbone edges of the last Update made
 
     def knows(self, vertex: int) -> bool:
         return vertex in self.keys
@@ -104,7 +104,7 @@ class PeerChain:
             current = link[0].from_ref.vertex
         chain.reverse()
         self.keys.add(vertex)
-        self.last_chain_edges = len(chain)
+        self.last_chain = [edge for edge, _ in chain]
         return composed_update(chain, reference_scale=reference_scale)
 
 

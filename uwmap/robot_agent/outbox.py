@@ -20,7 +20,7 @@ go alone (tiny, graph priority) when nothing else does.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Hashable, Iterable
 from dataclasses import dataclass, field
 
 from uwmap.common.wire import PRIORITY_BULK, PRIORITY_GRAPH, Envelope
@@ -88,12 +88,16 @@ class Outbox:
     # --- what goes out ------------------------------------------------------------
 
     def queue_graph(
-        self, payload: bytes, peers: Iterable[int] | None = None, *, covers: int = 0
+        self,
+        payload: bytes,
+        peers: Iterable[int] | None = None,
+        *,
+        facts: tuple[Hashable, ...] = (),
     ) -> None:
-        """Queue a graph message for ``peers`` (default: every peer); ``covers``: the own
-        edges it carries (for the count of what each peer has confirmed)."""
+        """Queue a graph message for ``peers`` (default: every peer); ``facts``: the own
+        edges it carries, by key (for what each peer has confirmed)."""
         for peer in self.peers if peers is None else peers:
-            self.send[peer].push(payload, "graph", covers)
+            self.send[peer].push(payload, "graph", facts)
             self.counters.graph_messages_sent += 1
 
     def set_channels(self, channels: dict[int, ChannelState]) -> None:
@@ -228,9 +232,10 @@ class Outbox:
             return None
         return self.receive[peer].on_segment(received.segment)
 
-    def confirmed_covers(self, peer: int) -> int:
-        """Own edges ``peer`` has confirmed it holds (whole messages acknowledged)."""
-        return self.send[peer].counters.confirmed_covers
+    def confirmed_facts(self, peer: int) -> int:
+        """Distinct own edges ``peer`` has confirmed it holds (in messages it acknowledged
+        whole; a composed Update holds the edges it composes)."""
+        return len(self.send[peer].counters.confirmed_facts)
 
     def unacked(self, peer: int) -> int:
         """Segments to ``peer`` not confirmed yet (queued, in flight or lost)."""

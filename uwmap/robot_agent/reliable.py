@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import struct
 from collections import deque
+from collections.abc import Hashable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -79,11 +80,11 @@ class Ack:
 
 @dataclass(eq=False)
 class MessageTracker:
-    """How many of a message's segments the peer has not confirmed, and how many facts
-    (own edges) the message carries, counted once the peer has it all."""
+    """How many of a message's segments the peer has not confirmed, and the facts (own
+    edges, by key) the message carries, counted once the peer has it all."""
 
     unconfirmed: int
-    covers: int = 0
+    facts: tuple[Hashable, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -188,7 +189,7 @@ class SendCounters:
     resent_bytes: int = 0
     acked: int = 0
     confirmed_messages: int = 0  # messages the peer has confirmed whole
-    confirmed_covers: int = 0  # the facts those messages carry
+    confirmed_facts: set[Hashable] = field(default_factory=set)  # what those carried
 
 
 class SendStream:
@@ -208,13 +209,13 @@ class SendStream:
         self.rtt_deviation = 0.0
         self.counters = SendCounters()
 
-    def push(self, message: bytes, cls: SegmentClass, covers: int = 0) -> int:
-        """Queue ``message`` as segments of class ``cls``; how many. ``covers``: the facts
-        it carries, counted in ``confirmed_covers`` once the peer confirms it whole."""
+    def push(self, message: bytes, cls: SegmentClass, facts: tuple[Hashable, ...] = ()) -> int:
+        """Queue ``message`` as segments of class ``cls``; how many. ``facts``: what it
+        carries, added to ``confirmed_facts`` once the peer confirms it whole."""
         chunks = [message[i : i + self.body_bytes] for i in range(0, len(message), self.body_bytes)]
         if not chunks or len(chunks) > MAX_FRAGMENTS:
             raise ValueError(f"a message of {len(message)} B does not fit {MAX_FRAGMENTS} segments")
-        tracker = MessageTracker(len(chunks), covers)
+        tracker = MessageTracker(len(chunks), tuple(facts))
         for index, chunk in enumerate(chunks):
             segment = Segment(self.next_seq, index, len(chunks), chunk, cls, tracker)
             self.queues[cls].append(segment)
@@ -291,7 +292,7 @@ class SendStream:
                 tracker.unconfirmed -= 1
                 if tracker.unconfirmed == 0:
                     self.counters.confirmed_messages += 1
-                    self.counters.confirmed_covers += tracker.covers
+                    self.counters.confirmed_facts.update(tracker.facts)
         self.counters.acked += len(held)
         return len(held)
 
