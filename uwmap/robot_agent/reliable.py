@@ -6,7 +6,9 @@ whole message. Each sender numbers its segments to each peer (a 16-bit sequence 
 wire, unwrapped against a window); the peer acknowledges what it holds with a cumulative
 number and a bitmap of what it holds beyond it, piggybacked on its own segments or sent alone
 when it has nothing else for that peer. A segment that is not acknowledged in time is sent
-again (only that segment), with its allowance doubled each time; the first allowance is
+again (only that segment), with its allowance doubled each time up to four first
+allowances (the queue ahead is known: a long silence is loss, not congestion); the first
+allowance is
 the larger of the caller's estimate (the queue ahead) and the round trips measured so far
 (smoothed mean plus four deviations, from segments acknowledged at their first try, as
 TCP does). Duplicates and reordering
@@ -49,7 +51,8 @@ SEQ_MODULO = 1 << 16
 HALF_WINDOW = 1 << 15
 RECEIVE_WINDOW = 4096  # segments ahead of the cumulative ack a receiver keeps
 MAX_PARTIAL_MESSAGES = 1024  # messages in reassembly per sender (memory bound)
-MAX_ALLOWANCE_STEPS = 64  # the retry allowance stops doubling here
+MAX_ALLOWANCE_STEPS = 64  # no allowance is longer
+BACKOFF_LIMIT = 4  # a retry waits at most this many times the current first allowance
 
 SegmentClass = Literal["graph", "bulk"]
 
@@ -260,9 +263,10 @@ class SendStream:
         if self.due and self.due[0] == segment.seq:
             self.due.popleft()
         entry.tries += 1
-        entry.allowance_steps = min(
-            MAX_ALLOWANCE_STEPS, max(2 * entry.allowance_steps, allowance_steps)
-        )
+        # doubling, but not beyond a few first allowances: the link's queue is known, so a
+        # long silence means loss, not congestion, and a stuck segment fills the window
+        doubled = min(2 * entry.allowance_steps, BACKOFF_LIMIT * allowance_steps)
+        entry.allowance_steps = min(MAX_ALLOWANCE_STEPS, max(allowance_steps, doubled))
         entry.due_step = step + entry.allowance_steps
         self.counters.resent += 1
         self.counters.resent_bytes += size
