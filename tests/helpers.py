@@ -7,6 +7,7 @@
   (SIGINT, then SIGKILL) and waited for however the test ends;
 - ``PrivateZenoh``: a Zenoh network of the test's own, on a free loopback port without
   multicast scouting, and ``AliveTokens``, the processes of a mission whose tokens are up;
+- ``crossing_mission``: a small two-robot mission whose paths cross, as TOML;
 - ``rrd_rows``: what a Rerun recording holds, counted.
 """
 
@@ -308,3 +309,29 @@ __all__ = [
     "subscriptions",
     "wait_until",
 ]
+
+
+def crossing_mission(
+    name: str,
+    cache_dir: Path,
+    *,
+    speed_px_per_step: float,
+    frames: int,
+    clock: str = 'mode = "lockstep"\ndone_timeout_s = 30.0',
+) -> str:
+    """A two-robot mission over a small generated scene: robot 1 flies east, robot 2 south,
+    their paths crossing at the centre; ``clock`` is the body of its ``[clock]`` table."""
+    robots = ""
+    for robot, waypoints in (
+        (1, "[[160.0, 512.0], [900.0, 512.0]]"),
+        (2, "[[512.0, 160.0], [512.0, 900.0]]"),
+    ):
+        robots += (
+            f'[[robots]]\nid = {robot}\n[robots.path]\nkind = "waypoints"\n'
+            f"waypoints_px = {waypoints}\nspeed_px_per_step = {speed_px_per_step}\n"
+            f"frames = {frames}\n"
+        )
+    return (
+        f'name = "{name}"\n[scene]\nwidth_px = 1024\nheight_px = 1024\nseed = 5\n'
+        f'cache_dir = "{cache_dir}"\n[strategy]\nname = "multi"\n[clock]\n{clock}\n{robots}'
+    )

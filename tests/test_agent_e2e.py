@@ -9,46 +9,21 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import AliveTokens, PrivateZenoh, UwmapProcesses
+from helpers import AliveTokens, PrivateZenoh, UwmapProcesses, crossing_mission
 
 from uwmap.common.keys import MissionKeys
 from uwmap.common.run_layout import COUNTERS_FILE, GRAPH_FILE, robot_dir, trajectory_file
 from uwmap.mission.loading import load_mission
-
-MISSION = """
-name = "{name}"
-[scene]
-width_px = 1024
-height_px = 1024
-seed = 5
-cache_dir = "{cache}"
-[strategy]
-name = "multi"
-[clock]
-mode = "lockstep"
-done_timeout_s = 30.0
-[[robots]]
-id = 1
-[robots.path]
-kind = "waypoints"
-waypoints_px = [[160.0, 512.0], [900.0, 512.0]]
-speed_px_per_step = 30.0
-frames = 24
-[[robots]]
-id = 2
-[robots.path]
-kind = "waypoints"
-waypoints_px = [[512.0, 160.0], [512.0, 900.0]]
-speed_px_per_step = 30.0
-frames = 24
-"""
 
 
 @pytest.mark.slow
 def test_two_agents_and_a_shaper_make_an_inter_robot_edge(tmp_path: Path):
     name = f"e2e{uuid.uuid4().hex[:8]}"  # a mission of its own: nobody else interferes
     mission_path = tmp_path / "mission.toml"
-    mission_path.write_text(MISSION.format(name=name, cache=tmp_path / "cache"), encoding="utf-8")
+    mission_path.write_text(
+        crossing_mission(name, tmp_path / "cache", speed_px_per_step=30.0, frames=24),
+        encoding="utf-8",
+    )
     mission = load_mission(mission_path)
     out = tmp_path / "run"
     net = PrivateZenoh.on_free_port()

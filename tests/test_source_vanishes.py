@@ -15,7 +15,14 @@ import uuid
 from pathlib import Path
 
 import pytest
-from helpers import AliveTokens, PrivateZenoh, UwmapProcesses, subscriptions, wait_until
+from helpers import (
+    AliveTokens,
+    PrivateZenoh,
+    UwmapProcesses,
+    crossing_mission,
+    subscriptions,
+    wait_until,
+)
 
 from uwmap.common.errors import EXIT_SOURCE_GONE
 from uwmap.common.keys import MissionKeys
@@ -29,35 +36,6 @@ from uwmap.common.run_layout import (
     trajectory_file,
 )
 from uwmap.common.wire import ClockTick
-
-MISSION = """
-name = "{name}"
-[scene]
-width_px = 1024
-height_px = 1024
-seed = 5
-cache_dir = "{cache}"
-[strategy]
-name = "multi"
-[clock]
-mode = "{mode}"
-realtime_speedup = 4.0
-done_timeout_s = 60.0
-[[robots]]
-id = 1
-[robots.path]
-kind = "waypoints"
-waypoints_px = [[160.0, 512.0], [900.0, 512.0]]
-speed_px_per_step = 3.0
-frames = 240
-[[robots]]
-id = 2
-[robots.path]
-kind = "waypoints"
-waypoints_px = [[512.0, 160.0], [512.0, 900.0]]
-speed_px_per_step = 3.0
-frames = 240
-"""
 
 ROBOTS = (1, 2)
 KILL_AFTER_STEP = 4  # the source is killed once the clock has reached this step
@@ -107,7 +85,14 @@ def test_shaper_and_agents_exit_3_with_their_outputs_when_the_source_is_killed(
     name = f"vanish{uuid.uuid4().hex[:8]}"  # a mission of its own: nobody else interferes
     mission_path = tmp_path / "mission.toml"
     mission_path.write_text(
-        MISSION.format(name=name, cache=tmp_path / "cache", mode=mode), encoding="utf-8"
+        crossing_mission(
+            name,
+            tmp_path / "cache",
+            speed_px_per_step=3.0,
+            frames=240,
+            clock=f'mode = "{mode}"\nrealtime_speedup = 4.0\ndone_timeout_s = 60.0',
+        ),
+        encoding="utf-8",
     )
     keys = MissionKeys(name)
     out = tmp_path / "run"

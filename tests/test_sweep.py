@@ -16,7 +16,7 @@ import uuid
 from pathlib import Path
 
 import pytest
-from helpers import run_uwmap, wait_until
+from helpers import crossing_mission, run_uwmap, wait_until
 
 from uwmap.cli import main
 from uwmap.common.errors import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UsageError
@@ -33,38 +33,15 @@ from uwmap.launch import cmd_sweep
 from uwmap.launch import sweep as S
 from uwmap.mission.loading import load_mission
 
-MISSION = """
-name = "{name}"
-[scene]
-width_px = 1024
-height_px = 1024
-seed = 5
-cache_dir = "{cache}"
-[clock]
-mode = "lockstep"
-done_timeout_s = 30.0
-[[robots]]
-id = 1
-[robots.path]
-kind = "waypoints"
-waypoints_px = [[160.0, 512.0], [900.0, 512.0]]
-speed_px_per_step = 18.0
-frames = 40
-[[robots]]
-id = 2
-[robots.path]
-kind = "waypoints"
-waypoints_px = [[512.0, 160.0], [512.0, 900.0]]
-speed_px_per_step = 18.0
-frames = 40
-"""
-
 
 @pytest.fixture
 def mission_file(tmp_path: Path) -> Path:
     path = tmp_path / "mission.toml"
     name = f"sweep{uuid.uuid4().hex[:8]}"
-    path.write_text(MISSION.format(name=name, cache=tmp_path / "cache"), encoding="utf-8")
+    path.write_text(
+        crossing_mission(name, tmp_path / "cache", speed_px_per_step=18.0, frames=40),
+        encoding="utf-8",
+    )
     return path
 
 
