@@ -29,6 +29,7 @@ def test_a_slow_lossy_link_still_builds_one_complete_joint_graph(tmp_path) -> No
     assert metrics["images_useful"] > 0
     assert metrics["resent_msgs"] > 0 and metrics["recovery_bytes"] > 0  # losses were made good
     assert metrics["graph_completeness"]["after_drain"] == 1.0
+    assert metrics["frames"] < 4 * 220  # the frames stopped at clock.max_steps: no drain frames
     assert metrics["link"]["over_capacity_steps"] == 0
     for robot in (1, 2, 3, 4):
         counters = json.loads((robot_dir(out, robot) / COUNTERS_FILE).read_text())

@@ -25,7 +25,7 @@ from uwmap.common.errors import WaitTimeout, WireError
 from uwmap.common.process import ProcessLink, process_link
 from uwmap.common.wire import CameraFrame, ClockTick, DoneReport, TruthPose
 from uwmap.mission.model import SOURCE_WAIT_FACTOR, Mission
-from uwmap.mission.paths import RobotPath, clock_steps, mission_paths
+from uwmap.mission.paths import RobotPath, clock_steps, mission_paths, mission_steps
 from uwmap.mosaic_source.camera import Camera, camera_from_config
 from uwmap.mosaic_source.clock import DoneTracker, Presence, RealtimePacer
 from uwmap.mosaic_source.scene_cache import scene_from_config
@@ -52,18 +52,22 @@ class World:
     scene: np.ndarray
     paths: list[RobotPath]
     camera: Camera
-    steps: int
+    steps: int  # of the mission clock: the steps with frames, then the drain
+    frame_steps: int  # steps with frames (``clock.max_steps`` may end them early)
 
     @classmethod
     def from_mission(cls, mission: Mission) -> World:
         scene = scene_from_config(mission.scene, frame_px=mission.camera.frame_px)
         paths = list(mission_paths(mission, (scene.shape[1], scene.shape[0])).values())
+        frame_steps = mission_steps(paths, mission.clock.max_steps)
         steps = clock_steps(mission, paths)
-        return cls(scene, paths, camera_from_config(mission.camera), steps)
+        return cls(scene, paths, camera_from_config(mission.camera), steps, frame_steps)
 
     def render(self, step: int, time_s: float) -> list[tuple[CameraFrame, TruthPose]]:
-        """Every flying robot's frame and truth at ``step``."""
+        """Every flying robot's frame and truth at ``step`` (none in the drain)."""
         out = []
+        if step >= self.frame_steps:
+            return out
         for path in self.paths:
             vertex = path.vertex_at(step)
             if vertex is None:

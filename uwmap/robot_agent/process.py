@@ -96,6 +96,14 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
     )
 
 
+def frame_vertex(mission: Mission, robot: int) -> Callable[[int], int | None]:
+    """The own vertex whose frame comes at a step, or None: before the path starts, after
+    it ends, and once the frames stop (``clock.max_steps``; the drain has no frames)."""
+    path = mission_paths(mission)[robot]
+    frame_steps = mission_steps(list(mission_paths(mission).values()), mission.clock.max_steps)
+    return lambda step: path.vertex_at(step) if step < frame_steps else None
+
+
 @dataclass
 class StepLoop:
     """Collects one step's inputs and runs the agent when they are complete (no Zenoh)."""
@@ -213,7 +221,7 @@ def main(
         done = link.publisher(keys.agent_done(robot))
         loop = StepLoop(
             agent,
-            mission_paths(mission)[robot].vertex_at,
+            frame_vertex(mission, robot),
             lockstep=mission.clock.mode == "lockstep",
             timeout_s=AGENT_WAIT_FACTOR * mission.clock.done_timeout_s,
             publish_tx=lambda e: tx.put(e.encode()),
