@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +37,21 @@ class Child:
 def uwmap_argv(*args: str) -> list[str]:
     """The command line of a ``uwmap`` subcommand in this interpreter."""
     return [sys.executable, "-m", "uwmap.cli", *args]
+
+
+def stop_children(children: Sequence[Child], grace_s: float = 10.0) -> None:
+    """SIGINT every running one of ``children``, then SIGTERM, then SIGKILL, each after a
+    grace time; all of them at once."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        alive = [child for child in children if child.returncode is None]
+        if not alive:
+            return
+        for child in alive:
+            with contextlib.suppress(ProcessLookupError):
+                child.process.send_signal(sig)
+        deadline = time.monotonic() + grace_s
+        while any(child.returncode is None for child in alive) and time.monotonic() < deadline:
+            time.sleep(0.05)
 
 
 class ProcessGroup:
@@ -86,16 +102,7 @@ class ProcessGroup:
 
     def stop(self, grace_s: float = 10.0) -> None:
         """SIGINT every running child, then SIGTERM, then SIGKILL, each after a grace time."""
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-            alive = self.running()
-            if not alive:
-                return
-            for child in alive:
-                with contextlib.suppress(ProcessLookupError):
-                    child.process.send_signal(sig)
-            deadline = time.monotonic() + grace_s
-            while self.running() and time.monotonic() < deadline:
-                time.sleep(0.05)
+        stop_children(self.children, grace_s)
 
     @staticmethod
     def tail(child: Child, lines: int = 15) -> str:

@@ -42,7 +42,7 @@ from uwmap.common.run_layout import (
     sweep_cell_dir,
 )
 from uwmap.launch import sweep as grid
-from uwmap.launch.children import Child, ProcessGroup, uwmap_argv
+from uwmap.launch.children import Child, ProcessGroup, stop_children, uwmap_argv
 
 MEMORY_PER_RUN_BYTES = 1.5e9  # a run of the paper mission holds about 1.1 GB in 7 processes
 STOP_GRACE_S = 40.0  # a cell's `uwmap run` gives each of its own signals 10 s
@@ -571,16 +571,7 @@ def run_cells(
 def _stop(running: list[_Running], grace_s: float = STOP_GRACE_S) -> None:
     """SIGINT every running cell (its `uwmap run` stops its own processes), then SIGTERM,
     then SIGKILL, each after a grace time; all of them at once."""
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-        alive = [cell.child for cell in running if cell.child.returncode is None]
-        if not alive:
-            return
-        for child in alive:
-            with contextlib.suppress(ProcessLookupError):
-                child.process.send_signal(sig)
-        deadline = time.monotonic() + grace_s
-        while any(c.returncode is None for c in alive) and time.monotonic() < deadline:
-            time.sleep(0.05)
+    stop_children([cell.child for cell in running], grace_s)
 
 
 def _duration(seconds: float) -> str:
