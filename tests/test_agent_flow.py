@@ -202,7 +202,7 @@ def test_the_view_moves_exactly_the_tiles_whose_estimate_moved() -> None:
     _, a1, _, _ = two_robot_run(steps=6)
     viewer = MovesRecorder()
     view = V.AgentView(viewer, a1, refresh_every=1000)  # refresh only when told
-    view.after_step(0, 0.0, [], [])  # places a tile per vertex with an estimate
+    view.after_step(0, 0.0)  # places a tile per vertex with an estimate
     assert len(view.tiles) >= 3
     view.refresh()
     assert viewer.moves == []  # nothing moved since the tiles were placed

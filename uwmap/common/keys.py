@@ -8,6 +8,19 @@ never subscribe to them.
 from dataclasses import dataclass
 
 PREFIX = "uw"
+# the processes' names in their liveliness tokens (``alive/<name>``)
+SOURCE = "source"
+SHAPER = "shaper"
+
+
+def agent_process(robot: int) -> str:
+    """The liveliness name of robot ``robot``'s agent."""
+    return f"agent/{robot}"
+
+
+def waited_processes(robot_ids: list[int]) -> list[str]:
+    """What must be up before step 0: every agent, then the shaper."""
+    return [agent_process(robot) for robot in robot_ids] + [SHAPER]
 
 
 @dataclass(frozen=True)

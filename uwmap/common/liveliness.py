@@ -23,7 +23,7 @@ from pathlib import Path
 import zenoh
 
 from uwmap.common.errors import EXIT_SOURCE_GONE
-from uwmap.common.keys import MissionKeys
+from uwmap.common.keys import SOURCE, MissionKeys
 
 log = logging.getLogger("uwmap.liveliness")
 SOURCE_GONE_GRACE_S = 0.5  # how long a final tick may trail the source's dropped token
@@ -74,7 +74,7 @@ class SourceWatch(TokenWatch):
     """The mission source's token, as the agents and the shaper watch it."""
 
     def __init__(self, session: zenoh.Session, keys: MissionKeys) -> None:
-        super().__init__(session, keys.alive("source"))
+        super().__init__(session, keys.alive(SOURCE))
 
     def went_away(self) -> bool:
         """Whether the source dropped its token long enough ago for a trailing final tick."""

@@ -43,6 +43,7 @@ from uwmap.common.run_layout import (
 )
 from uwmap.launch import sweep as grid
 from uwmap.launch.children import Child, ProcessGroup, stop_children, uwmap_argv
+from uwmap.launch.progress import StatusLine
 
 MEMORY_PER_RUN_BYTES = 1.5e9  # a run of the paper mission holds about 1.1 GB in 7 processes
 STOP_GRACE_S = 40.0  # a cell's `uwmap run` gives each of its own signals 10 s
@@ -583,55 +584,24 @@ def _duration(seconds: float) -> str:
     return f"{seconds // 3600}h{seconds // 60 % 60:02d}m"
 
 
-class SweepProgress:
-    """``cell k/K done``, failures, elapsed and eta on one line: rewritten on a terminal,
-    elsewhere printed every tenth of the sweep (the house style of ``ProgressLine``)."""
+class SweepProgress(StatusLine):
+    """``cell k/K done``, failures, elapsed and eta on the sweep's status line."""
 
     def __init__(
         self, total: int, label: str, stream: TextIO | None = None, *, enabled: bool = True
     ) -> None:
+        super().__init__(label, stream, enabled=enabled)
         self.total = max(1, total)
-        self.label = label
-        self.stream = stream if stream is not None else sys.stderr
-        self.enabled = enabled
-        self.interactive = self.stream.isatty()
-        self.started = time.monotonic()
-        self._last_decile = -1
-        self._text = ""
 
     def line(self, done: int, failed: int, running: int, elapsed_s: float) -> str:
-        fraction = min(done / self.total, 1.0)
-        width = 24
-        filled = int(round(width * fraction))
         eta = _duration(elapsed_s / done * (self.total - done)) if done else "?"
         failures = f", {failed} failed" if failed else ""
         return (
-            f"{self.label} [{'#' * filled}{'.' * (width - filled)}] cell {done}/{self.total} "
+            f"{self.label} {self.bar(done / self.total)} cell {done}/{self.total} "
             f"done{failures}, {running} running  elapsed {_duration(elapsed_s)}  eta {eta}"
         )
 
     def update(self, done: int, failed: int, running: int) -> None:
-        if not self.enabled:
-            return
-        self._text = self.line(done, failed, running, time.monotonic() - self.started)
-        if self.interactive:
-            self.stream.write("\r\x1b[K" + self._text)
-            self.stream.flush()
-        elif int(done / self.total * 10) > self._last_decile:
-            self._last_decile = int(done / self.total * 10)
-            self.stream.write(self._text + "\n")
-            self.stream.flush()
-
-    def note(self, text: str) -> None:
-        """A line of its own (shown even with --quiet), above the progress line."""
-        if self.enabled and self.interactive:
-            self.stream.write("\r\x1b[K" + text + "\n" + self._text)
-        else:
-            self.stream.write(text + "\n")
-        self.stream.flush()
-
-    def finish(self) -> None:
-        if self.enabled and self.interactive and self._text:
-            self.stream.write("\n")
-            self.stream.flush()
-            self._text = ""
+        if self.enabled:
+            line = self.line(done, failed, running, time.monotonic() - self.started)
+            self.show(done / self.total, line)

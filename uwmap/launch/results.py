@@ -87,12 +87,19 @@ def graph_completeness(counters: dict[int, dict]) -> dict[str, float | None]:
             out[moment] = None
             continue
         made = sum(h["edges_created"] for h in held.values())
-        shares = []
-        for robot, own in held.items():
-            told = sum(h["edges_confirmed_by"].get(robot, 0) for r, h in held.items() if r != robot)
-            shares.append(min(1.0, (own["edges_created"] + told) / made) if made else 1.0)
-        out[moment] = min(shares) if made else None
+        if not made:
+            out[moment] = None
+            continue
+        out[moment] = min(
+            min(1.0, (own["edges_created"] + _told(held, robot)) / made)
+            for robot, own in held.items()
+        )
     return out
+
+
+def _told(held: dict[str, dict], robot: str) -> int:
+    """Edges the peers know ``robot`` holds of theirs."""
+    return sum(h["edges_confirmed_by"].get(robot, 0) for r, h in held.items() if r != robot)
 
 
 def evaluate_run(mission: Mission, outcome: RunOutcome) -> dict:

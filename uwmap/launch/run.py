@@ -17,7 +17,7 @@ from pathlib import Path
 
 from uwmap.common.connection import ConnectionOptions, free_tcp_port
 from uwmap.common.errors import UwmapError, WaitTimeout, WireError
-from uwmap.common.keys import MissionKeys
+from uwmap.common.keys import MissionKeys, waited_processes
 from uwmap.common.run_layout import logs_dir, mission_file
 from uwmap.common.session import open_session
 from uwmap.common.wire import ClockTick, TruthPose
@@ -98,15 +98,15 @@ def run_processes(
         common=["--mission", str(mission_path), *_child_connection(endpoint), *(viewer_args or [])],
         recording_dir=recording_dir,
     )
-    record = MissionRecord()
+    record = MissionRecord(keys)
     steps = clock_steps(mission, list(mission_paths(mission).values()))
     progress = ProgressLine(steps, f"{mission.name}/{mission.strategy.name}")
     started = time.monotonic()
     with open_session(hub) as session:
-        subscribers = record.subscribe(session, keys)
+        subscribers = record.subscribe(session)
         try:
             children.start_shaper_and_agents(mission, out_dir)
-            _wait_for_startup(children.group, record, keys, mission.robot_ids)
+            _wait_for_startup(children.group, record, mission.robot_ids)
             children.start("source", "source")
             last_tick = _follow_mission(children.group, record, progress if show_progress else None)
             _wait_for_exit(children.group)
@@ -150,11 +150,9 @@ class _Children:
             self.start(f"agent_{robot}", "agent", "--robot", str(robot), "--out", str(out_dir))
 
 
-def _wait_for_startup(
-    group: ProcessGroup, record: MissionRecord, keys: MissionKeys, robots: list[int]
-) -> None:
+def _wait_for_startup(group: ProcessGroup, record: MissionRecord, robots: list[int]) -> None:
     """Until the shaper and every agent have declared their liveliness tokens."""
-    wanted = {"shaper"} | {f"agent/{robot}" for robot in robots}
+    wanted = set(waited_processes(robots))
     deadline = time.monotonic() + STARTUP_TIMEOUT_S
     while not wanted <= record.alive:
         _check_children(group)
@@ -197,17 +195,16 @@ class MissionRecord:
     """What the launcher hears during a run: who is alive, the truth, the clock, and the
     bytes the link has carried (for the progress line)."""
 
-    def __init__(self) -> None:
+    def __init__(self, keys: MissionKeys) -> None:
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
-        self.keys: MissionKeys | None = None
+        self.keys = keys
         self.alive: set[str] = set()  # processes whose tokens are up, e.g. "agent/2"
         self.truth: dict[tuple[int, int], TruthPose] = {}
         self.link_bytes = 0
 
-    def subscribe(self, session: object, keys: MissionKeys) -> list:
+    def subscribe(self, session: object) -> list:
         """Subscribers that feed the inbox; keep them alive for the run."""
-        self.keys = keys
-        put = self.inbox.put
+        keys, put = self.keys, self.inbox.put
         return [
             session.liveliness().declare_subscriber(
                 keys.alive_all,
@@ -234,7 +231,7 @@ class MissionRecord:
             kind = item[0]
             try:
                 if kind == "alive":
-                    name = self.keys.process_of(item[1]) if self.keys else None
+                    name = self.keys.process_of(item[1])
                     if name is not None:
                         (self.alive.add if item[2].endswith("PUT") else self.alive.discard)(name)
                 elif kind == "clock":

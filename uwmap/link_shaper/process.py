@@ -17,6 +17,7 @@ from pathlib import Path
 
 from uwmap.common.connection import ConnectionOptions
 from uwmap.common.errors import EXIT_OK, WireError
+from uwmap.common.keys import SHAPER
 from uwmap.common.liveliness import SourceWatch
 from uwmap.common.process import ProcessLink, process_link
 from uwmap.common.wire import ClockTick, DoneReport, TruthPose
@@ -167,7 +168,7 @@ def main(
         if mission.link.propagation_delay:
             for robot in mission.robot_ids:
                 link.subscribe(keys.truth(robot), "truth")
-        link.announce("shaper")
+        link.announce(SHAPER)
         source = link.watch_source()
         source_gone = _run(link, loop, source)
     if loop.bad_control:

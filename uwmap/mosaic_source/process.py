@@ -22,10 +22,11 @@ import zenoh
 
 from uwmap.common.connection import ConnectionOptions
 from uwmap.common.errors import WaitTimeout, WireError
+from uwmap.common.keys import SOURCE, waited_processes
 from uwmap.common.process import ProcessLink, process_link
 from uwmap.common.wire import CameraFrame, ClockTick, DoneReport, TruthPose
 from uwmap.mission.model import SOURCE_WAIT_FACTOR, Mission
-from uwmap.mission.paths import RobotPath, clock_steps, mission_paths, mission_steps
+from uwmap.mission.paths import RobotPath, mission_paths, mission_steps
 from uwmap.mosaic_source.camera import Camera, camera_from_config
 from uwmap.mosaic_source.clock import DoneTracker, Presence, RealtimePacer
 from uwmap.mosaic_source.scene_cache import scene_from_config
@@ -38,11 +39,6 @@ TRUTH_EVERY = 10  # steps between truth trajectory logs (and at the end)
 
 class SourceError(WaitTimeout):
     """The mission clock cannot go on; the message names who is missing."""
-
-
-def default_participants(mission: Mission) -> list[str]:
-    """The processes the source waits for before step 0: every agent and the shaper."""
-    return [f"agent/{robot}" for robot in mission.robot_ids] + ["shaper"]
 
 
 @dataclass(frozen=True)
@@ -60,7 +56,7 @@ class World:
         scene = scene_from_config(mission.scene, frame_px=mission.camera.frame_px)
         paths = list(mission_paths(mission, (scene.shape[1], scene.shape[0])).values())
         frame_steps = mission_steps(paths, mission.clock.max_steps)
-        steps = clock_steps(mission, paths)
+        steps = frame_steps + mission.clock.drain_steps
         return cls(scene, paths, camera_from_config(mission.camera), steps, frame_steps)
 
     def render(self, step: int, time_s: float) -> list[tuple[CameraFrame, TruthPose]]:
@@ -100,7 +96,7 @@ class MissionClock:
         self.bad_reports: dict[str, int] = {}
         self.last_published = -1
         keys = link.keys
-        link.announce("source")
+        link.announce(SOURCE)
         link.on_sample(keys.agent_done_all, self._on_done)
         link.on_sample(keys.alive_all, self._on_alive, liveliness=True)
         self.clock_pub = link.publisher(keys.clock)
@@ -204,7 +200,7 @@ def main(
     """Run the mission clock to its end; 0 when done or stopped by SIGINT/SIGTERM. The
     scene and the robots' true trajectories go to ``viewer`` (display only)."""
     world = World.from_mission(mission)
-    expected = default_participants(mission) if participants is None else participants
+    expected = waited_processes(mission.robot_ids) if participants is None else participants
     with process_link(connection, mission.name, stop=stop) as link:
         clock = MissionClock(link, mission, world, expected, viewer or NullViewer())
         clock.wait_for_participants()

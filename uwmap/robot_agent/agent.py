@@ -84,7 +84,6 @@ class RobotAgent:
         self.step_images_sent: list[tuple[VertexRef, int]] = []
         self.step_images_received: dict[VertexRef, bytes] = {}
         self.last_frame_step = last_frame_step
-        self.update_bytes_per_step = 0.0  # mean bytes of own Updates made per step
         self.start_pose = start_pose
         self.footprint_px = float(frame_shape[1]) * scales.get(robot, 1.0)
         self.state = AgentState(
@@ -213,8 +212,7 @@ class RobotAgent:
                 s.last_backbone_vertex = max(s.last_backbone_vertex, vertex)
                 continue
             self._send_edge(edge, message)
-        memory = UPDATE_RATE_MEMORY
-        self.update_bytes_per_step += memory * (made - self.update_bytes_per_step)
+        s.update_bytes_per_step += UPDATE_RATE_MEMORY * (made - s.update_bytes_per_step)
         if s.strategy.sends_updates:
             for peer in s.peers:
                 if self._link_keeps_up(peer):
@@ -270,7 +268,7 @@ class RobotAgent:
         of capacity waits in its graph queue."""
         outbox = self.state.outbox
         capacity = outbox.capacity_bytes_per_step(peer)
-        if self.update_bytes_per_step <= GRAPH_SHARE * capacity / 2.0:
+        if self.state.update_bytes_per_step <= GRAPH_SHARE * capacity / 2.0:
             return True
         return outbox.pending_graph_bytes(peer) <= capacity
 

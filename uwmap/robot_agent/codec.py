@@ -40,7 +40,6 @@ from uwmap.robot_agent.messages import (
 )
 
 START, UPDATE, IMAGE, UPDATE_COMPACT, IMAGE_LEAN, IMAGE_LEAN_HALF = 1, 2, 3, 4, 5, 6
-IMAGE_TYPES = (IMAGE, IMAGE_LEAN, IMAGE_LEAN_HALF)
 DENSE = 0xFF
 QUAT_NORM_TOLERANCE = 1e-3
 PSD_TOLERANCE = 1e-6  # relative to the largest eigenvalue

@@ -111,9 +111,7 @@ class Outbox:
     def budget(self, peer: int) -> float:
         """Bytes that may be handed to ``peer``'s channel now: the horizon's capacity, less
         what the shaper last reported queued and what was handed over since."""
-        state = self._state(peer)
-        queued = state.queued_bytes + self._unreported.get(peer, 0)
-        return self.horizon_steps * state.capacity_bytes_per_step - queued
+        return self.horizon_steps * self._state(peer).capacity_bytes_per_step - self._queued(peer)
 
     def pending_graph_bytes(self, peer: int) -> int:
         return self.send[peer].queued_bytes("graph")
@@ -199,15 +197,17 @@ class Outbox:
     def _allowance_steps(self, peer: int, size: int) -> int:
         """Steps to wait for the ack of a segment handed now: through our queue to the
         peer, about as long back, and the lockstep round trip."""
-        state = self._state(peer)
-        capacity = state.capacity_bytes_per_step
+        capacity = self._state(peer).capacity_bytes_per_step
         if not math.isfinite(capacity) or capacity <= 0:
             return ACK_MARGIN_STEPS
-        ahead = state.queued_bytes + self._unreported.get(peer, 0) + size
-        return 2 * math.ceil(ahead / capacity) + ACK_MARGIN_STEPS
+        return 2 * math.ceil((self._queued(peer) + size) / capacity) + ACK_MARGIN_STEPS
 
     def _state(self, peer: int) -> ChannelState:
         return self.channels.get(peer, ChannelState(0, self.default_capacity))
+
+    def _queued(self, peer: int) -> float:
+        """Bytes at the shaper for ``peer``: as last reported, and handed over since."""
+        return self._state(peer).queued_bytes + self._unreported.get(peer, 0)
 
     def _envelope(self, peer: int, priority: int, payload: bytes) -> Envelope:
         envelope = Envelope(self.robot, peer, self.next_seq, priority, payload)

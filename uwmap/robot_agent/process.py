@@ -24,12 +24,13 @@ from pathlib import Path
 
 from uwmap.common.connection import ConnectionOptions
 from uwmap.common.errors import EXIT_INTERRUPTED, EXIT_OK, WireError
+from uwmap.common.keys import agent_process
 from uwmap.common.liveliness import SourceWatch
 from uwmap.common.process import ProcessLink, process_link
 from uwmap.common.run_layout import robot_dir
 from uwmap.common.wire import BacklogReport, CameraFrame, ClockTick, DoneReport, Envelope
 from uwmap.mission.model import AGENT_WAIT_FACTOR, Mission
-from uwmap.mission.paths import mission_paths, mission_steps
+from uwmap.mission.paths import RobotPath, mission_paths, mission_steps
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.agent import RobotAgent
 from uwmap.robot_agent.outputs import write_outputs
@@ -40,35 +41,37 @@ from uwmap.viewer import NullViewer, Viewer
 POLL_S = 0.05
 
 
-def own_start_pose(mission: Mission, robot: int) -> tuple[float, float, float]:
+def own_start_pose(path: RobotPath) -> tuple[float, float, float]:
     """The robot's known start pose (x_px, y_px, camera angle) from its mission path: the one
     place that knows where a path begins."""
-    first = mission_paths(mission)[robot].pose(0)
+    first = path.pose(0)
     return (first.x_px, first.y_px, P.camera_angle_from_heading(first.heading_rad))
 
 
 REFERENCE_RATE_BPS = 4800.0  # the seed paper's link: below it, the lean Updates
+# slower links get images at half their sides: a whole lean frame would take over 20 steps
+# of the image share of a channel there
+HALF_IMAGE_BELOW_BPS = 1200.0
+
+
+def _lean_on_slow_link(mission: Mission, choice: str, lean: str, below_bps: float) -> bool:
+    """Whether a lean encoding is used: asked for (``lean``), or ``auto`` on a limited link
+    slower than ``below_bps``."""
+    if choice == "auto":
+        return not mission.link.unlimited and mission.link.rate_bps < below_bps
+    return choice == lean
 
 
 def compact_updates(mission: Mission) -> bool:
-    """Whether the agents send compact Updates: asked for, or ``auto`` on a slow link."""
+    """Whether the agents send compact Updates: asked for, or ``auto`` below 4800 bit/s."""
     encoding = mission.strategy.update_encoding
-    if encoding == "auto":
-        return not mission.link.unlimited and mission.link.rate_bps < REFERENCE_RATE_BPS
-    return encoding == "compact"
-
-
-HALF_IMAGE_BELOW_BPS = 1200.0  # slower links get images at half their sides
+    return _lean_on_slow_link(mission, encoding, "compact", REFERENCE_RATE_BPS)
 
 
 def half_images(mission: Mission) -> bool:
-    """Whether the agents send images at half their sides: asked for, or ``auto`` on a
-    link slower than 1200 bit/s (a whole lean frame would take over 20 steps of the image
-    share of a channel there)."""
-    size = mission.strategy.image_size
-    if size == "auto":
-        return not mission.link.unlimited and mission.link.rate_bps < HALF_IMAGE_BELOW_BPS
-    return size == "half"
+    """Whether the agents send images at half their sides: asked for, or ``auto`` below
+    1200 bit/s."""
+    return _lean_on_slow_link(mission, mission.strategy.image_size, "half", HALF_IMAGE_BELOW_BPS)
 
 
 def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAgent:
@@ -76,11 +79,11 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
     prepare / register functions, for tests)."""
     mission.robot(robot)  # raises MissionError naming the robots if it is not one of them
     frame_px = mission.camera.frame_px
-    paths = list(mission_paths(mission).values())
+    paths = mission_paths(mission)
     return RobotAgent(
         robot,
         robot_ids=mission.robot_ids,
-        start_pose=own_start_pose(mission, robot),
+        start_pose=own_start_pose(paths[robot]),
         scales={r.id: r.path.altitude for r in mission.robots},
         frame_shape=(frame_px, frame_px),
         strategy=make_strategy(mission.strategy),
@@ -88,7 +91,7 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         frame_bytes=mission.link.frame_bytes,  # one segment per modem frame
         jpeg_quality=mission.strategy.jpeg_quality,
         compact_updates=compact_updates(mission),
-        last_frame_step=mission_steps(paths, mission.clock.max_steps) - 1,
+        last_frame_step=mission_steps(list(paths.values()), mission.clock.max_steps) - 1,
         lean_images=mission.strategy.image_encoding == "lean",
         half_images=half_images(mission),
         half_image_quality=mission.strategy.half_image_quality,
@@ -96,12 +99,12 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
     )
 
 
-def frame_vertex(mission: Mission, robot: int) -> Callable[[int], int | None]:
+def frame_vertex(path: RobotPath, last_frame_step: int | None) -> Callable[[int], int | None]:
     """The own vertex whose frame comes at a step, or None: before the path starts, after
-    it ends, and once the frames stop (``clock.max_steps``; the drain has no frames)."""
-    path = mission_paths(mission)[robot]
-    frame_steps = mission_steps(list(mission_paths(mission).values()), mission.clock.max_steps)
-    return lambda step: path.vertex_at(step) if step < frame_steps else None
+    it ends, and after the team's last frame (``clock.max_steps``; the drain has none)."""
+    if last_frame_step is None:
+        return path.vertex_at
+    return lambda step: path.vertex_at(step) if step <= last_frame_step else None
 
 
 @dataclass
@@ -115,8 +118,8 @@ class StepLoop:
     publish_tx: Callable[[Envelope], None]
     publish_done: Callable[[DoneReport], None]
     # after the done report (so the viewer's work overlaps the others' next step):
-    # (step, mission time, received envelopes, sent envelopes)
-    on_step: Callable[[int, float, list[bytes], list[Envelope]], None] | None = None
+    # (step, mission time)
+    on_step: Callable[[int, float], None] | None = None
     tick: ClockTick | None = None
     tick_wall: float = 0.0
     frame: CameraFrame | None = None
@@ -195,7 +198,7 @@ class StepLoop:
             self.publish_tx(envelope)
         self.publish_done(DoneReport(self.agent.state.robot, k, self.agent.state.outbox.tx_total))
         if self.on_step is not None:
-            self.on_step(k, self.tick.mission_time_s, received, sent)
+            self.on_step(k, self.tick.mission_time_s)
         self.done_step = k
         self.frame = None
 
@@ -221,7 +224,7 @@ def main(
         done = link.publisher(keys.agent_done(robot))
         loop = StepLoop(
             agent,
-            frame_vertex(mission, robot),
+            frame_vertex(mission_paths(mission)[robot], agent.last_frame_step),
             lockstep=mission.clock.mode == "lockstep",
             timeout_s=AGENT_WAIT_FACTOR * mission.clock.done_timeout_s,
             publish_tx=lambda e: tx.put(e.encode()),
@@ -232,7 +235,7 @@ def main(
         link.subscribe(keys.camera(robot), "camera")
         link.subscribe(keys.modem_rx(robot), "rx")
         link.subscribe(keys.modem_backlog(robot), "backlog")
-        link.announce(f"agent/{robot}")
+        link.announce(agent_process(robot))
         source = link.watch_source()
         view.start()
         source_gone = _run(link, loop, source)

@@ -187,18 +187,15 @@ class Outstanding:
 
 @dataclass
 class SendCounters:
-    segments: int = 0  # first transmissions
     resent: int = 0  # retransmissions
     resent_bytes: int = 0
-    acked: int = 0
-    confirmed_messages: int = 0  # messages the peer has confirmed whole
-    confirmed_facts: set[Hashable] = field(default_factory=set)  # what those carried
+    confirmed_facts: set[Hashable] = field(default_factory=set)  # of messages confirmed whole
 
 
 class SendStream:
     """One sender's segments to one peer: queued, handed over and waiting for an ack, due
-    again. The caller decides when a segment goes (``next_segment``) and says when it did
-    (``handed``)."""
+    again. The caller decides when a segment goes (one from ``next_due`` or from the class
+    queues) and says when it did (``handed``)."""
 
     def __init__(self, body_bytes: int) -> None:
         if body_bytes < 1:
@@ -228,9 +225,6 @@ class SendStream:
     def queued_bytes(self, cls: SegmentClass) -> int:
         return sum(len(s.body) + SEGMENT_HEADER_BYTES for s in self.queues[cls])
 
-    def has_due(self) -> bool:
-        return bool(self.due)
-
     def mark_due(self, step: int) -> None:
         """Move the outstanding segments whose ack is overdue at ``step`` to the due list."""
         waiting = set(self.due)
@@ -255,7 +249,6 @@ class SendStream:
         size = len(segment.body) + SEGMENT_HEADER_BYTES
         allowance_steps = max(1, allowance_steps, self.measured_allowance())
         if entry is None:
-            self.counters.segments += 1
             self.outstanding[segment.seq] = Outstanding(
                 segment, step, step + allowance_steps, allowance_steps
             )
@@ -295,9 +288,7 @@ class SendStream:
             if tracker is not None:
                 tracker.unconfirmed -= 1
                 if tracker.unconfirmed == 0:
-                    self.counters.confirmed_messages += 1
                     self.counters.confirmed_facts.update(tracker.facts)
-        self.counters.acked += len(held)
         return len(held)
 
     def _sample_rtt(self, steps: int) -> None:

@@ -70,6 +70,7 @@ class AgentState:
     # place of it (composed odometry)
     backbone: dict[int, tuple[Edge, Similarity]] = field(default_factory=dict)
     last_backbone_vertex: int = 0
+    update_bytes_per_step: float = 0.0  # mean bytes of own Updates made per step
     chains: dict[int, PeerChain] = field(default_factory=dict)
     # own loop edges (and their Updates) waiting for each peer's link to keep up
     deferred: dict[int, deque[tuple[Edge, bytes]]] = field(default_factory=dict)

@@ -1,11 +1,12 @@
 """The agent's live map: what its state holds after each step, as ``Viewer`` calls.
 
-The agent itself knows nothing of the viewer. After each step the process hands this
-adapter the step's received and sent envelopes; it diffs the agent's state against what it
-logged before and logs only what is new:
+The agent itself knows nothing of the viewer. After each step the process calls this
+adapter; it diffs the agent's state against what it logged before and logs only what is
+new:
 
-- every image the agent holds (its own frames, JPEG-encoded at the mission's quality as
-  for sending; received images as the JPEG they came in), ONCE, as a tile, as soon as its
+- every image the agent holds (its own frames, JPEG-encoded at the mission's quality;
+  received images as the JPEG they came in, a half image as the frame it was enlarged
+  to), ONCE, as a tile, as soon as its
   vertex has an estimate (an image waits here until then, so no tile sits at the origin);
 - each step: its current pose, and events for inter-robot edges it found, images it sent
   and messages it rejected (from its counters and its accepted edges);
@@ -22,14 +23,12 @@ Truth is never logged here: an agent does not see it (the source logs it).
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Sequence
 from itertools import islice
 
 import numpy as np
 
 from uwmap.common.frames import wrap_angle
 from uwmap.common.vertex import VertexRef
-from uwmap.common.wire import Envelope
 from uwmap.robot_agent import codec as C
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.agent import RobotAgent
@@ -86,18 +85,16 @@ class AgentView:
         if self.enabled:
             self.viewer.log_event(f"robot {self.robot}: agent up")
 
-    def after_step(
-        self, step: int, mission_time_s: float, received: Sequence[bytes], sent: Sequence[Envelope]
-    ) -> None:
-        """Log what step ``step`` changed; ``received`` and ``sent`` are its raw envelopes."""
+    def after_step(self, step: int, mission_time_s: float) -> None:
+        """Log what step ``step`` changed."""
         if not self.enabled:
             return
         self._step = (step, mission_time_s)
         self.viewer.set_step(step, mission_time_s)
-        self._hold_new_images(received)
+        self._hold_new_images()
         self._place_tiles()
         self._new_edges()
-        self._sent_events(sent)
+        self._sent_events()
         self._rejected_events()
         self._log_pose()
         if self._steps % self.refresh_every == 0:
@@ -116,24 +113,21 @@ class AgentView:
 
     # --- tiles ------------------------------------------------------------------------
 
-    def _hold_new_images(self, received: Sequence[bytes]) -> None:
+    def _hold_new_images(self) -> None:
         s = self.agent.state
         frames = s.frontend.frames
         if len(frames) == self._frames_seen:
             return
         new = list(islice(frames, self._frames_seen, None))
         self._frames_seen = len(frames)
-        came_in: dict[VertexRef, bytes] | None = None
+        came_in = self.agent.step_images_received  # whole JPEGs, as they arrived
         for ref in new:
             if ref.robot == s.robot:
-                # the same bytes the agent sends (encode_jpeg is deterministic)
                 self._waiting[ref] = C.encode_jpeg(frames[ref], self.agent.jpeg_quality)
                 self._last_own = ref
                 continue
-            if came_in is None:
-                came_in = self.agent.step_images_received
             jpeg = came_in.get(ref)
-            if jpeg is None:  # not from this step's envelopes: re-encode what is held
+            if jpeg is None:  # not from this step (or a half image): encode what is held
                 jpeg = C.encode_jpeg(frames[ref], self.agent.jpeg_quality)
             self._waiting[ref] = jpeg
 
@@ -226,7 +220,7 @@ class AgentView:
 
     # --- events -----------------------------------------------------------------------
 
-    def _sent_events(self, sent: Sequence[Envelope]) -> None:
+    def _sent_events(self) -> None:
         for ref, peer in self.agent.step_images_sent:
             self.viewer.log_event(
                 f"robot {self.robot}: image {ref.robot}/{ref.vertex} sent to {peer}"
