@@ -118,6 +118,35 @@ def test_only_the_lost_segment_is_sent_again() -> None:
     assert receive.on_segment(segments[2]) is None and receive.counters.duplicates == 1
 
 
+def test_a_segment_overtaken_by_a_later_one_of_its_class_is_due_at_once() -> None:
+    """The link keeps each class in order: once a later segment of the class is
+    acknowledged, an earlier one still unacknowledged was lost and goes again at once,
+    not after its allowance; a later segment of the other class says nothing of it."""
+    stream, receive = R.SendStream(body_bytes=10), R.ReceiveStream()
+    for _ in range(3):
+        stream.push(bytes(5), "graph")
+    stream.push(bytes(5), "bulk")
+    graph = [stream.queues["graph"].popleft() for _ in range(3)]
+    bulk = stream.queues["bulk"].popleft()
+    for segment in (*graph, bulk):
+        stream.handed(segment, step=0, allowance_steps=20)
+    receive.on_segment(bulk)  # the bulk segment overtook every graph one
+    ack = receive.ack()
+    stream.on_ack(ack.cumulative, _wire_ranges(ack), step=2)
+    stream.mark_due(step=2)
+    assert stream.next_due() is None
+    receive.on_segment(graph[1])  # graph[0] was lost, graph[2] is still on its way
+    ack = receive.ack()
+    stream.on_ack(ack.cumulative, _wire_ranges(ack), step=3)
+    stream.mark_due(step=3)
+    assert stream.next_due() == graph[0]
+    assert stream.outstanding[graph[2].seq].due_step == 20
+
+
+def _wire_ranges(ack: R.Ack) -> tuple[tuple[int, int], ...]:
+    return tuple((start - ack.cumulative, end - start) for start, end in ack.ranges)
+
+
 def test_sequence_numbers_wrap_on_the_wire() -> None:
     stream, receive = R.SendStream(body_bytes=4), R.ReceiveStream()
     stream.next_seq = receive.cumulative = 65_530  # near the 16-bit wrap

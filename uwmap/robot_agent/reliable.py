@@ -5,13 +5,13 @@ into segments that each fit one modem frame, so that a lost frame costs one segm
 whole message. Each sender numbers its segments to each peer (a 16-bit sequence number on the
 wire, unwrapped against a window); the peer acknowledges what it holds with a cumulative
 number and a bitmap of what it holds beyond it, piggybacked on its own segments or sent alone
-when it has nothing else for that peer. A segment that is not acknowledged in time is sent
-again (only that segment), with its allowance doubled each time up to four first
-allowances (the queue ahead is known: a long silence is loss, not congestion); the first
-allowance is
-the larger of the caller's estimate (the queue ahead) and the round trips measured so far
-(smoothed mean plus four deviations, from segments acknowledged at their first try, as
-TCP does). Duplicates and reordering
+when it has nothing else for that peer. A segment is sent again (only that segment) as soon
+as the peer acknowledges a later one of its class (the link keeps a class in order, so it
+was lost: TCP's RACK reasons so), else when it is not acknowledged in time, with its
+allowance doubled each time up to four first allowances (the queue ahead is known: a long
+silence is loss, not congestion); the first allowance is the larger of the caller's
+estimate (the queue ahead) and the round trips measured so far (smoothed mean plus four
+deviations, from segments acknowledged at their first try, as TCP does). Duplicates and reordering
 are harmless: a segment is taken once, and a message is handed to the application as soon as
 all its segments are in, in whatever order they came.
 
@@ -182,6 +182,7 @@ class Outstanding:
     handed_step: int
     due_step: int
     allowance_steps: int
+    handed_order: int  # when it was last handed, among all of the stream's handings
     tries: int = 1
 
 
@@ -208,6 +209,10 @@ class SendStream:
         self.rtt_steps: float | None = None  # smoothed round trip, first tries only
         self.rtt_deviation = 0.0
         self.counters = SendCounters()
+        self._handings = 0
+        # per class, the latest handing the peer has acknowledged: the link keeps a class
+        # in order, so an earlier handing of that class still unacknowledged was lost
+        self._acked_order: dict[SegmentClass, int] = {"graph": -1, "bulk": -1}
 
     def push(self, message: bytes, cls: SegmentClass, facts: tuple[Hashable, ...] = ()) -> int:
         """Queue ``message`` as segments of class ``cls``; how many. ``facts``: what it
@@ -248,14 +253,16 @@ class SendStream:
         entry = self.outstanding.get(segment.seq)
         size = len(segment.body) + SEGMENT_HEADER_BYTES
         allowance_steps = max(1, allowance_steps, self.measured_allowance())
+        self._handings += 1
         if entry is None:
             self.outstanding[segment.seq] = Outstanding(
-                segment, step, step + allowance_steps, allowance_steps
+                segment, step, step + allowance_steps, allowance_steps, self._handings
             )
             return False
         if self.due and self.due[0] == segment.seq:
             self.due.popleft()
         entry.tries += 1
+        entry.handed_order = self._handings
         # doubling, but not beyond a few first allowances: the link's queue is known, so a
         # long silence means loss, not congestion, and a stuck segment fills the window
         doubled = min(2 * entry.allowance_steps, BACKOFF_LIMIT * allowance_steps)
@@ -282,6 +289,8 @@ class SendStream:
         held = [seq for seq in self.outstanding if ack.holds(seq)]
         for seq in held:
             entry = self.outstanding.pop(seq)
+            cls = entry.segment.cls
+            self._acked_order[cls] = max(self._acked_order[cls], entry.handed_order)
             if step is not None and entry.tries == 1:
                 self._sample_rtt(step - entry.handed_step)
             tracker = entry.segment.tracker
@@ -289,7 +298,19 @@ class SendStream:
                 tracker.unconfirmed -= 1
                 if tracker.unconfirmed == 0:
                     self.counters.confirmed_facts.update(tracker.facts)
+        if held and step is not None:
+            # a full set of ranges may leave out what is held beyond its last one
+            described = held_ranges[-1][1] if len(ranges) == MAX_RANGES else math.inf
+            self._overtaken(step, described)
         return len(held)
+
+    def _overtaken(self, step: int, described: float) -> None:
+        """Make due at once the segments a later one of their class overtook: the
+        peer acknowledged that one, so these were lost (the link keeps each class in order,
+        and the ack describes everything held below ``described``)."""
+        for seq, entry in self.outstanding.items():
+            if seq < described and entry.handed_order < self._acked_order[entry.segment.cls]:
+                entry.due_step = min(entry.due_step, step)
 
     def _sample_rtt(self, steps: int) -> None:
         if self.rtt_steps is None:
