@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import logging
 import sys
 import typing
 from collections.abc import Sequence
 
 from uwmap import __version__
 from uwmap.common.errors import EXIT_INTERRUPTED, UwmapError
+from uwmap.common.logs import configure_logging
 
 # name -> (module with add_arguments/run, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -35,6 +35,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "uwmap.robot_agent.cmd_agent",
         "one robot: registration, pose graph, exchange strategy",
     ),
+    "report": ("uwmap.launch.cmd_report", "evaluate a run folder, however it was started"),
+    "router": ("uwmap.launch.cmd_router", "a Zenoh router for hosts that cannot see each other"),
     "view": ("uwmap.launch.cmd_view", "open a run's Rerun recording"),
 }
 
@@ -78,29 +80,6 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         module.add_arguments(sub)
         sub.set_defaults(_run=module.run)
     return parser
-
-
-class _LogFormat(logging.Formatter):
-    """``uwmap agent 2: message``; warnings and errors say so after the name."""
-
-    def __init__(self, label: str) -> None:
-        super().__init__()
-        self.label = label
-
-    def format(self, record: logging.LogRecord) -> str:
-        level = "" if record.levelno < logging.WARNING else f"{record.levelname.lower()}: "
-        return f"uwmap {self.label}: {level}{record.getMessage()}"
-
-
-def configure_logging(args: argparse.Namespace) -> None:
-    """One line per message on stderr, named after the process (``agent 2``, ``shaper``)."""
-    robot = getattr(args, "robot", None)
-    label = args.command if robot is None else f"{args.command} {robot}"
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(_LogFormat(label))
-    root = logging.getLogger()
-    root.handlers[:] = [handler]
-    root.setLevel(logging.INFO)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

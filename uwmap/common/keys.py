@@ -77,6 +77,11 @@ class MissionKeys:
     def alive_all(self) -> str:
         return self._key("alive", "**")
 
+    def claim(self, robot: int, stage: str = "*", nonce: str = "*") -> str:
+        """Liveliness token of an agent claiming robot ``robot`` (``uwmap agent --robot
+        auto``) at ``stage`` (``try``, then ``held``); ``nonce`` tells claimants apart."""
+        return self._key("claim", robot, stage, nonce)
+
     # --- parsing: the inverse of the keys above -------------------------------------------
 
     def _leaves(self, key: str) -> list[str] | None:

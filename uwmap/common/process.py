@@ -64,6 +64,10 @@ class ProcessLink:
         it, so declare it once the subscriptions are in place."""
         self._declared.append(self.session.liveliness().declare_token(self.keys.alive(process)))
 
+    def keep(self, declared: object) -> None:
+        """Undeclare ``declared`` (a token, a subscriber) with the rest when the link closes."""
+        self._declared.append(declared)
+
     def watch_source(self) -> SourceWatch:
         """Follow the mission source's token (an agent or the shaper ends when it drops)."""
         watch = SourceWatch(self.session, self.keys)

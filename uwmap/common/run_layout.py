@@ -3,7 +3,7 @@ these names.
 
     <run>/mission.toml                     the mission as it was used
     <run>/logs/<process>.log               each child's output (uwmap run)
-    <run>/truth/robot_<r>.tum              the true trajectories
+    <run>/truth/robot_<r>.tum, clock.json   the true trajectories, the clock's summary (source)
     <run>/link_stats.jsonl, link_totals.json   the shaper's accounting
     <run>/robot_<r>/graph.g2o, trajectory_robot_<o>.tum, counters.json, mosaic.png
     <run>/metrics.json, report.md, errors.png, bandwidth.png, mosaic.png
@@ -18,6 +18,7 @@ MISSION_FILE = "mission.toml"
 MOSAIC_FILE = "mosaic.png"  # a robot's final mosaic, and the launcher's sheet of them all
 LINK_STATS_FILE = "link_stats.jsonl"  # one JSON object per channel per step
 LINK_TOTALS_FILE = "link_totals.json"  # end-to-end totals and refusals by reason
+CLOCK_FILE = "clock.json"  # the source's summary: steps run, mission and wall seconds
 RECORDING_FILE = "recording.rrd"
 COUNTERS_FILE = "counters.json"
 GRAPH_FILE = "graph.g2o"

@@ -11,7 +11,7 @@ import threading
 import zenoh
 
 from uwmap.common.connection import ConnectionOptions
-from uwmap.common.errors import UsageError
+from uwmap.common.errors import UsageError, UwmapError
 
 
 def zenoh_config(options: ConnectionOptions) -> zenoh.Config:
@@ -27,16 +27,26 @@ def zenoh_config(options: ConnectionOptions) -> zenoh.Config:
         try:
             config.insert_json5(key, value)
         except zenoh.ZError as exc:  # an unknown path or a value of the wrong type
-            reason = str(exc).split(" at ", 1)[0]  # the rest names Zenoh's source file
-            reason = re.sub(r'^Str\("(.*)"\)$', r"\1", reason)  # Rust's debug form
-            raise UsageError(f"--cfg {key}:{value}: Zenoh refused it: {reason}") from None
+            raise UsageError(f"--cfg {key}:{value}: Zenoh refused it: {_reason(exc)}") from None
     return config
 
 
 def open_session(options: ConnectionOptions) -> zenoh.Session:
-    """Open a Zenoh session; use it as a context manager."""
+    """Open a Zenoh session; use it as a context manager. A session Zenoh cannot open
+    (e.g. an endpoint already in use) is a UwmapError naming why."""
     zenoh.try_init_log_from_env()
-    return zenoh.open(zenoh_config(options))
+    config = zenoh_config(options)
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise UwmapError(f"cannot open a Zenoh session ({options.mode}): {_reason(exc)}") from None
+
+
+def _reason(exc: Exception) -> str:
+    """Zenoh's message without the Rust source locations it names."""
+    reason = str(exc).split(" at /", 1)[0]
+    reason = re.sub(r'^Str\("(.*)"\)$', r"\1", reason)  # Rust's debug form
+    return reason.rstrip(" .[") or type(exc).__name__
 
 
 def stop_on_signals() -> threading.Event:

@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
         recording = merge_recordings(out_dir, remove_parts=True)
         if args.viewer_save:
             shutil.copyfile(recording, args.viewer_save)
-    metrics = evaluate_run(mission, outcome)
+    metrics = evaluate_run(mission, outcome.out_dir)
     print(summary_line(metrics))
     print(f"report: {report_file(out_dir)}")
     if recording is not None:

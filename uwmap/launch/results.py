@@ -17,33 +17,16 @@ from uwmap.common.run_layout import (
     report_file,
     robot_dir,
     trajectory_file,
-    truth_file,
     vertex_at_time,
 )
-from uwmap.common.tum import read_tum, write_tum
-from uwmap.common.wire import TruthPose
+from uwmap.common.tum import read_tum
 from uwmap.launch.evaluation import MapErrors, Poses, map_errors, team_errors, vertex_errors
 from uwmap.launch.link_summary import load_link_table
 from uwmap.launch.mosaic_sheet import compose_mosaics
 from uwmap.launch.plots import plot_bandwidth, plot_errors
 from uwmap.launch.report import write_report
-from uwmap.launch.run import RunOutcome
 from uwmap.mission.model import Mission
-
-
-def truth_poses(truth: dict[tuple[int, int], TruthPose]) -> Poses:
-    return {key: (p.x_px, p.y_px, p.heading_rad) for key, p in truth.items()}
-
-
-def write_truth(out_dir: Path, truth: dict[tuple[int, int], TruthPose], step_s: float) -> None:
-    """Each robot's true trajectory as TUM, timestamps = mission time of the frame."""
-    for robot in sorted({robot for robot, _ in truth}):
-        rows = [
-            (p.step * step_s, p.x_px, p.y_px, p.heading_rad)
-            for (owner, _), p in truth.items()
-            if owner == robot
-        ]
-        write_tum(truth_file(out_dir, robot), rows)
+from uwmap.mosaic_source.truth_log import read_clock, read_truth
 
 
 def load_map(out_dir: Path, holder: int, mission: Mission) -> tuple[Poses, dict]:
@@ -102,11 +85,13 @@ def _told(held: dict[str, dict], robot: str) -> int:
     return sum(h["edges_confirmed_by"].get(robot, 0) for r, h in held.items() if r != robot)
 
 
-def evaluate_run(mission: Mission, outcome: RunOutcome) -> dict:
-    """Evaluate every robot's final map against the truth and write the run's outputs."""
-    out_dir = outcome.out_dir
-    truth = truth_poses(outcome.truth)
-    write_truth(out_dir, outcome.truth, mission.clock.step_s)
+def evaluate_run(mission: Mission, out_dir: Path) -> dict:
+    """Evaluate every robot's final map in the run folder ``out_dir`` against the truth
+    the source wrote there, and write the run's metrics, report and pictures. The same
+    for a ``uwmap run`` and for processes started by hand (``uwmap report DIR``)."""
+    out_dir = Path(out_dir)
+    truth = read_truth(out_dir, mission)
+    clock = read_clock(out_dir)
     maps: dict[int, MapErrors] = {}
     errors_over_time = {}
     for robot in mission.robot_ids:
@@ -119,8 +104,8 @@ def evaluate_run(mission: Mission, outcome: RunOutcome) -> dict:
     metrics = {
         "strategy": mission.strategy.name,
         "robots": len(mission.robots),
-        "frames": len(outcome.truth),
-        "steps": outcome.steps,
+        "frames": len(truth),
+        "steps": clock["steps"],
         **team_errors(maps),
         "inter_robot_edges": sum(c.get("inter_robot_edges_found", 0) for c in counters.values()),
         "images_sent": sum(c.get("images_sent", 0) for c in counters.values()),
@@ -130,9 +115,10 @@ def evaluate_run(mission: Mission, outcome: RunOutcome) -> dict:
         "resent_msgs": sum(c.get("resent_msgs", 0) for c in counters.values()),
         "vertices_held": {str(r): c.get("vertices_held") for r, c in counters.items()},
         "link": link.summary(),
-        "wall_s": outcome.wall_s,
-        "mission_s": outcome.mission_s,
-        "realtime_factor": outcome.mission_s / outcome.wall_s if outcome.wall_s > 0 else None,
+        "wall_s": clock.get("wall_s"),
+        "mission_s": clock.get("mission_s"),
+        "realtime_factor": _ratio(clock.get("mission_s"), clock.get("wall_s")),
+        "mission_ended": clock.get("ended"),
         "per_robot": {str(robot): maps[robot].as_dict() for robot in mission.robot_ids},
     }
     (out_dir / METRICS_FILE).write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
@@ -142,3 +128,9 @@ def evaluate_run(mission: Mission, outcome: RunOutcome) -> dict:
     compose_mosaics(out_dir / MOSAIC_FILE, [robot_dir(out_dir, r) for r in mission.robot_ids])
     write_report(report_file(out_dir), mission, metrics)
     return metrics
+
+
+def _ratio(numerator: float | None, denominator: float | None) -> float | None:
+    if not numerator or not denominator or denominator <= 0:
+        return None
+    return numerator / denominator

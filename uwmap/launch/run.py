@@ -2,7 +2,7 @@
 
 The launcher opens a Zenoh session listening on a free loopback port; every child
 connects to it with multicast scouting off, so two runs on one machine never meet.
-It records the truth and the clock from the topics, shows progress, stops every child
+It follows the clock and the link's statistics to show progress, stops every child
 when one fails, and on success evaluates the maps and writes the run folder.
 """
 
@@ -20,7 +20,7 @@ from uwmap.common.errors import UwmapError, WaitTimeout, WireError
 from uwmap.common.keys import MissionKeys, waited_processes
 from uwmap.common.run_layout import logs_dir, mission_file
 from uwmap.common.session import open_session
-from uwmap.common.wire import ClockTick, TruthPose
+from uwmap.common.wire import ClockTick
 from uwmap.launch.children import ProcessGroup, uwmap_argv
 from uwmap.launch.progress import ProgressLine
 from uwmap.link_shaper.stats_wire import StatsReport
@@ -37,7 +37,6 @@ class RunOutcome:
     """What a finished run left behind."""
 
     out_dir: Path
-    truth: dict[tuple[int, int], TruthPose]
     steps: int
     mission_s: float
     wall_s: float
@@ -83,8 +82,8 @@ def run_processes(
     recording_dir: Path | None = None,
     show_progress: bool = True,
 ) -> RunOutcome:
-    """Start source, shaper and one agent per robot, wait for the mission to end, and
-    return the recorded truth. A failing child stops the others and raises UwmapError
+    """Start source, shaper and one agent per robot, each writing into ``out_dir``, and
+    wait for the mission to end. A failing child stops the others and raises UwmapError
     after printing its last log lines. Every child gets ``viewer_args`` and, with a
     ``recording_dir``, writes its part of the Rerun recording to ``<dir>/<child>.rrd``."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -107,7 +106,7 @@ def run_processes(
         try:
             children.start_shaper_and_agents(mission, out_dir)
             _wait_for_startup(children.group, record, mission.robot_ids)
-            children.start("source", "source")
+            children.start("source", "source", "--out", str(out_dir))
             last_tick = _follow_mission(children.group, record, progress if show_progress else None)
             _wait_for_exit(children.group)
             record.drain(timeout_s=0.0)
@@ -120,7 +119,7 @@ def run_processes(
             del subscribers
     wall_s = time.monotonic() - started
     steps_run = last_tick.step if last_tick is not None else 0
-    return RunOutcome(out_dir, record.truth, steps_run, steps_run * mission.clock.step_s, wall_s)
+    return RunOutcome(out_dir, steps_run, steps_run * mission.clock.step_s, wall_s)
 
 
 def _child_connection(endpoint: str) -> list[str]:
@@ -192,14 +191,13 @@ def _wait_for_exit(group: ProcessGroup) -> None:
 
 
 class MissionRecord:
-    """What the launcher hears during a run: who is alive, the truth, the clock, and the
-    bytes the link has carried (for the progress line)."""
+    """What the launcher hears during a run: who is alive, the clock, and the bytes the
+    link has carried (for the progress line). The source writes the truth itself."""
 
     def __init__(self, keys: MissionKeys) -> None:
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.keys = keys
         self.alive: set[str] = set()  # processes whose tokens are up, e.g. "agent/2"
-        self.truth: dict[tuple[int, int], TruthPose] = {}
         self.link_bytes = 0
 
     def subscribe(self, session: object) -> list:
@@ -212,9 +210,6 @@ class MissionRecord:
                 history=True,
             ),
             session.declare_subscriber(keys.clock, lambda s: put(("clock", s.payload.to_bytes()))),
-            session.declare_subscriber(
-                keys.truth("*"), lambda s: put(("truth", s.payload.to_bytes()))
-            ),
             session.declare_subscriber(
                 keys.modem_stats, lambda s: put(("stats", s.payload.to_bytes()))
             ),
@@ -236,9 +231,6 @@ class MissionRecord:
                         (self.alive.add if item[2].endswith("PUT") else self.alive.discard)(name)
                 elif kind == "clock":
                     ticks.append(ClockTick.decode(item[1]))
-                elif kind == "truth":
-                    pose = TruthPose.decode(item[1])
-                    self.truth[(pose.robot, pose.vertex)] = pose
                 elif kind == "stats":
                     report = StatsReport.decode(item[1])
                     self.link_bytes += sum(row.sent_bytes for row in report.channels)

@@ -1,8 +1,10 @@
-"""``uwmap source --mission FILE``: the world process (scene, paths, camera, mission clock)."""
+"""``uwmap source --mission FILE [--out DIR]``: the world process (scene, paths, camera,
+mission clock)."""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from uwmap.common.cli_args import (
     add_connection_args,
@@ -34,6 +36,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="comma-separated processes to wait for before step 0 "
         "(default: every agent/<robot> and shaper; '' waits for none)",
     )
+    parser.add_argument(
+        "--out",
+        metavar="DIR",
+        type=Path,
+        help="run folder: write the mission, the truth and the clock's summary there, "
+        "so that `uwmap report DIR` can evaluate the run",
+    )
     add_connection_args(parser)
     add_viewer_args(parser)
 
@@ -48,6 +57,12 @@ def run(args: argparse.Namespace) -> int:
     mission = mission_from_args(args)
     viewer = viewer_from_args(args, mission=mission.name, process="source", recording_dir=None)
     try:
-        return main(mission, connection_from_args(args), participants=participants, viewer=viewer)
+        return main(
+            mission,
+            connection_from_args(args),
+            participants=participants,
+            viewer=viewer,
+            out_dir=args.out,
+        )
     finally:
         viewer.close()

@@ -16,6 +16,7 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import zenoh
@@ -30,6 +31,7 @@ from uwmap.mission.paths import RobotPath, mission_paths, mission_steps
 from uwmap.mosaic_source.camera import Camera, camera_from_config
 from uwmap.mosaic_source.clock import DoneTracker, Presence, RealtimePacer
 from uwmap.mosaic_source.scene_cache import scene_from_config
+from uwmap.mosaic_source.truth_log import TruthLog
 from uwmap.viewer import NullViewer, Viewer
 
 log = logging.getLogger("uwmap.mosaic_source")
@@ -88,8 +90,11 @@ class MissionClock:
         world: World,
         participants: Sequence[str],
         viewer: Viewer,
+        truth_log: TruthLog | None = None,
     ) -> None:
         self.link, self.mission, self.world, self.viewer = link, mission, world, viewer
+        self.truth_log = truth_log
+        self.started_wall_s: float | None = None
         self.config = mission.clock
         self.tracker = DoneTracker(mission.robot_ids)
         self.presence = Presence(participants)
@@ -134,10 +139,11 @@ class MissionClock:
     def run(self) -> None:
         """Every step until the mission's end or a stop; the final tick however it ends."""
         log.info("%s, %d steps, %s", self.mission.name, self.world.steps, self.config.mode)
+        self.started_wall_s = time.monotonic()
         pacer = RealtimePacer(
             step_s=self.config.step_s,
             speedup=self.config.realtime_speedup,
-            start_wall_s=time.monotonic(),
+            start_wall_s=self.started_wall_s,
         )
         try:
             for step in range(self.world.steps):
@@ -157,6 +163,8 @@ class MissionClock:
         # the truth before the tick: whoever reads it at the tick has this step's
         for _, truth in frames:
             self.truth_pubs[truth.robot].put(truth.encode())
+            if self.truth_log is not None:
+                self.truth_log.add(truth)
         self.clock_pub.put(ClockTick(step, time_s).encode())
         self.last_published = step
         for frame, _ in frames:
@@ -184,6 +192,10 @@ class MissionClock:
         if 0 < final_step < self.world.steps:  # stopped early: the truth up to where it got
             log_truth(self.viewer, self.world.paths, final_step - 1, (final_step - 1) * step_s)
         self.clock_pub.put(ClockTick(final_step, final_step * step_s, final=True).encode())
+        if self.truth_log is not None:
+            wall_s = time.monotonic() - (self.started_wall_s or time.monotonic())
+            ended = final_step == self.world.steps
+            self.truth_log.close(steps=final_step, wall_s=wall_s, ended=ended)
         if self.bad_reports:
             log.warning("malformed done reports by reason: %s", self.bad_reports)
         log.info("closed at step %d", final_step)
@@ -196,13 +208,16 @@ def main(
     participants: Sequence[str] | None = None,
     stop: threading.Event | None = None,
     viewer: Viewer | None = None,
+    out_dir: Path | None = None,
 ) -> int:
     """Run the mission clock to its end; 0 when done or stopped by SIGINT/SIGTERM. The
-    scene and the robots' true trajectories go to ``viewer`` (display only)."""
+    scene and the robots' true trajectories go to ``viewer`` (display only); with
+    ``out_dir``, the truth and the clock's summary are written there (``truth_log``)."""
     world = World.from_mission(mission)
     expected = waited_processes(mission.robot_ids) if participants is None else participants
+    truth_log = TruthLog(out_dir, mission) if out_dir is not None else None
     with process_link(connection, mission.name, stop=stop) as link:
-        clock = MissionClock(link, mission, world, expected, viewer or NullViewer())
+        clock = MissionClock(link, mission, world, expected, viewer or NullViewer(), truth_log)
         clock.wait_for_participants()
         clock.run()
     return 0

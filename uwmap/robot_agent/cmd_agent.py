@@ -11,8 +11,14 @@ from uwmap.common.cli_args import (
     connection_from_args,
     mission_from_args,
 )
-from uwmap.common.errors import EXIT_INTERRUPTED, EXIT_SOURCE_GONE, exit_codes_epilog
+from uwmap.common.errors import (
+    EXIT_INTERRUPTED,
+    EXIT_SOURCE_GONE,
+    UsageError,
+    exit_codes_epilog,
+)
 from uwmap.viewer.flags import add_viewer_args, viewer_from_args
+from uwmap.viewer.protocol import Viewer
 
 EPILOG = exit_codes_epilog(
     {
@@ -28,7 +34,14 @@ EPILOG = exit_codes_epilog(
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The agent's flags: the mission, which robot, where to write, and Zenoh's."""
     add_mission_args(parser)
-    parser.add_argument("--robot", type=int, required=True, metavar="N", help="robot id")
+    parser.add_argument(
+        "--robot",
+        type=_robot_arg,
+        required=True,
+        metavar="N|auto",
+        help="robot id, or auto: the first robot of the mission no other agent runs "
+        "(for identical containers, e.g. docker compose's scale)",
+    )
     parser.add_argument(
         "--out",
         type=Path,
@@ -45,11 +58,38 @@ def run(args: argparse.Namespace) -> int:
     from uwmap.robot_agent.process import main  # heavy imports (gtsam, cv2) only when run
 
     mission = mission_from_args(args)
-    # the launcher names each part file (--viewer-save); by hand, nothing unless asked
-    viewer = viewer_from_args(
-        args, mission=mission.name, process=f"agent_{args.robot}", recording_dir=None
-    )
+    robot = None if args.robot == "auto" else args.robot
+    if robot is not None and robot not in mission.robot_ids:
+        listed = ", ".join(map(str, mission.robot_ids))
+        raise UsageError(f"--robot {robot}: mission {mission.name!r} has robots {listed}")
+    made: list[Viewer] = []
+
+    def viewer_for(robot: int) -> Viewer:
+        from uwmap.common.logs import set_log_label
+
+        set_log_label(f"agent {robot}")
+        # the launcher names each part file (--viewer-save); by hand, nothing unless asked
+        made.append(
+            viewer_from_args(
+                args,
+                mission=mission.name,
+                process=f"agent_{robot}",
+                recording_dir=args.viewer_save_dir,
+            )
+        )
+        return made[-1]
+
     try:
-        return main(mission, args.robot, args.out, connection_from_args(args), viewer=viewer)
+        return main(mission, robot, args.out, connection_from_args(args), viewer=viewer_for)
     finally:
-        viewer.close()  # the .rrd gets its footer even if the agent fails
+        for viewer in made:
+            viewer.close()  # the .rrd gets its footer even if the agent fails
+
+
+def _robot_arg(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a robot id or auto, got {text!r}") from None

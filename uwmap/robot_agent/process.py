@@ -15,6 +15,7 @@ and dropped.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections import deque
@@ -22,6 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from uwmap.common.claim import claim_robot
 from uwmap.common.connection import ConnectionOptions
 from uwmap.common.errors import EXIT_INTERRUPTED, EXIT_OK, WireError
 from uwmap.common.keys import agent_process
@@ -37,6 +39,8 @@ from uwmap.robot_agent.outputs import write_outputs
 from uwmap.robot_agent.strategy import make_strategy
 from uwmap.robot_agent.view import AgentView
 from uwmap.viewer import NullViewer, Viewer
+
+log = logging.getLogger("uwmap.agent")
 
 POLL_S = 0.05
 
@@ -205,20 +209,31 @@ class StepLoop:
 
 def main(
     mission: Mission,
-    robot: int,
+    robot: int | None,
     out_dir: Path,
     connection: ConnectionOptions,
     *,
     stop: threading.Event | None = None,
-    viewer: Viewer | None = None,
+    viewer: Viewer | Callable[[int], Viewer] | None = None,
 ) -> int:
     """Run agent ``robot`` until the mission's final tick (returns 0), a signal (130) or
     the source going away without a final tick (its liveliness token dropped: 3); the
-    outputs are written in every case, and the live map goes to ``viewer``."""
-    agent = build_agent(mission, robot)
-    view = AgentView(viewer if viewer is not None else NullViewer(), agent)
+    outputs are written in every case, and the live map goes to ``viewer`` (or to the
+    viewer it makes for the robot). ``robot`` None: the first robot no other agent has
+    (``claim``)."""
     start_steps = {r.id: r.path.start_step for r in mission.robots}
     with process_link(connection, mission.name, stop=stop) as link:
+        claimed = robot is None
+        if robot is None:
+            robot, claim = claim_robot(link.session, link.keys, mission.robot_ids, link.stop)
+            for token in claim:
+                link.keep(token)
+        agent = build_agent(mission, robot)
+        if callable(viewer):
+            viewer = viewer(robot)  # names the log lines too
+        if claimed:
+            log.info("took robot %d of mission %s (--robot auto)", robot, mission.name)
+        view = AgentView(viewer if viewer is not None else NullViewer(), agent)
         keys = link.keys
         tx = link.publisher(keys.modem_tx(robot))
         done = link.publisher(keys.agent_done(robot))

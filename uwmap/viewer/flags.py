@@ -29,6 +29,13 @@ def add_viewer_args(parser: argparse.ArgumentParser) -> None:
     )
     group.add_argument("--viewer-save", metavar="PATH", help="also write the log to this .rrd")
     group.add_argument(
+        "--viewer-save-dir",
+        metavar="DIR",
+        type=Path,
+        help="also write the log to DIR/<process>.rrd, e.g. a run folder, whose parts "
+        "`uwmap report DIR` merges into DIR/recording.rrd",
+    )
+    group.add_argument(
         "--viewer-off", action="store_true", help="log nothing, not even to the run folder"
     )
     group.add_argument(
@@ -51,6 +58,7 @@ def viewer_from_args(
     if getattr(args, "viewer_off", False):
         return NullViewer()
     save_paths = [Path(args.viewer_save)] if getattr(args, "viewer_save", None) else []
+    recording_dir = recording_dir or getattr(args, "viewer_save_dir", None)
     if recording_dir is not None:
         save_paths.append(Path(recording_dir) / f"{process}.rrd")
     spawn = bool(getattr(args, "viewer", False))

@@ -1,0 +1,126 @@
+"""Processes started by hand, as a user on several hosts would: a router, agents that take
+their robot by themselves (``--robot auto``), and ``uwmap report DIR`` afterwards."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import pytest
+from helpers import UWMAP, UwmapProcesses, crossing_mission, run_uwmap
+
+from uwmap.common.connection import ConnectionOptions, free_tcp_port
+from uwmap.common.errors import UwmapError
+from uwmap.common.keys import MissionKeys
+
+
+def _router(procs: UwmapProcesses) -> str:
+    """``uwmap router`` on a free loopback port, once it listens; its endpoint."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    procs.start_argv("router", [*UWMAP, "router", "--listen", endpoint, "--no-multicast-scouting"])
+    procs.wait_for(lambda: "listening on" in procs.log("router"), 30, "the router to listen")
+    return endpoint
+
+
+def test_the_router_says_where_it_listens_and_stops_on_sigint(tmp_path):
+    with UwmapProcesses(tmp_path) as procs:
+        endpoint = _router(procs)
+        assert endpoint in procs.log("router")
+        procs.stop()
+        assert procs.returncodes()["router"] == 0
+
+
+def test_a_busy_port_is_one_line_naming_it(tmp_path):
+    with UwmapProcesses(tmp_path) as procs:
+        endpoint = _router(procs)
+        second = run_uwmap("router", "--listen", endpoint, timeout_s=60)
+    assert second.returncode == 1
+    assert "Address already in use" in second.stderr and "Traceback" not in second.stderr
+
+
+def test_agents_started_alike_take_one_robot_each(tmp_path):
+    from uwmap.common.claim import claim_robot
+    from uwmap.common.session import open_session
+
+    keys = MissionKeys("claims")
+    with UwmapProcesses(tmp_path) as procs:
+        endpoint = _router(procs)
+        client = ConnectionOptions(mode="client", connect=(endpoint,), multicast_scouting=False)
+        sessions = [open_session(client) for _ in range(4)]
+        try:
+            results: dict[int, object] = {}
+            stop = threading.Event()
+
+            def claim(index: int) -> None:
+                try:
+                    results[index] = claim_robot(sessions[index], keys, [1, 2, 3], stop)[0]
+                except UwmapError as exc:
+                    results[index] = exc
+
+            threads = [threading.Thread(target=claim, args=(i,)) for i in range(4)]
+            for thread in threads:
+                thread.start()
+            for thread in threads:
+                thread.join(timeout=60)
+            robots = sorted(r for r in results.values() if isinstance(r, int))
+            refused = [r for r in results.values() if isinstance(r, UwmapError)]
+            assert robots == [1, 2, 3], results
+            assert len(refused) == 1 and "already has an agent" in str(refused[0])
+        finally:
+            for session in sessions:
+                session.close()
+
+
+@pytest.mark.slow
+def test_a_run_by_hand_through_a_router_is_evaluated_as_uwmap_run_evaluates_it(tmp_path):
+    mission = tmp_path / "m.toml"
+    mission.write_text(
+        crossing_mission("byhand", tmp_path / "cache", speed_px_per_step=16.0, frames=40)
+    )
+    reference = run_uwmap(
+        "run",
+        "--mission",
+        str(mission),
+        "--quiet",
+        "--no-recording",
+        "--out",
+        str(tmp_path / "reference"),
+        timeout_s=600,
+    )
+    assert reference.returncode == 0, reference.stderr
+    run_dir = tmp_path / "byhand"
+    with UwmapProcesses(tmp_path / "logs") as procs:
+        endpoint = _router(procs)
+        join = ["--mission", str(mission), "--mode", "client", "--connect", endpoint]
+        procs.start_argv("shaper", [*UWMAP, "shaper", *join, "--out", str(run_dir)])
+        for index in (1, 2):
+            procs.start_argv(
+                f"agent{index}",
+                [*UWMAP, "agent", "--robot", "auto", *join, "--out", str(run_dir)],
+            )
+        procs.start_argv("source", [*UWMAP, "source", *join, "--out", str(run_dir)])
+        mission_processes = ["shaper", "agent1", "agent2", "source"]
+        procs.wait_for(lambda: procs.exited(mission_processes), 600, "the mission's end")
+        codes = procs.returncodes()
+        assert all(codes[name] == 0 for name in mission_processes), procs.logs()
+        logs = procs.log("agent1") + procs.log("agent2")
+        assert "agent 1:" in logs and "agent 2:" in logs  # each named after its robot
+    report = run_uwmap("report", str(run_dir), timeout_s=300)
+    assert report.returncode == 0, report.stderr
+    by_hand = json.loads((run_dir / "metrics.json").read_text())
+    ran = json.loads((tmp_path / "reference" / "metrics.json").read_text())
+    assert by_hand["frames"] == ran["frames"] and by_hand["steps"] == ran["steps"]
+    assert by_hand["mission_ended"] is True
+    assert by_hand["inter_robot_edges"] > 0
+    assert by_hand["position_error_px"]["mean"] == pytest.approx(
+        ran["position_error_px"]["mean"], rel=0.05, abs=0.05
+    )
+    assert (run_dir / "report.md").is_file() and (run_dir / "truth" / "robot_2.tum").is_file()
+
+
+def test_report_names_what_a_run_folder_lacks(tmp_path):
+    missing = run_uwmap("report", str(tmp_path), timeout_s=60)
+    assert missing.returncode == 1
+    assert "mission.toml" in missing.stderr and "--out" in missing.stderr
+    waited = run_uwmap("report", str(tmp_path), "--wait", "1", timeout_s=60)
+    assert waited.returncode == 4 and "did not finish" in waited.stderr

@@ -1,0 +1,86 @@
+"""The source's record of a run: what it published as the truth, written into the run
+folder it is given, so that any run (``uwmap run``, or processes started by hand) can be
+evaluated from its folder alone (``uwmap report DIR``).
+
+    <run>/mission.toml       the mission as the source flew it
+    <run>/truth/robot_<r>.tum each robot's true trajectory (TUM, time = the frame's)
+    <run>/clock.json         the steps run, mission and wall seconds, whether it ended
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from uwmap.common.errors import UwmapError
+from uwmap.common.run_layout import CLOCK_FILE, mission_file, truth_file, vertex_at_time
+from uwmap.common.tum import read_tum, write_tum
+from uwmap.common.wire import TruthPose
+from uwmap.mission.loading import mission_to_toml
+from uwmap.mission.model import Mission
+
+Poses = dict[tuple[int, int], tuple[float, float, float]]
+
+
+class TruthLog:
+    """Collects the truth as it is published and writes it at the mission's end."""
+
+    def __init__(self, out_dir: Path, mission: Mission) -> None:
+        self.out_dir = Path(out_dir)
+        self.mission = mission
+        self.poses: list[TruthPose] = []
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        mission_file(self.out_dir).write_text(mission_to_toml(mission), encoding="utf-8")
+
+    def add(self, pose: TruthPose) -> None:
+        self.poses.append(pose)
+
+    def close(self, *, steps: int, wall_s: float, ended: bool) -> None:
+        """Write every robot's trajectory and the clock's summary (``ended``: the clock
+        ran to the mission's last step, not stopped early)."""
+        step_s = self.mission.clock.step_s
+        for robot in self.mission.robot_ids:
+            own = [p for p in self.poses if p.robot == robot]
+            rows = [(p.step * step_s, p.x_px, p.y_px, p.heading_rad) for p in own]
+            write_tum(truth_file(self.out_dir, robot), rows)
+        summary = {
+            "steps": steps,
+            "mission_s": steps * step_s,
+            "wall_s": wall_s,
+            "frames": len(self.poses),
+            "ended": ended,
+        }
+        text = json.dumps(summary, indent=2) + "\n"
+        (self.out_dir / CLOCK_FILE).write_text(text, encoding="utf-8")
+
+
+def read_truth(out_dir: Path, mission: Mission) -> Poses:
+    """The true pose of every frame of the run in ``out_dir``, keyed (robot, vertex)."""
+    poses: Poses = {}
+    step_s = mission.clock.step_s
+    for robot in mission.robot_ids:
+        path = truth_file(out_dir, robot)
+        if not path.exists():
+            raise UwmapError(
+                f"{path}: no truth for robot {robot}; was the source given --out {out_dir}?"
+            )
+        start_step = mission.robot(robot).path.start_step
+        for time_s, x_px, y_px, heading_rad in read_tum(path):
+            poses[(robot, vertex_at_time(start_step, time_s, step_s))] = (x_px, y_px, heading_rad)
+    return poses
+
+
+def read_clock(out_dir: Path) -> dict:
+    """The source's summary of the run in ``out_dir``."""
+    path = Path(out_dir) / CLOCK_FILE
+    try:
+        summary = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise UwmapError(
+            f"{path}: no clock summary; was the source given --out {out_dir}?"
+        ) from None
+    except (OSError, ValueError) as exc:
+        raise UwmapError(f"{path}: cannot read the clock summary: {exc}") from None
+    if not isinstance(summary, dict) or not isinstance(summary.get("steps"), int):
+        raise UwmapError(f"{path}: not a clock summary")
+    return summary
