@@ -194,3 +194,22 @@ def test_a_receiver_keeps_bounded_state_against_segments_from_the_future() -> No
     assert len(receive.partial) <= R.MAX_PARTIAL_MESSAGES
     assert len(receive.above) <= R.RECEIVE_WINDOW
     assert receive.counters.out_of_window > 0
+
+
+def test_the_last_segment_lost_goes_again_as_soon_as_the_link_is_idle() -> None:
+    """Nothing later can show the loss of an exchange's last segment, and its allowance
+    may be long (a queue measured earlier): on an idle link it goes again after the
+    empty queue's round trip, not after the allowance."""
+    box = Outbox(1, [2], default_capacity_bytes_per_step=CAPACITY, frame_bytes=64)
+    stream = box.send[2]
+    stream.rtt_steps, stream.rtt_deviation = 30.0, 5.0  # a long round trip measured earlier
+    box.queue_graph(b"the last update", [2])
+    handed = {0: box.step(0, lambda peer, n: [])}
+    assert len(handed[0]) == 1  # ... and lost on the way
+    entry = next(iter(stream.outstanding.values()))
+    assert entry.due_step >= 50
+    for step in range(1, 10):
+        handed[step] = box.step(step, lambda peer, n: [])
+    again = [step for step, envelopes in handed.items() if envelopes and step > 0]
+    assert again and again[0] <= 5, again
+    assert box.counters.resent_msgs == len(again)

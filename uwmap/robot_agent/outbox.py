@@ -149,25 +149,36 @@ class Outbox:
                 segment = self._next_new(peer)
             if segment is None:
                 break
-            ack = receive.ack() if receive.ack_owed else None
-            payload = segment.encode(ack)
-            allowance = self._allowance_steps(peer, len(payload))
-            if stream.handed(segment, step, allowance):
-                self.counters.resent_msgs += 1
-                self.counters.recovery_bytes += len(payload) + Envelope.HEADER_BYTES
-            else:
-                self.counters.segments_sent += 1
-            if ack is not None:
-                self.counters.recovery_bytes += len(ack.encode())
-            self._class_bytes[peer][segment.cls] += len(payload)
-            priority = PRIORITY_GRAPH if segment.cls == "graph" else PRIORITY_BULK
-            out.append(self._envelope(peer, priority, payload))
+            self._hand(peer, segment, step, out)
+        if not out and self._queued(peer) <= 0 and self.budget(peer) > 0:
+            # an idle link: a segment whose ack is overdue by the queue's reckoning (the
+            # queue is empty) goes again now rather than at its possibly long allowance
+            probe = stream.probe(step, self._allowance_steps(peer, 0) + 1)
+            if probe is not None:
+                self._hand(peer, probe, step, out)
         if receive.ack_owed:  # nothing carried it: the ack goes alone
             payload = R.ack_only(receive.ack())
             self.counters.acks_sent += 1
             self.counters.recovery_bytes += len(payload) + Envelope.HEADER_BYTES
             out.append(self._envelope(peer, PRIORITY_GRAPH, payload))
         return out
+
+    def _hand(self, peer: int, segment: R.Segment, step: int, out: list[Envelope]) -> None:
+        """Hand ``segment`` to ``peer``'s channel, with the ack we owe riding on it."""
+        stream, receive = self.send[peer], self.receive[peer]
+        ack = receive.ack() if receive.ack_owed else None
+        payload = segment.encode(ack)
+        allowance = self._allowance_steps(peer, len(payload))
+        if stream.handed(segment, step, allowance):
+            self.counters.resent_msgs += 1
+            self.counters.recovery_bytes += len(payload) + Envelope.HEADER_BYTES
+        else:
+            self.counters.segments_sent += 1
+        if ack is not None:
+            self.counters.recovery_bytes += len(ack.encode())
+        self._class_bytes[peer][segment.cls] += len(payload)
+        priority = PRIORITY_GRAPH if segment.cls == "graph" else PRIORITY_BULK
+        out.append(self._envelope(peer, priority, payload))
 
     def _window_full(self, peer: int) -> bool:
         """Whether ``peer`` has as many segments in flight as its acks can describe (an

@@ -11,7 +11,8 @@ was lost: TCP's RACK reasons so), else when it is not acknowledged in time, with
 allowance doubled each time up to four first allowances (the queue ahead is known: a long
 silence is loss, not congestion); the first allowance is the larger of the caller's
 estimate (the queue ahead) and the round trips measured so far (smoothed mean plus four
-deviations, from segments acknowledged at their first try, as TCP does). Duplicates and reordering
+deviations, from segments acknowledged at their first try, as TCP does). On an idle link
+the caller may send an overdue segment early (``probe``). Duplicates and reordering
 are harmless: a segment is taken once, and a message is handed to the application as soon as
 all its segments are in, in whatever order they came.
 
@@ -184,6 +185,7 @@ class Outstanding:
     allowance_steps: int
     handed_order: int  # when it was last handed, among all of the stream's handings
     tries: int = 1
+    last_handed_step: int = -1
 
 
 @dataclass
@@ -247,6 +249,16 @@ class SendStream:
             self.due.popleft()
         return None
 
+    def probe(self, step: int, min_age_steps: int) -> Segment | None:
+        """The oldest outstanding segment last handed at least ``min_age_steps`` ago, to
+        send again early while the link is idle: at the end of an exchange no later
+        segment can show its loss, and its own allowance may be long (TCP's tail loss
+        probe reasons so)."""
+        for entry in self.outstanding.values():
+            if step - entry.last_handed_step >= min_age_steps:
+                return entry.segment
+        return None
+
     def handed(self, segment: Segment, step: int, allowance_steps: int) -> bool:
         """``segment`` went to the modem at ``step``; expect its ack within the allowance.
         True if it was a retransmission."""
@@ -256,13 +268,14 @@ class SendStream:
         self._handings += 1
         if entry is None:
             self.outstanding[segment.seq] = Outstanding(
-                segment, step, step + allowance_steps, allowance_steps, self._handings
+                segment, step, step + allowance_steps, allowance_steps, self._handings, 1, step
             )
             return False
         if self.due and self.due[0] == segment.seq:
             self.due.popleft()
         entry.tries += 1
         entry.handed_order = self._handings
+        entry.last_handed_step = step
         # doubling, but not beyond a few first allowances: the link's queue is known, so a
         # long silence means loss, not congestion, and a stuck segment fills the window
         doubled = min(2 * entry.allowance_steps, BACKOFF_LIMIT * allowance_steps)
