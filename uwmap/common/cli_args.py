@@ -24,7 +24,11 @@ def add_mission_args(parser: argparse.ArgumentParser, *, positional: bool = Fals
     if positional:
         parser.add_argument("mission", nargs="?", metavar="FILE", help="mission file (TOML)")
     else:
-        parser.add_argument("--mission", metavar="FILE", help="mission file (default: paper)")
+        parser.add_argument(
+            "--mission",
+            metavar="FILE|NAME",
+            help="mission file, or the name of a built-in mission (default: paper)",
+        )
     parser.add_argument(
         "--set",
         dest="overrides",

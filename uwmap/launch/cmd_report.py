@@ -30,8 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="SECONDS",
         type=float,
         default=0.0,
-        help="wait up to SECONDS for the run to finish (the source's clock summary, the "
-        "shaper's totals and every agent's counters in DIR) before evaluating",
+        help="wait up to SECONDS for the run to finish before evaluating: for the source's "
+        "clock summary, which it writes once the other processes have gone",
     )
     parser.add_argument(
         "--no-recording", action="store_true", help="do not merge the processes' .rrd files"
@@ -40,6 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from uwmap.common.errors import UwmapError, WaitTimeout
+    from uwmap.common.run_layout import mission_file
     from uwmap.launch.recording import merge_recordings, process_recordings
     from uwmap.launch.report import summary_line
     from uwmap.launch.results import evaluate_run
@@ -49,12 +50,10 @@ def run(args: argparse.Namespace) -> int:
     missing = _wait_for_outputs(run_dir, args.wait)
     if missing and args.wait > 0:
         raise WaitTimeout(f"{run_dir}: the run did not finish in {args.wait:g} s: no {missing[0]}")
-    from uwmap.common.run_layout import mission_file
-
-    if not mission_file(run_dir).is_file():
+    if missing:
         raise UwmapError(
-            f"{mission_file(run_dir)}: no mission; give the source --out {run_dir} "
-            "(it writes the mission, the truth and the clock's summary)"
+            f"no {missing[0]}: every process of the run writes into the folder it is given "
+            f"with --out {run_dir} (the source: the mission, the truth, the clock's summary)"
         )
     mission = load_mission(str(mission_file(run_dir)), [])
     metrics = evaluate_run(mission, run_dir)
@@ -69,14 +68,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _wait_for_outputs(run_dir: Path, wait_s: float) -> list[str]:
-    """Until every process's outputs are in ``run_dir`` (or ``wait_s`` passed); what is
-    still missing."""
+    """Until the source's clock summary is in ``run_dir`` (or ``wait_s`` passed); what
+    of the run's outputs is still missing."""
+    from uwmap.common.run_layout import CLOCK_FILE
+
     deadline = time.monotonic() + wait_s
-    while True:
-        missing = _missing_outputs(run_dir)
-        if not missing or time.monotonic() >= deadline:
-            return missing
+    while not (run_dir / CLOCK_FILE).is_file() and time.monotonic() < deadline:
         time.sleep(0.5)
+    return _missing_outputs(run_dir)
 
 
 def _missing_outputs(run_dir: Path) -> list[str]:

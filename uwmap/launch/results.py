@@ -90,8 +90,8 @@ def evaluate_run(mission: Mission, out_dir: Path) -> dict:
     the source wrote there, and write the run's metrics, report and pictures. The same
     for a ``uwmap run`` and for processes started by hand (``uwmap report DIR``)."""
     out_dir = Path(out_dir)
-    truth = read_truth(out_dir, mission)
     clock = read_clock(out_dir)
+    truth = read_truth(out_dir, mission)
     maps: dict[int, MapErrors] = {}
     errors_over_time = {}
     for robot in mission.robot_ids:

@@ -171,10 +171,10 @@ def main(
         link.announce(SHAPER)
         source = link.watch_source()
         source_gone = _run(link, loop, source)
+        if out_dir is not None:  # before the token drops: the source waits for it
+            write_accounting(out_dir, loop.reports, shaper.totals)
     if loop.bad_control:
         log.warning("ignored malformed control messages: %s", loop.bad_control)
-    if out_dir is not None:
-        write_accounting(out_dir, loop.reports, shaper.totals)
     if source_gone:
         return source.report(loop.heard_step(), out_dir)
     return EXIT_OK

@@ -28,14 +28,26 @@ def default_mission_path() -> Path:
     return Path(str(resources.files("uwmap.mission") / "files" / DEFAULT_MISSION))
 
 
+def builtin_missions() -> dict[str, Path]:
+    """The packaged missions by name (``paper``, ...): ``--mission NAME`` finds them."""
+    folder = default_mission_path().parent
+    return {path.stem: path for path in sorted(folder.glob("*.toml"))}
+
+
 def load_mission(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> Mission:
     """Load a mission file (the default one if ``path`` is None) and apply ``key=value``."""
     source = str(path) if path is not None else f"mission {DEFAULT_MISSION}"
+    builtin = builtin_missions()
+    if path is not None and not Path(path).exists() and str(path) in builtin:
+        path = builtin[str(path)]  # a name, not a file: the packaged mission
     path = Path(path) if path is not None else default_mission_path()
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise MissionError(f"{source}: no such mission file") from None
+        names = ", ".join(builtin)
+        raise MissionError(
+            f"{source}: no such mission file (nor a built-in mission: {names})"
+        ) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise MissionError(f"{source}: cannot read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:

@@ -69,6 +69,17 @@ class Presence:
                     return absent
                 self._changed.wait(min(left, 0.1))
 
+    def wait_gone(self, timeout_s: float) -> list[str]:
+        """Wait until no expected process is alive; return those still alive."""
+        deadline = time.monotonic() + timeout_s
+        with self._changed:
+            while True:
+                alive = [name for name in self.expected if name in self._alive]
+                left = deadline - time.monotonic()
+                if not alive or left <= 0:
+                    return alive
+                self._changed.wait(min(left, 0.1))
+
 
 class RealtimePacer:
     """Step k is due ``k * step_s / speedup`` wall seconds after the start."""

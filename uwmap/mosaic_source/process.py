@@ -36,6 +36,7 @@ from uwmap.viewer import NullViewer, Viewer
 
 log = logging.getLogger("uwmap.mosaic_source")
 SCENE_DOWNSAMPLE = 4  # the backdrop: 1104 x 828 px for the default scene
+OUTPUTS_WAIT_S = 120.0  # after the final tick, for the others to write their outputs and go
 TRUTH_EVERY = 10  # steps between truth trajectory logs (and at the end)
 
 
@@ -194,8 +195,14 @@ class MissionClock:
         self.clock_pub.put(ClockTick(final_step, final_step * step_s, final=True).encode())
         if self.truth_log is not None:
             wall_s = time.monotonic() - (self.started_wall_s or time.monotonic())
+            # the summary says the run folder is complete: the others write theirs first
+            still_up = self.presence.wait_gone(OUTPUTS_WAIT_S)
+            if still_up:
+                log.warning("still running %g s after the end: %s", OUTPUTS_WAIT_S, still_up)
             ended = final_step == self.world.steps
-            self.truth_log.close(steps=final_step, wall_s=wall_s, ended=ended)
+            self.truth_log.close(
+                steps=final_step, wall_s=wall_s, ended=ended, still_running=still_up
+            )
         if self.bad_reports:
             log.warning("malformed done reports by reason: %s", self.bad_reports)
         log.info("closed at step %d", final_step)

@@ -4,12 +4,15 @@ evaluated from its folder alone (``uwmap report DIR``).
 
     <run>/mission.toml       the mission as the source flew it
     <run>/truth/robot_<r>.tum each robot's true trajectory (TUM, time = the frame's)
-    <run>/clock.json         the steps run, mission and wall seconds, whether it ended
+    <run>/clock.json         the steps run, mission and wall seconds, whether it ended;
+                             written last, once the other processes have gone (their
+                             outputs are in), so its presence says the run is complete
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 from uwmap.common.errors import UwmapError
@@ -30,25 +33,31 @@ class TruthLog:
         self.mission = mission
         self.poses: list[TruthPose] = []
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        (self.out_dir / CLOCK_FILE).unlink(missing_ok=True)  # a previous run's: not this one's
         mission_file(self.out_dir).write_text(mission_to_toml(mission), encoding="utf-8")
 
     def add(self, pose: TruthPose) -> None:
         self.poses.append(pose)
 
-    def close(self, *, steps: int, wall_s: float, ended: bool) -> None:
+    def close(
+        self, *, steps: int, wall_s: float, ended: bool, still_running: Sequence[str] = ()
+    ) -> None:
         """Write every robot's trajectory and the clock's summary (``ended``: the clock
-        ran to the mission's last step, not stopped early)."""
+        ran to the mission's last step, not stopped early; ``still_running``: processes
+        that had not gone when it was written)."""
         step_s = self.mission.clock.step_s
         for robot in self.mission.robot_ids:
             own = [p for p in self.poses if p.robot == robot]
-            rows = [(p.step * step_s, p.x_px, p.y_px, p.heading_rad) for p in own]
-            write_tum(truth_file(self.out_dir, robot), rows)
+            if own:  # a robot that never flew has no trajectory
+                rows = [(p.step * step_s, p.x_px, p.y_px, p.heading_rad) for p in own]
+                write_tum(truth_file(self.out_dir, robot), rows)
         summary = {
             "steps": steps,
             "mission_s": steps * step_s,
             "wall_s": wall_s,
             "frames": len(self.poses),
             "ended": ended,
+            "still_running": list(still_running),
         }
         text = json.dumps(summary, indent=2) + "\n"
         (self.out_dir / CLOCK_FILE).write_text(text, encoding="utf-8")
@@ -61,12 +70,12 @@ def read_truth(out_dir: Path, mission: Mission) -> Poses:
     for robot in mission.robot_ids:
         path = truth_file(out_dir, robot)
         if not path.exists():
-            raise UwmapError(
-                f"{path}: no truth for robot {robot}; was the source given --out {out_dir}?"
-            )
+            continue  # it never flew
         start_step = mission.robot(robot).path.start_step
         for time_s, x_px, y_px, heading_rad in read_tum(path):
             poses[(robot, vertex_at_time(start_step, time_s, step_s))] = (x_px, y_px, heading_rad)
+    if not poses:
+        raise UwmapError(f"{out_dir}: no truth; was the source given --out {out_dir}?")
     return poses
 
 
