@@ -244,3 +244,22 @@ def test_a_peer_image_near_a_start_before_the_first_frame_is_no_crash():
     assert late.state.counters.images_received > 0
     assert late.state.frontend.counters.no_frame > 0  # the condition came, and was counted
     assert late.state.counters.found_edges["inter_robot"] > 0  # and edges formed later
+
+
+@pytest.mark.parametrize("missed", [range(4, 10), range(0, 5)], ids=["cut_off", "late_start"])
+def test_frames_after_a_gap_go_on_placing_the_robots_own_chain(missed):
+    # the frames of ``missed`` never arrive: a process cut off from the network, or one
+    # started after its robot set off; every frame that does arrive is still placed
+    world = FakeWorld()
+    path = line(100, 300, 20, 0, 16)
+    agent = make_agent(world, 1, path[0])
+    taken = [k for k in range(16) if k not in missed]
+    for k in range(16):
+        frame = (k, float(k), world.frame(path[k])) if k in taken else None
+        agent.step(k, frame=frame, received=[], backlog=None)
+    graph = agent.state.graph
+    assert all(graph.has_vertex(VertexRef(1, k)) for k in taken)
+    assert agent.state.frontend.counters.gap_bridges == 1
+    if missed.start > 0:  # the motion before the gap carries the chain across it
+        errors = [np.hypot(*(graph.estimate(VertexRef(1, k))[:2] - path[k][:2])) for k in taken]
+        assert max(errors) < 20.0

@@ -27,6 +27,7 @@ from uwmap.common.keys import SOURCE, MissionKeys
 
 log = logging.getLogger("uwmap.liveliness")
 SOURCE_GONE_GRACE_S = 0.5  # how long a final tick may trail the source's dropped token
+DISCONNECTED_LIMIT_S = 600.0  # a process cut off from everyone waits this long to rejoin
 
 
 class TokenWatch:
@@ -45,8 +46,10 @@ class TokenWatch:
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         with self._lock:
-            if sample.kind == zenoh.SampleKind.PUT:
+            if sample.kind == zenoh.SampleKind.PUT:  # up, or back (after a lost link)
                 self.seen.set()
+                self._gone_at = None
+                self.gone.clear()
             elif self.seen.is_set() and self._gone_at is None:  # DELETE of a token we saw
                 self._gone_at = time.monotonic()
                 self.gone.set()
@@ -71,14 +74,37 @@ def source_gone_line(step: int | None, outputs: Path | None) -> str:
 
 
 class SourceWatch(TokenWatch):
-    """The mission source's token, as the agents and the shaper watch it."""
+    """The mission source's token, as the agents and the shaper watch it. A process whose
+    own link is down loses every token at once: that is not the source going away, so it
+    waits (up to ``DISCONNECTED_LIMIT_S``) for the network to come back."""
 
     def __init__(self, session: zenoh.Session, keys: MissionKeys) -> None:
         super().__init__(session, keys.alive(SOURCE))
+        self.session = session
+        self._cut_since: float | None = None
 
     def went_away(self) -> bool:
-        """Whether the source dropped its token long enough ago for a trailing final tick."""
-        return self.gone_for(SOURCE_GONE_GRACE_S)
+        """Whether the source dropped its token long enough ago for a trailing final tick,
+        while this process could still hear the network."""
+        if not self.gone_for(SOURCE_GONE_GRACE_S):
+            if self._cut_since is not None:
+                log.info("the network is back after %.0f s", time.monotonic() - self._cut_since)
+                self._cut_since = None
+            return False
+        if self._connected():
+            return True
+        now = time.monotonic()
+        if self._cut_since is None:
+            self._cut_since = now
+            log.warning(
+                "lost the network (no router or peer); waiting up to %.0f s for it",
+                DISCONNECTED_LIMIT_S,
+            )
+        return now - self._cut_since > DISCONNECTED_LIMIT_S
+
+    def _connected(self) -> bool:
+        info = self.session.info
+        return bool(list(info.routers_zid()) or list(info.peers_zid()))
 
     def report(self, step: int | None, outputs: Path | None) -> int:
         """Say (in the log) that the source went away; the exit code to return."""

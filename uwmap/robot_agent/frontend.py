@@ -38,6 +38,7 @@ MAX_LOG_SCALE_ERROR = 0.25  # |measured - expected| log footprint ratio: beyond,
 SCALE_GATE_SIGMAS = 8.0
 SCALE_GATE_FLOOR = 0.01  # log-scale; covers a registration bias the sigma does not model
 BRIDGE_SIGMAS = (10.0, 10.0, 0.15)  # px, px, rad: plus 30% of the motion in translation
+UNKNOWN_MOTION_PX_PER_STEP = 64.0  # a bridge with no motion known yet: this sigma per step
 PREPARED_CACHE = 96  # prepared frames kept (about 0.4 MB each)
 
 PrepareFn = Callable[[np.ndarray], Any]
@@ -78,6 +79,7 @@ class FrontendCounters:
     scale_inconsistent: int = 0
     skip_edges: int = 0
     bridge_edges: int = 0
+    gap_bridges: int = 0  # own frames that came after a gap (frames missed, a late start)
     no_frame: int = 0  # candidates without a frame yet (a vertex placed before its frame)
 
 
@@ -111,6 +113,7 @@ class Frontend:
         self.frames: dict[VertexRef, np.ndarray] = {}  # raw uint8, own and received
         self._prepared: OrderedDict[VertexRef, Any] = OrderedDict()
         self._last_motion: tuple[float, float, float] | None = None
+        self._last_own_vertex: int | None = None  # the newest own frame
         self.counters = FrontendCounters()
 
     def scale_of(self, robot: int) -> float:
@@ -170,11 +173,14 @@ class Frontend:
         else bridge. Returns the edge proposal (none for vertex 0) and the reasons of the
         registrations that failed on the way."""
         ref = VertexRef(self.robot, vertex)
+        last, self._last_own_vertex = self._last_own_vertex, vertex
         self.add_frame(ref, image)
         failures: list[str] = []
-        prev = VertexRef(self.robot, vertex - 1)
-        if vertex == 0 or prev not in self.frames:
+        if vertex == 0:
             return Proposal(None, "first"), failures
+        prev = VertexRef(self.robot, vertex - 1)
+        if prev not in self.frames:
+            return self._across_gap(last, ref), failures
         # Constant turn rate: this step turns as much as the last good one did.
         turn = None if self._last_motion is None else self._last_motion[2]
         proposal = self.register_pair(prev, ref, "incremental", turn)
@@ -192,12 +198,34 @@ class Frontend:
         self.counters.bridge_edges += 1
         return self._bridge(prev, ref), failures
 
-    def _bridge(self, prev: VertexRef, ref: VertexRef) -> Proposal:
-        """A weak constant-velocity edge prev -> ref (the last good motion, or none)."""
-        motion = self._last_motion or (0.0, 0.0, 0.0)
+    def _across_gap(self, last: int | None, ref: VertexRef) -> Proposal:
+        """The edge to own frame ``ref`` when the frames before it are missing (the process
+        was cut off, or started late): a registration to the newest own frame if they
+        still overlap, else a weak constant-velocity bridge from it, or from the start
+        pose (vertex 0, placed by its prior) when there is no own frame yet."""
+        self.counters.gap_bridges += 1
+        origin = VertexRef(self.robot, last if last is not None and last < ref.vertex else 0)
+        if origin in self.frames:
+            proposal = self.register_pair(origin, ref, "skip", None)
+            if proposal.edge is not None:
+                self.counters.skip_edges += 1
+                return proposal
+        self.counters.bridge_edges += 1
+        return self._bridge(origin, ref, steps=ref.vertex - origin.vertex)
+
+    def _bridge(self, prev: VertexRef, ref: VertexRef, steps: int = 1) -> Proposal:
+        """A weak constant-velocity edge prev -> ref, ``steps`` frames apart (the last good
+        motion; across a gap with none known, uncertain by a frame's half width per step)."""
+        known = self._last_motion is not None or steps == 1
+        step_motion = self._last_motion or (0.0, 0.0, 0.0)
+        motion = tuple(steps * value for value in step_motion)
         travel = math.hypot(motion[0], motion[1])
         sx, sy, st = BRIDGE_SIGMAS
-        cov = np.diag([(sx + 0.3 * travel) ** 2, (sy + 0.3 * travel) ** 2, st**2])
+        unknown = 0.0 if known else steps * UNKNOWN_MOTION_PX_PER_STEP
+        st = st * math.sqrt(steps) if known else math.pi
+        cov = np.diag(
+            [(sx + 0.3 * travel + unknown) ** 2, (sy + 0.3 * travel + unknown) ** 2, st**2]
+        )
         edge = Edge(prev, ref, "bridge", motion, cov)
         s_ref = self.scale_of(prev.robot)
         cov4 = np.zeros((4, 4))

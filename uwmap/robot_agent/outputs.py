@@ -99,6 +99,7 @@ def counters_of(agent: RobotAgent) -> dict:
         "registrations_trusted_by_search": dict(f.trusted_by_search),
         "skip_edges": f.skip_edges,
         "bridge_edges": f.bridge_edges,
+        "gap_bridges": f.gap_bridges,
         "candidates_without_frame": f.no_frame,
         "images_sent": o.images_sent,
         "images_sent_useful": len(s.sent_images & received_inter),
