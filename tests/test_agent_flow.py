@@ -263,3 +263,39 @@ def test_frames_after_a_gap_go_on_placing_the_robots_own_chain(missed):
     if missed.start > 0:  # the motion before the gap carries the chain across it
         errors = [np.hypot(*(graph.estimate(VertexRef(1, k))[:2] - path[k][:2])) for k in taken]
         assert max(errors) < 20.0
+
+
+def _late_start_with_a_weak_bridge(monkeypatch) -> RobotAgent:
+    # a bridge far weaker than the frontend makes (1,290 px and pi rad across a late start)
+    # leaves iSAM2's Cholesky system indeterminate once the chain beyond it closes a loop
+    import uwmap.robot_agent.frontend as F
+
+    monkeypatch.setattr(F, "GAP_MAX_SIGMA_PX", 1e4)
+    monkeypatch.setattr(F, "GAP_ROTATION_SIGMA_RAD", math.pi)
+    world = FakeWorld()
+    path = line(100, 300, 3, 0, 30)
+    agent = make_agent(world, 1, path[0])
+    for k in range(30):
+        frame = (k, float(k), world.frame(path[k])) if k >= 20 else None
+        agent.step(k, frame=frame, received=[], backlog=None)  # no exception
+    return agent
+
+
+def test_a_system_cholesky_cannot_solve_is_solved_again_by_qr(monkeypatch):
+    graph = _late_start_with_a_weak_bridge(monkeypatch).state.graph
+    assert graph.counters.optimizer_restarts > 0
+    assert graph.has_vertex(VertexRef(1, 29)) and not graph.counters.rejected["unsolvable"]
+
+
+def test_edges_no_solver_can_take_are_rejected_not_fatal(monkeypatch):
+    import uwmap.robot_agent.graph as G
+
+    def batch_fails_too(self: G.PoseGraph) -> None:
+        self.counters.optimizer_restarts += 1
+        raise RuntimeError("indeterminate")
+
+    monkeypatch.setattr(G.PoseGraph, "_restart", batch_fails_too)
+    agent = _late_start_with_a_weak_bridge(monkeypatch)
+    graph = agent.state.graph
+    assert graph.counters.rejected["unsolvable"] > 0  # taken out again, and counted
+    assert graph.has_vertex(VertexRef(1, 25))  # what came before stays

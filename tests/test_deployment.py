@@ -4,7 +4,9 @@ their robot by themselves (``--robot auto``), and ``uwmap report DIR`` afterward
 from __future__ import annotations
 
 import json
+import signal
 import threading
+import time
 
 import pytest
 from helpers import UWMAP, UwmapProcesses, crossing_mission, run_uwmap
@@ -124,3 +126,50 @@ def test_report_names_what_a_run_folder_lacks(tmp_path):
     assert "mission.toml" in missing.stderr and "--out" in missing.stderr
     waited = run_uwmap("report", str(tmp_path), "--wait", "1", timeout_s=60)
     assert waited.returncode == 4 and "did not finish" in waited.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "clock",
+    [
+        'mode = "lockstep"\nteam = "open"\ndone_timeout_s = 5.0',
+        'mode = "realtime"\nrealtime_speedup = 10.0\nteam = "open"\ndone_timeout_s = 5.0',
+    ],
+    ids=["lockstep", "realtime"],
+)
+def test_a_robot_may_join_late_and_another_leave_early(tmp_path, clock):
+    mission = tmp_path / "m.toml"
+    mission.write_text(
+        crossing_mission(
+            "comego", tmp_path / "cache", speed_px_per_step=3.0, frames=240, clock=clock
+        )
+    )
+    run_dir = tmp_path / "run"
+    with UwmapProcesses(tmp_path / "logs") as procs:
+        endpoint = _router(procs)
+        join = ["--mission", str(mission), "--mode", "client", "--connect", endpoint]
+        join += ["--out", str(run_dir)]
+        procs.start_argv("shaper", [*UWMAP, "shaper", *join])
+        procs.start_argv("agent1", [*UWMAP, "agent", "--robot", "1", *join])
+        procs.start_argv("source", [*UWMAP, "source", *join])
+        procs.wait_for(lambda: "starting without agent/2" in procs.log("source"), 60, "the start")
+        procs.start_argv("agent2", [*UWMAP, "agent", "--robot", "2", *join])
+        if "lockstep" in clock:
+            joined = "agent 2 takes part"
+            procs.wait_for(lambda: joined in procs.log("source"), 60, "robot 2 to take part")
+        else:
+            time.sleep(8.0)  # 80 mission seconds: robot 2 is up and has exchanged
+        procs.procs["agent1"].send_signal(signal.SIGINT)  # robot 1 leaves early
+        procs.wait_for(
+            lambda: procs.exited(["source", "shaper", "agent2"]),
+            300,
+            "the end",
+            fail_on_error_exit=False,  # robot 1's agent exits with 130, as interrupted
+        )
+        codes = procs.returncodes()
+        assert codes["source"] == codes["shaper"] == codes["agent2"] == 0, procs.logs()
+        assert codes["agent1"] == 130  # interrupted; its outputs so far written
+    late = json.loads((run_dir / "robot_2" / "counters.json").read_text())
+    assert late["gap_bridges"] == 1  # its first frame was not its vertex 0
+    assert late["graph_at_end"]["peer_edges_received"] > 0  # robot 1's edges, sent again
+    assert "clock.json" in {p.name for p in run_dir.iterdir()}

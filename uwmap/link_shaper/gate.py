@@ -42,9 +42,12 @@ class Missing:
 class StepGate:
     """Decides when a lockstep tick may be processed."""
 
-    def __init__(self, robots: tuple[int, ...]) -> None:
+    def __init__(self, robots: tuple[int, ...], *, open_team: bool = False) -> None:
         self._robots = {robot: _Robot() for robot in robots}
         self._first_tick_seen = False
+        # open team: an agent not up at the first tick is waited for once it reports
+        self.open_team = open_team
+        self._members: set[int] | None = None
 
     def on_envelope(self, robot: int | None) -> None:
         if robot in self._robots:
@@ -69,7 +72,8 @@ class StepGate:
             return []
         waiting = []
         for robot, state in self._robots.items():
-            if state.absent:
+            joined = self._members is None or robot in self._members
+            if state.absent or (self.open_team and state.done_step is None and not joined):
                 continue
             if state.done_step is None or state.done_step < step - 1:
                 waiting.append(Missing(robot, state.done_step, state.received, None))
@@ -82,8 +86,11 @@ class StepGate:
                 )
         return waiting
 
-    def processed(self, step: int) -> None:
-        """Tick ``step`` was processed."""
+    def processed(self, step: int, alive: set[int] | None = None) -> None:
+        """Tick ``step`` was processed; ``alive``: the robots whose agents are up (an open
+        team's members are those up at the first tick, and those who report later)."""
+        if not self._first_tick_seen and self.open_team:
+            self._members = set(alive or ())
         self._first_tick_seen = True
 
     def give_up(self, robots: list[int]) -> None:

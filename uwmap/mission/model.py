@@ -161,6 +161,14 @@ SOURCE_WAIT_FACTOR = 3.0
 
 class ClockConfig(_Section):
     mode: Literal["lockstep", "realtime"] = "lockstep"
+    team: Literal["fixed", "open"] = Field(
+        "fixed",
+        description="fixed: the clock starts when every agent is up and (lockstep) waits for "
+        "each at every step, a silent one ending the mission; open: it starts with the "
+        "agents up within done_timeout_s, waits each step only for agents alive and "
+        "reporting, goes on without one silent for done_timeout_s, and takes in agents "
+        "that join later",
+    )
     step_s: float = Field(1.0, gt=0, description="mission seconds per step")
     realtime_speedup: float = Field(
         1.0, gt=0, le=1000, description="realtime: mission s per wall s"

@@ -32,13 +32,25 @@ class DoneTracker:
         with self._changed:
             return [robot for robot, last in self._last.items() if last < step]
 
-    def wait(self, step: int, timeout_s: float, stop: threading.Event | None = None) -> list[int]:
-        """Wait until every agent has reported ``step`` (or the timeout, or ``stop``); return
-        the robots still missing."""
+    def last_step(self, robot: int) -> int:
+        """The last step ``robot``'s agent reported done (-1: none yet)."""
+        with self._changed:
+            return self._last.get(robot, -1)
+
+    def wait(
+        self,
+        step: int,
+        timeout_s: float,
+        stop: threading.Event | None = None,
+        robots: Iterable[int] | None = None,
+    ) -> list[int]:
+        """Wait until every agent (of ``robots``, default all) has reported ``step`` (or the
+        timeout, or ``stop``); return the robots still missing."""
         deadline = time.monotonic() + timeout_s
+        waited = set(self._last) if robots is None else set(robots)
         with self._changed:
             while True:
-                missing = [robot for robot, last in self._last.items() if last < step]
+                missing = [r for r, last in self._last.items() if last < step and r in waited]
                 left = deadline - time.monotonic()
                 if not missing or left <= 0 or (stop is not None and stop.is_set()):
                     return missing
@@ -68,6 +80,10 @@ class Presence:
                 if not absent or left <= 0 or (stop is not None and stop.is_set()):
                     return absent
                 self._changed.wait(min(left, 0.1))
+
+    def alive(self, name: str) -> bool:
+        with self._changed:
+            return name in self._alive
 
     def wait_gone(self, timeout_s: float) -> list[str]:
         """Wait until no expected process is alive; return those still alive."""

@@ -23,7 +23,7 @@ import zenoh
 
 from uwmap.common.connection import ConnectionOptions
 from uwmap.common.errors import WaitTimeout, WireError
-from uwmap.common.keys import SOURCE, waited_processes
+from uwmap.common.keys import SHAPER, SOURCE, agent_process, waited_processes
 from uwmap.common.process import ProcessLink, process_link
 from uwmap.common.wire import CameraFrame, ClockTick, DoneReport, TruthPose
 from uwmap.mission.model import SOURCE_WAIT_FACTOR, Mission
@@ -96,6 +96,9 @@ class MissionClock:
         self.link, self.mission, self.world, self.viewer = link, mission, world, viewer
         self.truth_log = truth_log
         self.started_wall_s: float | None = None
+        self.open_team = mission.clock.team == "open"
+        self.members = set(mission.robot_ids)  # the agents the lockstep clock waits for
+        self.left_at: dict[int, int] = {}  # open team: an agent's last report when left out
         self.config = mission.clock
         self.tracker = DoneTracker(mission.robot_ids)
         self.presence = Presence(participants)
@@ -130,6 +133,10 @@ class MissionClock:
         """Block until every expected process is up, so nobody misses step 0."""
         timeout_s = self.config.done_timeout_s
         absent = self.presence.wait(timeout_s, self.link.stop)
+        if self.open_team and absent and SHAPER not in absent and not self.link.stop.is_set():
+            log.warning("open team: starting without %s", ", ".join(absent))
+            self.members = {r for r in self.mission.robot_ids if agent_process(r) not in absent}
+            return
         if absent and not self.link.stop.is_set():
             raise SourceError(
                 f"no sign of {', '.join(absent)} after {timeout_s:g} s "
@@ -178,6 +185,9 @@ class MissionClock:
 
     def _wait_for_agents(self, step: int) -> None:
         waited_s = SOURCE_WAIT_FACTOR * self.config.done_timeout_s
+        if self.open_team:
+            self._wait_for_open_team(step)
+            return
         missing = self.tracker.wait(step, waited_s, self.link.stop)
         if missing and not self.link.stop.is_set():
             names = ", ".join(f"agent {robot}" for robot in missing)
@@ -185,6 +195,32 @@ class MissionClock:
                 f"lockstep: no done report for step {step} from {names} within "
                 f"{waited_s:g} s ({SOURCE_WAIT_FACTOR:g} x clock.done_timeout_s)"
             )
+
+    def _wait_for_open_team(self, step: int) -> None:
+        """Wait for the agents that are up and take part: members, and any that reported
+        since it was last left out (a newcomer, or one back from a stall); one silent for
+        as long as a fixed team would be waited for is left out until it reports again."""
+        for robot in self.mission.robot_ids:
+            if robot not in self.members and self.tracker.last_step(robot) > self.left_at.get(
+                robot, -1
+            ):
+                log.info("agent %d takes part from step %d", robot, step)
+                self.members.add(robot)
+        waited = {r for r in self.members if self.presence.alive(agent_process(r))}
+        for robot in self.members - waited:
+            log.warning("agent %d is gone at step %d; going on without it", robot, step)
+            self.left_at[robot] = self.tracker.last_step(robot)
+        self.members = waited
+        waited_s = SOURCE_WAIT_FACTOR * self.config.done_timeout_s
+        for robot in self.tracker.wait(step, waited_s, self.link.stop, waited):
+            log.warning(
+                "agent %d did not report step %d within %g s; going on without it",
+                robot,
+                step,
+                waited_s,
+            )
+            self.members.discard(robot)
+            self.left_at[robot] = self.tracker.last_step(robot)
 
     def _close(self) -> None:
         """The final tick, after the last published step, so every process can finish."""

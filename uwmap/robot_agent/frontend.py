@@ -39,6 +39,10 @@ SCALE_GATE_SIGMAS = 8.0
 SCALE_GATE_FLOOR = 0.01  # log-scale; covers a registration bias the sigma does not model
 BRIDGE_SIGMAS = (10.0, 10.0, 0.15)  # px, px, rad: plus 30% of the motion in translation
 UNKNOWN_MOTION_PX_PER_STEP = 64.0  # a bridge with no motion known yet: this sigma per step
+# ... up to these: a weaker bridge leaves iSAM2's system indeterminate once the chain beyond
+# it closes a loop (a 1,290 px, pi rad bridge did, 20 frames after a late start)
+GAP_MAX_SIGMA_PX = 500.0
+GAP_ROTATION_SIGMA_RAD = 1.0
 PREPARED_CACHE = 96  # prepared frames kept (about 0.4 MB each)
 
 PrepareFn = Callable[[np.ndarray], Any]
@@ -215,14 +219,15 @@ class Frontend:
 
     def _bridge(self, prev: VertexRef, ref: VertexRef, steps: int = 1) -> Proposal:
         """A weak constant-velocity edge prev -> ref, ``steps`` frames apart (the last good
-        motion; across a gap with none known, uncertain by a frame's half width per step)."""
+        motion; across a gap with none known, uncertain by half a frame per step, up to
+        ``GAP_MAX_SIGMA_PX``)."""
         known = self._last_motion is not None or steps == 1
         step_motion = self._last_motion or (0.0, 0.0, 0.0)
         motion = tuple(steps * value for value in step_motion)
         travel = math.hypot(motion[0], motion[1])
         sx, sy, st = BRIDGE_SIGMAS
-        unknown = 0.0 if known else steps * UNKNOWN_MOTION_PX_PER_STEP
-        st = st * math.sqrt(steps) if known else math.pi
+        unknown = 0.0 if known else min(GAP_MAX_SIGMA_PX, steps * UNKNOWN_MOTION_PX_PER_STEP)
+        st = st * math.sqrt(steps) if known else GAP_ROTATION_SIGMA_RAD
         cov = np.diag(
             [(sx + 0.3 * travel + unknown) ** 2, (sy + 0.3 * travel + unknown) ** 2, st**2]
         )

@@ -159,9 +159,11 @@ class PoseGraph:
         """Place what can be placed, gate, and run one incremental update.
         Returns the edges accepted in this call."""
         factors, values, accepted, to_gate = self._place()
-        if factors.size():
-            self._update(factors, values)
+        if factors.size() and not self._update(factors, values):
+            self._unsolvable(accepted)
+            accepted = []
         factors = gtsam.NonlinearFactorGraph()
+        gated: list[Edge] = []
         for edge in to_gate:
             reason = self._gate(edge)
             if reason:
@@ -169,13 +171,22 @@ class PoseGraph:
                 self.counters.rejected[reason] += 1
             else:
                 factors.add(self._factor(edge))
-                accepted.append(edge)
+                gated.append(edge)
+        if factors.size() and not self._update(factors, gtsam.Values()):
+            self._unsolvable(gated)
+            gated = []
+        accepted += gated
         for edge in accepted:
             self.accepted[edge.key] = edge
             self.counters.accepted[edge.kind] += 1
-        if factors.size():
-            self._update(factors, gtsam.Values())
         return accepted
+
+    def _unsolvable(self, edges: list[Edge]) -> None:
+        """``edges`` left the system unsolvable even by a batch solve: they are rejected
+        (and their new vertices stay unplaced) rather than ending the agent."""
+        for edge in edges:
+            self.rejected[edge.key] = "unsolvable"
+            self.counters.rejected["unsolvable"] += 1
 
     def _place(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, list[Edge], list[Edge]]:
         """Priors, tree edges and consecutive edges into factors; gated edges set aside."""
@@ -269,19 +280,39 @@ class PoseGraph:
         d2 = float(error @ np.linalg.solve(innovation, error))
         return "" if d2 <= self.gate_chi2 else "mahalanobis"
 
-    def _update(self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
+    def _update(self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> bool:
+        """Add ``factors`` (and the new vertices' ``values``) and solve; False if even a
+        batch solve fails, the factors then taken out again."""
         new_refs = [VertexRef.from_key(k) for k in values.keys()]  # noqa: SIM118 (gtsam.Values)
+        before = self._factors.size()
         for i in range(factors.size()):
             self._factors.add(factors.at(i))
         try:
             self._isam.update(factors, values)
             estimate = self._isam.calculateEstimate()
         except RuntimeError:
-            estimate = self._restart()
+            try:
+                estimate = self._restart()
+            except RuntimeError:
+                self._keep_factors(before)
+                return False
         self._estimate.add(new_refs)
         self._store(estimate)
         for ref in new_refs:
             self._marginals[ref] = self._marginal(ref)
+        return True
+
+    def _keep_factors(self, count: int) -> None:
+        """Back to the first ``count`` factors, with a fresh iSAM2 from the estimate."""
+        kept = gtsam.NonlinearFactorGraph()
+        for i in range(count):
+            kept.add(self._factors.at(i))
+        self._factors = kept
+        values = gtsam.Values()
+        for ref, xyt in self._estimate.as_dict().items():
+            values.insert(ref.key, gtsam.Pose2(*xyt))
+        self._isam = _robust_isam2()
+        self._isam.update(kept, values)
 
     def _marginal(self, ref: VertexRef) -> np.ndarray:
         try:
@@ -297,7 +328,7 @@ class PoseGraph:
             initial.insert(ref.key, self._pose_of(ref) if ref in self._estimate else pose)
         params = gtsam.LevenbergMarquardtParams()
         solution = gtsam.LevenbergMarquardtOptimizer(self._factors, initial, params).optimize()
-        self._isam = gtsam.ISAM2()
+        self._isam = _robust_isam2()
         self._isam.update(self._factors, solution)
         return self._isam.calculateEstimate()
 
@@ -321,3 +352,12 @@ class PoseGraph:
             return self._estimate.as_dict()
         self._store(solution)
         return self._estimate.as_dict()
+
+
+def _robust_isam2() -> gtsam.ISAM2:
+    """An iSAM2 that factorizes by QR: slower than Cholesky, but it solves the poorly
+    conditioned systems (a weak bridge across a gap, then loops beyond it) that Cholesky
+    calls indeterminate; the fallback once the default iSAM2 has failed."""
+    params = gtsam.ISAM2Params()
+    params.setFactorization("QR")
+    return gtsam.ISAM2(params)
