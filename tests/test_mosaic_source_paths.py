@@ -67,3 +67,29 @@ def test_a_path_leaving_the_scene_is_a_mission_error_naming_the_robot() -> None:
         path_from_config(7, config, **SCENE)
     with pytest.raises(MissionError, match="robot 2: path holds"):
         path_from_config(2, PathConfig(waypoints_px=[(300, 300), (400, 300)], frames=50), **SCENE)
+
+
+def test_a_photo_scene_places_the_paths_by_the_photos_own_size(tmp_path) -> None:
+    """Every process checks the paths against the photo's own size, not the mission's
+    default scene size: a path beyond the default width on a wider photo is valid."""
+    import cv2
+
+    from uwmap.mission.paths import mission_paths
+
+    photo = tmp_path / "floor.png"
+    rng = np.random.default_rng(3)
+    cv2.imwrite(str(photo), rng.integers(0, 255, (400, 5000), dtype=np.uint8))
+    robots = "".join(
+        f'[[robots]]\nid = {r}\n[robots.path]\nkind = "waypoints"\n'
+        f"waypoints_px = [[{x0}, 200.0], [{x0 + 300}, 200.0]]\nspeed_px_per_step = 10.0\n"
+        for r, x0 in ((1, 4400.0), (2, 4500.0))
+    )
+    mission_file = tmp_path / "wide.toml"
+    mission_file.write_text(f'[scene]\nkind = "file"\npath = "{photo}"\n{robots}')
+    mission = load_mission(mission_file)
+    by_file = mission_paths(mission)  # the agent's and the launcher's view
+    as_loaded = mission_paths(mission, (5000, 400))  # the source's
+    assert all(np.allclose(by_file[r].xy_px, as_loaded[r].xy_px) for r in (1, 2))
+    photo.write_bytes(b"not an image")
+    with pytest.raises(MissionError, match="not a readable"):
+        mission_paths(load_mission(mission_file))

@@ -179,8 +179,10 @@ def mission_paths(
 ) -> dict[int, RobotPath]:
     """Every robot's path over the mission's scene, by robot id, in mission order.
     ``scene_size_px`` is the (width, height) of the scene as loaded (the source knows it);
-    without it, the size the mission gives."""
-    width, height = scene_size_px or (mission.scene.width_px, mission.scene.height_px)
+    without it, the scene's own size (a photo's, read from the file)."""
+    from uwmap.mission.scene_size import scene_size_px as size_of
+
+    width, height = scene_size_px or size_of(mission.scene)
     paths = team_paths(
         mission.robots, width_px=width, height_px=height, frame_px=mission.camera.frame_px
     )

@@ -1,0 +1,35 @@
+"""The size of a mission's scene without rendering it: a generated scene is as large as the
+mission says, a user's photo as large as the photo is. Every process that places the paths
+(the source, the agents, the launcher) must use the same size."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+from uwmap.common.errors import MissionError
+from uwmap.mission.model import SceneConfig
+
+
+def scene_size_px(scene: SceneConfig) -> tuple[int, int]:
+    """(width, height) of the scene in pixels."""
+    if scene.kind != "file":
+        return scene.width_px, scene.height_px
+    assert scene.path is not None  # SceneConfig validates this
+    path = Path(scene.path).expanduser()
+    try:
+        stamp = path.stat().st_mtime_ns
+    except OSError:
+        raise MissionError(f"scene file {path}: no such file") from None
+    return _photo_size(str(path), stamp)
+
+
+@functools.lru_cache(maxsize=8)
+def _photo_size(path: str, stamp: int) -> tuple[int, int]:
+    import cv2  # only for a photo; decoding is the one portable way to its size
+    import numpy as np
+
+    image = cv2.imdecode(np.fromfile(path, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise MissionError(f"scene file {path}: not a readable PNG, JPEG or TIFF image")
+    return int(image.shape[1]), int(image.shape[0])
