@@ -1,4 +1,5 @@
-"""``uwmap mission show [FILE] [--set key=value ...]``: print the resolved mission."""
+"""``uwmap mission show [FILE] [--set key=value ...]``: print the resolved mission;
+``uwmap mission random --seed N``: write a valid random one."""
 
 from __future__ import annotations
 
@@ -21,8 +22,52 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_mission_args(show, positional=True)
+    random = actions.add_parser(
+        "random",
+        help="write a valid random mission: 2-16 robots, every path kind, random sizes, "
+        "rotations, speeds, start steps and altitudes, all within the scene",
+        epilog=exit_codes_epilog({0: "the mission is written", 2: None}),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    random.add_argument("--seed", type=int, required=True, metavar="N", help="the draw")
+    random.add_argument(
+        "--robots", type=int, metavar="K", help="team size, 2 to 16 (default: drawn)"
+    )
+    random.add_argument("--scene", metavar="FILE", help="a photo (default: the generated floor)")
+    random.add_argument(
+        "--frames", type=int, default=400, metavar="N", help="at most N frames a robot"
+    )
+    random.add_argument("--out", metavar="FILE", help="write it there (default: print it)")
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.action == "random":
+        return _random(args)
     print(mission_to_toml(mission_from_args(args)), end="")
+    return 0
+
+
+def _random(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from uwmap.common.errors import UsageError
+    from uwmap.mission.model import SceneConfig
+    from uwmap.mission.random_mission import random_mission
+    from uwmap.mission.scene_size import scene_size_px
+
+    if args.frames < 1:
+        raise UsageError(f"--frames {args.frames}: at least 1")
+    size = None
+    scene = str(Path(args.scene).expanduser().resolve()) if args.scene else None
+    if scene is not None:
+        size = scene_size_px(SceneConfig(kind="file", path=scene))
+    mission = random_mission(
+        args.seed, robots=args.robots, scene_path=scene, scene_size_px=size, max_frames=args.frames
+    )
+    text = mission_to_toml(mission)
+    if args.out:
+        Path(args.out).write_text(text, encoding="utf-8")
+        print(f"mission {mission.name}: {len(mission.robots)} robots, written to {args.out}")
+    else:
+        print(text, end="")
     return 0
