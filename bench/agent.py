@@ -30,7 +30,7 @@ from uwmap.mission.loading import load_mission  # noqa: E402
 from uwmap.mission.paths import mission_steps, team_paths  # noqa: E402
 from uwmap.mosaic_source.camera import camera_from_config  # noqa: E402
 from uwmap.mosaic_source.scene_cache import cache_dir, cached_scene  # noqa: E402
-from uwmap.robot_agent.process import build_agent  # noqa: E402
+from uwmap.robot_agent.build import build_agent  # noqa: E402
 
 cv2.setNumThreads(1)
 

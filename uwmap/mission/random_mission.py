@@ -30,9 +30,10 @@ def random_mission(
     scene_size_px: tuple[int, int] | None = None,
     max_frames: int = 400,
 ) -> Mission:
-    """A valid random mission over the default generated scene, or the photo at
-    ``scene_path`` (whose ``scene_size_px`` the caller gives), of ``robots`` robots
-    (default: 2 to 16, drawn). Each robot takes at most ``max_frames`` frames."""
+    """A valid random mission over the generated scene (of ``scene_size_px`` if given,
+    else the default size), or the photo at ``scene_path`` (whose ``scene_size_px`` the
+    caller gives), of ``robots`` robots (default: 2 to 16, drawn). Each robot takes at most
+    ``max_frames`` frames."""
     rng = np.random.default_rng(seed)
     count = int(rng.integers(MIN_ROBOTS, MAX_ROBOTS + 1)) if robots is None else robots
     if not MIN_ROBOTS <= count <= MAX_ROBOTS:
@@ -40,6 +41,8 @@ def random_mission(
     overrides = [f"name=random-{seed}"]
     if scene_path is not None:
         overrides += ["scene.kind=file", f"scene.path={scene_path}"]
+    elif scene_size_px is not None:
+        overrides += [f"scene.width_px={scene_size_px[0]}", f"scene.height_px={scene_size_px[1]}"]
     base = load_mission(None, overrides)
     width, height = scene_size_px or (base.scene.width_px, base.scene.height_px)
     frame = base.camera.frame_px

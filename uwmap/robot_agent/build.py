@@ -1,0 +1,78 @@
+"""The agent of one robot as a mission describes it: its start, its encodings, its
+strategy (pure: no Zenoh; the process and the in-process team both build agents here)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from uwmap.mission.model import Mission
+from uwmap.mission.paths import RobotPath, mission_paths, mission_steps
+from uwmap.robot_agent import pose as P
+from uwmap.robot_agent.agent import RobotAgent
+from uwmap.robot_agent.strategy import make_strategy
+
+
+def own_start_pose(path: RobotPath) -> tuple[float, float, float]:
+    """The robot's known start pose (x_px, y_px, camera angle) from its mission path: the one
+    place that knows where a path begins."""
+    first = path.pose(0)
+    return (first.x_px, first.y_px, P.camera_angle_from_heading(first.heading_rad))
+
+
+REFERENCE_RATE_BPS = 4800.0  # the seed paper's link: below it, the lean Updates
+# slower links get images at half their sides: a whole lean frame would take over 20 steps
+# of the image share of a channel there
+HALF_IMAGE_BELOW_BPS = 1200.0
+
+
+def _lean_on_slow_link(mission: Mission, choice: str, lean: str, below_bps: float) -> bool:
+    """Whether a lean encoding is used: asked for (``lean``), or ``auto`` on a limited link
+    slower than ``below_bps``."""
+    if choice == "auto":
+        return not mission.link.unlimited and mission.link.rate_bps < below_bps
+    return choice == lean
+
+
+def compact_updates(mission: Mission) -> bool:
+    """Whether the agents send compact Updates: asked for, or ``auto`` below 4800 bit/s."""
+    encoding = mission.strategy.update_encoding
+    return _lean_on_slow_link(mission, encoding, "compact", REFERENCE_RATE_BPS)
+
+
+def half_images(mission: Mission) -> bool:
+    """Whether the agents send images at half their sides: asked for, or ``auto`` below
+    1200 bit/s."""
+    return _lean_on_slow_link(mission, mission.strategy.image_size, "half", HALF_IMAGE_BELOW_BPS)
+
+
+def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAgent:
+    """The agent of ``robot`` as the mission describes it (``registration`` may replace the
+    prepare / register functions, for tests)."""
+    mission.robot(robot)  # raises MissionError naming the robots if it is not one of them
+    frame_px = mission.camera.frame_px
+    paths = mission_paths(mission)
+    return RobotAgent(
+        robot,
+        robot_ids=mission.robot_ids,
+        start_pose=own_start_pose(paths[robot]),
+        scales={r.id: r.path.altitude for r in mission.robots},
+        frame_shape=(frame_px, frame_px),
+        strategy=make_strategy(mission.strategy),
+        default_capacity_bytes_per_step=mission.link.rate_bps / 8.0 * mission.clock.step_s,
+        frame_bytes=mission.link.frame_bytes,  # one segment per modem frame
+        jpeg_quality=mission.strategy.jpeg_quality,
+        compact_updates=compact_updates(mission),
+        last_frame_step=mission_steps(list(paths.values()), mission.clock.max_steps) - 1,
+        lean_images=mission.strategy.image_encoding == "lean",
+        half_images=half_images(mission),
+        half_image_quality=mission.strategy.half_image_quality,
+        **registration,  # type: ignore[arg-type]
+    )
+
+
+def frame_vertex(path: RobotPath, last_frame_step: int | None) -> Callable[[int], int | None]:
+    """The own vertex whose frame comes at a step, or None: before the path starts, after
+    it ends, and after the team's last frame (``clock.max_steps``; the drain has none)."""
+    if last_frame_step is None:
+        return path.vertex_at
+    return lambda step: path.vertex_at(step) if step <= last_frame_step else None
