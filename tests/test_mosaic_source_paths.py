@@ -93,3 +93,45 @@ def test_a_photo_scene_places_the_paths_by_the_photos_own_size(tmp_path) -> None
     photo.write_bytes(b"not an image")
     with pytest.raises(MissionError, match="not a readable"):
         mission_paths(load_mission(mission_file))
+
+
+@pytest.mark.parametrize("size", [(512, 512), (600, 2000), (1920, 1080), (8000, 6000)])
+def test_the_reference_paths_fit_any_scene_size(size) -> None:
+    """The paper mission's paths are written for 4416 x 3312 px; on a scene of any other
+    size (four frames a side up) they fit inside it, as many frames as the shorter path
+    holds, at the same speed."""
+    from uwmap.mission.paths import mission_paths
+
+    reference = load_mission(None, [])
+    fitted = load_mission(None, [f"scene.width_px={size[0]}", f"scene.height_px={size[1]}"])
+    paths = mission_paths(fitted)  # raises if a footprint left the scene
+    for robot in reference.robots:
+        path = paths[robot.id]
+        assert 1 <= path.frames <= robot.path.frames
+        steps = np.hypot(*np.diff(path.xy_px, axis=0).T)
+        assert np.allclose(steps, robot.path.speed_px_per_step, rtol=1e-6)
+
+
+def test_on_its_own_size_the_reference_mission_is_as_written() -> None:
+    from uwmap.mission.paths import fitted_robots
+
+    mission = load_mission(None, [])
+    assert fitted_robots(mission, (4416, 3312)) == list(mission.robots)
+
+
+def test_mission_fit_writes_the_paths_a_photo_run_flies(tmp_path) -> None:
+    import cv2
+    from helpers import run_uwmap
+
+    from uwmap.mission.paths import mission_paths
+
+    photo = tmp_path / "floor.png"
+    cv2.imwrite(str(photo), np.random.default_rng(1).integers(0, 255, (900, 1300), np.uint8))
+    out = tmp_path / "fitted.toml"
+    made = run_uwmap("mission", "fit", str(photo), "--out", str(out))
+    assert made.returncode == 0, made.stderr
+    assert "fitted to 1300x900 px" in made.stdout
+    written = mission_paths(load_mission(out))
+    on_photo = mission_paths(load_mission(None, ["scene.kind=file", f"scene.path={photo}"]))
+    for robot, path in on_photo.items():
+        assert np.allclose(written[robot].xy_px, path.xy_px)

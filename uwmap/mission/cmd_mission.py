@@ -38,11 +38,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--frames", type=int, default=400, metavar="N", help="at most N frames a robot"
     )
     random.add_argument("--out", metavar="FILE", help="write it there (default: print it)")
+    fit = actions.add_parser(
+        "fit",
+        help="the mission with its paths fitted to a photo, written out in the photo's "
+        "pixels (positions and sizes scaled, speeds kept, frames cut to what fits)",
+        epilog=exit_codes_epilog({0: "the mission is written", 2: None}),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    fit.add_argument("photo", metavar="PHOTO", help="PNG, JPEG or TIFF of the sea floor")
+    add_mission_args(fit)
+    fit.add_argument("--out", metavar="FILE", help="write it there (default: print it)")
 
 
 def run(args: argparse.Namespace) -> int:
     if args.action == "random":
         return _random(args)
+    if args.action == "fit":
+        return _fit(args)
     print(mission_to_toml(mission_from_args(args)), end="")
     return 0
 
@@ -68,6 +80,39 @@ def _random(args: argparse.Namespace) -> int:
     if args.out:
         Path(args.out).write_text(text, encoding="utf-8")
         print(f"mission {mission.name}: {len(mission.robots)} robots, written to {args.out}")
+    else:
+        print(text, end="")
+    return 0
+
+
+def _fit(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from uwmap.mission.model import Mission
+    from uwmap.mission.paths import fitted_robots, mission_paths
+    from uwmap.mission.scene_size import scene_size_px
+
+    mission = mission_from_args(args)
+    photo = str(Path(args.photo).expanduser().resolve())
+    data = mission.model_dump()
+    data["scene"].update(kind="file", path=photo)
+    on_photo = Mission.model_validate(data)
+    size = scene_size_px(on_photo.scene)
+    if on_photo.scene.paths_fit_from_px is None:  # written in pixels: fit from the mission's size
+        on_photo.scene.paths_fit_from_px = (mission.scene.width_px, mission.scene.height_px)
+    robots = fitted_robots(on_photo, size)
+    data = on_photo.model_dump()
+    data["robots"] = [robot.model_dump() for robot in robots]
+    data["scene"].update(width_px=size[0], height_px=size[1], paths_fit_from_px=None)
+    fitted = Mission.model_validate(data)
+    mission_paths(fitted, size)  # inside the photo, or a MissionError naming the robot
+    text = mission_to_toml(fitted)
+    if args.out:
+        Path(args.out).write_text(text, encoding="utf-8")
+        frames = ", ".join(str(r.path.frames) for r in fitted.robots)
+        print(
+            f"mission {fitted.name} fitted to {size[0]}x{size[1]} px (frames {frames}): {args.out}"
+        )
     else:
         print(text, end="")
     return 0

@@ -27,6 +27,13 @@ class SceneConfig(_Section):
     height_px: int = Field(3312, ge=256, le=32768)
     seed: int = Field(0, ge=0)
     cache_dir: str | None = Field(None, description="default: $XDG_CACHE_HOME/uwmap")
+    paths_fit_from_px: tuple[int, int] | None = Field(
+        None,
+        description="the scene size (width, height) the paths are written for; on a scene "
+        "of another size (a photo) they are fitted to it: positions and pattern sizes "
+        "scaled inside a frame's margin, speeds kept, frames cut to what a shorter path "
+        "holds. None: the paths are used as written",
+    )
 
     @model_validator(mode="after")
     def _file_needs_path(self) -> SceneConfig:

@@ -123,19 +123,7 @@ def path_from_config(
     robot: int, config: PathConfig, *, width_px: int, height_px: int, frame_px: int
 ) -> RobotPath:
     """The robot's path from its mission section, checked to stay inside the scene."""
-    dense = pattern_polyline(
-        kind=config.kind,
-        waypoints_px=config.waypoints_px,
-        center_px=config.center_px,
-        size_px=config.size_px,
-        lanes=config.lanes,
-        turns=config.turns,
-        laps=config.laps,
-        rotation_rad=config.rotation_rad,
-    )
-    if config.kind in ("waypoints", "lawnmower"):
-        dense = round_corners(dense, TURN_RADIUS_PX)
-    xy = resample_by_chord(dense, config.speed_px_per_step, config.frames)
+    xy = _frame_centres(config)
     if config.frames is not None and len(xy) < config.frames:
         raise MissionError(
             f"robot {robot}: path holds {len(xy)} frames at {config.speed_px_per_step} px per "
@@ -150,6 +138,23 @@ def path_from_config(
     )
     check_inside(path, width_px=width_px, height_px=height_px, frame_px=frame_px)
     return path
+
+
+def _frame_centres(config: PathConfig) -> np.ndarray:
+    """The centres of the path's frames, ``speed_px_per_step`` apart (at most ``frames``)."""
+    dense = pattern_polyline(
+        kind=config.kind,
+        waypoints_px=config.waypoints_px,
+        center_px=config.center_px,
+        size_px=config.size_px,
+        lanes=config.lanes,
+        turns=config.turns,
+        laps=config.laps,
+        rotation_rad=config.rotation_rad,
+    )
+    if config.kind in ("waypoints", "lawnmower"):
+        dense = round_corners(dense, TURN_RADIUS_PX)
+    return resample_by_chord(dense, config.speed_px_per_step, config.frames)
 
 
 def mission_steps(paths: list[RobotPath], max_steps: int | None = None) -> int:
@@ -183,7 +188,49 @@ def mission_paths(
     from uwmap.mission.scene_size import scene_size_px as size_of
 
     width, height = scene_size_px or size_of(mission.scene)
-    paths = team_paths(
-        mission.robots, width_px=width, height_px=height, frame_px=mission.camera.frame_px
-    )
+    robots = fitted_robots(mission, (width, height))
+    paths = team_paths(robots, width_px=width, height_px=height, frame_px=mission.camera.frame_px)
     return {path.robot: path for path in paths}
+
+
+def fitted_robots(mission: Mission, scene_size_px: tuple[int, int]) -> list[RobotConfig]:
+    """The robots with their paths fitted to a scene of ``scene_size_px`` when the mission
+    says for which size they are written (``scene.paths_fit_from_px``) and it differs:
+    each coordinate mapped from [m, W - m] to [m, w - m], m half the widest footprint's
+    diagonal, so
+    that a path inside the one scene stays inside the other; pattern sizes scaled alike
+    (a rotated pattern by the smaller factor, keeping its shape); speeds kept, so frames
+    overlap as before, and ``frames`` cut to what a shorter path holds."""
+    source = mission.scene.paths_fit_from_px
+    if source is None or tuple(source) == tuple(scene_size_px):
+        return list(mission.robots)
+    # half the footprint's diagonal: a frame turned any way stays inside
+    widest = max(r.path.altitude for r in mission.robots)
+    margin = mission.camera.frame_px * widest / math.sqrt(2.0)
+    sizes = zip(source, scene_size_px, strict=True)
+    factors = [(to - 2 * margin) / (frm - 2 * margin) for frm, to in sizes]
+    if min(factors) <= 0:
+        raise MissionError(
+            f"scene {scene_size_px[0]}x{scene_size_px[1]} px is too small for these paths: "
+            f"they need more than {2 * margin:.0f} px a side"
+        )
+
+    def point(xy: tuple[float, float]) -> tuple[float, float]:
+        return tuple(margin + (v - margin) * f for v, f in zip(xy, factors, strict=True))
+
+    fitted = []
+    for robot in mission.robots:
+        config = robot.path
+        changes: dict = {"waypoints_px": [point(xy) for xy in config.waypoints_px]}
+        if config.center_px is not None:
+            changes["center_px"] = point(config.center_px)
+        if config.size_px is not None:
+            keep_shape = abs(math.remainder(config.rotation_rad, math.pi / 2)) > 1e-9
+            sx, sy = (min(factors),) * 2 if keep_shape else factors
+            changes["size_px"] = (config.size_px[0] * sx, config.size_px[1] * sy)
+        if config.frames is not None:
+            shorter = config.model_copy(update={**changes, "frames": None})
+            holds = len(_frame_centres(shorter))
+            changes["frames"] = min(config.frames, holds)
+        fitted.append(robot.model_copy(update={"path": config.model_copy(update=changes)}))
+    return fitted
