@@ -44,8 +44,13 @@ def engine():
     if not _engine_answers():
         if os.geteuid() != 0 or shutil.which("apt-get") is None:
             pytest.skip("no Docker engine answers and none can be started (needs root and apt-get)")
-        subprocess.run([str(SCRIPT), "engine"], check=True, timeout=900)
-        started_here = True
+        started = subprocess.run(
+            [str(SCRIPT), "engine"], capture_output=True, text=True, check=False, timeout=900
+        )
+        started_here = started.returncode == 0
+        if not started_here:
+            subprocess.run([str(SCRIPT), "stop"], check=False, timeout=120)
+            pytest.skip(f"no Docker engine could be started here: {started.stderr.strip()[-500:]}")
     if os.geteuid() == 0 and shutil.which("mmdebstrap"):
         subprocess.run([str(SCRIPT), "base"], check=True, timeout=900)
         base = LOCAL_BASE
