@@ -104,3 +104,22 @@ def test_evo_ape_agrees_with_our_position_error(two_runs):
         counts.append(estimate.num_poses)
     evo_mean = float(np.average(errors, weights=counts))
     assert evo_mean == pytest.approx(ours["per_robot"]["1"]["position_mean_px"], rel=0.01)
+
+
+def test_children_we_stop_are_not_reported_as_failed(tmp_path):
+    import sys
+
+    from uwmap.launch.children import ProcessGroup
+
+    group = ProcessGroup(tmp_path)
+    group.start("sleeper", [sys.executable, "-c", "import time; time.sleep(60)"])
+    group.start("fails", [sys.executable, "-c", "raise SystemExit(1)"])
+    assert group.wait({"fails"}, 30) is False  # its own failure
+    assert group.failed().name == "fails"
+    group.stop(grace_s=5)
+    assert group.children[0].returncode not in (None, 0)  # stopped by us ...
+    assert group.failed().name == "fails"  # ... and not the failure named
+    other = ProcessGroup(tmp_path / "b")
+    other.start("sleeper", [sys.executable, "-c", "import time; time.sleep(60)"])
+    other.stop(grace_s=5)
+    assert other.failed() is None

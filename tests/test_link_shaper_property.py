@@ -135,3 +135,22 @@ def test_gate_gives_up_on_a_dead_agent_and_takes_it_back() -> None:
     assert [m.robot for m in gate.missing(4)] == [2]
     gate.on_envelope(2)
     assert gate.missing(4) == []
+
+
+def test_gate_forgives_envelopes_that_never_came_and_waits_for_the_next_step_again() -> None:
+    gate = StepGate((1, 2))
+    gate.processed(0)
+    gate.on_done(1, 0, 3)  # robot 1 announces three envelopes; one is lost on the way
+    gate.on_envelope(1)
+    gate.on_envelope(1)
+    gate.on_done(2, 0, 0)
+    assert "only 2 of its 3 envelopes arrived" in gate.missing(1)[0].describe(1)
+    gate.give_up([1], step=1)
+    assert gate.missing(1) == []
+    gate.processed(1)
+    gate.on_done(1, 1, 5)  # two more announced: the next step waits for exactly those
+    gate.on_done(2, 1, 0)
+    assert [m.robot for m in gate.missing(2)] == [1]
+    gate.on_envelope(1)
+    gate.on_envelope(1)
+    assert gate.missing(2) == []  # not stuck a whole timeout on the lost one

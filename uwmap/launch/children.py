@@ -28,6 +28,7 @@ class Child:
     argv: list[str]
     log_path: Path
     process: subprocess.Popen
+    stopped: bool = False  # we signalled it: its exit code is ours, not a failure
 
     @property
     def returncode(self) -> int | None:
@@ -47,6 +48,7 @@ def stop_children(children: Sequence[Child], grace_s: float = 10.0) -> None:
         if not alive:
             return
         for child in alive:
+            child.stopped = True
             with contextlib.suppress(ProcessLookupError):
                 child.process.send_signal(sig)
         deadline = time.monotonic() + grace_s
@@ -79,10 +81,11 @@ class ProcessGroup:
         return child
 
     def failed(self) -> Child | None:
-        """The first child that exited with an error, if any."""
+        """The first child that exited with an error, if any (one we stopped did not:
+        SIGINT, SIGTERM or SIGKILL from us is no failure of its own)."""
         for child in self.children:
             code = child.returncode
-            if code is not None and code != 0:
+            if code is not None and code != 0 and not child.stopped:
                 return child
         return None
 

@@ -93,7 +93,15 @@ class StepGate:
             self._members = set(alive or ())
         self._first_tick_seen = True
 
-    def give_up(self, robots: list[int]) -> None:
-        """Stop waiting for ``robots`` until they report again."""
+    def give_up(self, robots: list[int], step: int | None = None) -> None:
+        """Stop waiting for ``robots``: one that did not report ``step - 1`` until it
+        reports again; one that reported it but whose announced envelopes did not all
+        arrive is forgiven them (counting goes on from what arrived), else every later
+        step would wait the whole timeout for envelopes that will never come."""
         for robot in robots:
-            self._robots[robot].absent = True
+            state = self._robots[robot]
+            reported = step is not None and state.done_step is not None
+            if reported and state.done_step >= step - 1:
+                state.base = state.received - state.tx_total
+            else:
+                state.absent = True

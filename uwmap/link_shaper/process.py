@@ -119,7 +119,7 @@ class _Loop:
                             m.describe(tick.step),
                             self.timeout_s,
                         )
-                    self.gate.give_up([m.robot for m in missing])
+                    self.gate.give_up([m.robot for m in missing], tick.step)
             self.pending.popleft()
             self._process(tick)
 

@@ -42,6 +42,7 @@ from uwmap.viewer import NullViewer, Viewer
 log = logging.getLogger("uwmap.agent")
 
 POLL_S = 0.05
+LATE_REPORT_STEPS = 16  # how many steps back a late backlog report is still matched
 
 
 @dataclass
@@ -65,6 +66,10 @@ class StepLoop:
     done_step: int = -1
     timeouts: int = 0
     finished: bool = False
+    # deliveries a backlog report announced after its step had run without it (timed
+    # out): they are read with the next step's, not left to shift every later step
+    late: int = 0
+    read_unreported: dict[int, int] = field(default_factory=dict)  # step -> read, no report
 
     def bad(self, reason: str) -> None:
         self.agent.state.counters.bad_messages[reason] += 1
@@ -91,8 +96,12 @@ class StepLoop:
 
     def on_backlog(self, data: bytes) -> None:
         report = BacklogReport.decode(data)
-        if report.robot == self.agent.state.robot and report.step > self.done_step:
+        if report.robot != self.agent.state.robot:
+            return
+        if report.step > self.done_step:
             self.backlog = report
+        elif report.step in self.read_unreported:  # its step ran without it
+            self.late += max(0, report.delivered - self.read_unreported.pop(report.step))
 
     def on_rx(self, data: bytes) -> None:
         self.rx.append(data)
@@ -106,7 +115,7 @@ class StepLoop:
         have_link = not self.lockstep or (
             self.backlog is not None
             and self.backlog.step == k
-            and len(self.rx) >= self.backlog.delivered
+            and len(self.rx) >= self.backlog.delivered + self.late
         )
         if have_frame and have_link:
             self._run()
@@ -128,7 +137,15 @@ class StepLoop:
             vertex = self.vertex_at(k)
             frame = (vertex, self.frame.mission_time_s, self.frame.image)
         backlog = self.backlog if self.backlog is not None and self.backlog.step == k else None
-        count = backlog.delivered if (backlog is not None and self.lockstep) else len(self.rx)
+        if backlog is not None and self.lockstep:
+            count = backlog.delivered + self.late
+        else:  # no report (timed out, or realtime): all that is there
+            count = len(self.rx)
+            if self.lockstep:
+                self.read_unreported[k] = max(0, count - self.late)
+                for old in [s for s in self.read_unreported if s < k - LATE_REPORT_STEPS]:
+                    del self.read_unreported[old]
+        self.late = 0
         received = [self.rx.popleft() for _ in range(min(count, len(self.rx)))]
         sent = self.agent.step(k, frame=frame, received=received, backlog=backlog)
         for envelope in sent:
