@@ -173,3 +173,31 @@ def test_a_robot_may_join_late_and_another_leave_early(tmp_path, clock):
     assert late["gap_bridges"] == 1  # its first frame was not its vertex 0
     assert late["graph_at_end"]["peer_edges_received"] > 0  # robot 1's edges, sent again
     assert "clock.json" in {p.name for p in run_dir.iterdir()}
+
+
+def test_an_agent_announces_itself_only_once_it_hears_the_shaper(tmp_path):
+    """The source starts the clock when every agent is up; an agent is up only once it
+    hears the shaper, so a started clock means the agents and the shaper reach each other."""
+    from helpers import AliveTokens, PrivateZenoh
+
+    mission = tmp_path / "m.toml"
+    mission.write_text(
+        crossing_mission("hear", tmp_path / "cache", speed_px_per_step=16.0, frames=5)
+    )
+    keys = MissionKeys("hear")
+    net = PrivateZenoh.on_free_port()
+    common = ["--mission", str(mission), *net.child_args()]
+    with (
+        net.open() as session,
+        AliveTokens(session, keys) as alive,
+        UwmapProcesses(tmp_path / "logs", common=common) as procs,
+    ):
+        procs.start("agent", "agent", "--robot", "1", "--out", str(tmp_path / "run"))
+        procs.wait_for(lambda: "waiting for the shaper" in procs.log("agent"), 60, "the wait")
+        time.sleep(1.0)
+        assert not alive.up("agent/1")
+        token = session.liveliness().declare_token(keys.alive("shaper"))  # a shaper appears
+        try:
+            procs.wait_for(lambda: alive.up("agent/1"), 30, "the agent's token")
+        finally:
+            token.undeclare()

@@ -26,8 +26,8 @@ from pathlib import Path
 from uwmap.common.claim import claim_robot
 from uwmap.common.connection import ConnectionOptions
 from uwmap.common.errors import EXIT_INTERRUPTED, EXIT_OK, WireError
-from uwmap.common.keys import agent_process
-from uwmap.common.liveliness import SourceWatch
+from uwmap.common.keys import SHAPER, agent_process
+from uwmap.common.liveliness import SourceWatch, TokenWatch
 from uwmap.common.process import ProcessLink, process_link
 from uwmap.common.run_layout import robot_dir
 from uwmap.common.wire import BacklogReport, CameraFrame, ClockTick, DoneReport, Envelope
@@ -200,6 +200,7 @@ def main(
         link.subscribe(keys.camera(robot), "camera")
         link.subscribe(keys.modem_rx(robot), "rx")
         link.subscribe(keys.modem_backlog(robot), "backlog")
+        _wait_for_shaper(link, AGENT_WAIT_FACTOR * mission.clock.done_timeout_s)
         link.announce(agent_process(robot))
         source = link.watch_source()
         view.start()
@@ -213,6 +214,23 @@ def main(
         code = EXIT_OK if loop.finished else EXIT_INTERRUPTED
     view.finish()  # the final solve of write_outputs, on the map
     return code
+
+
+def _wait_for_shaper(link: ProcessLink, timeout_s: float) -> None:
+    """Announce only once the shaper is heard: the source starts the clock when every
+    agent is up, and so knows each agent and the shaper reach one another."""
+    shaper = TokenWatch(link.session, link.keys.alive(SHAPER))
+    try:
+        if not shaper.seen.wait(1.0):  # its token, if up, arrives with the history
+            log.info("waiting for the shaper")
+        deadline = time.monotonic() + timeout_s
+        while not shaper.seen.is_set() and not link.stop.is_set():
+            if time.monotonic() > deadline:
+                log.warning("no sign of the shaper after %.0f s; going on", timeout_s)
+                return
+            shaper.seen.wait(0.1)
+    finally:
+        shaper.undeclare()
 
 
 def _run(link: ProcessLink, loop: StepLoop, source: SourceWatch) -> bool:
