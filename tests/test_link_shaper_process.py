@@ -54,7 +54,7 @@ class Inbox:
             return all((r, step) in self.backlogs for r in (1, 2, 3, 4)) and step in self.stats
 
 
-def test_shaper_process_lockstep_deliveries_backlogs_and_sigint(tmp_path: Path) -> None:
+def test_shaper_process_lockstep_deliveries_backlogs_and_the_final_tick(tmp_path: Path) -> None:
     net = PrivateZenoh.on_free_port()
     mission = f"shapertest{net.endpoint.rsplit(':', 1)[1]}"
     keys = MissionKeys(mission)
@@ -122,9 +122,16 @@ def test_shaper_process_lockstep_deliveries_backlogs_and_sigint(tmp_path: Path) 
         done(2, (1, 2, 3))
         session.put(keys.clock, ClockTick(3, 3.0).encode())
         procs.wait_for(lambda: inbox.step_done(3), 10, "step 3 reports despite a dead agent")
+        # The last step's traffic: the final tick ends the mission, and nobody would read
+        # a delivery made at it, so it makes none (the bytes stay in flight at the end).
+        delivered_before = len(inbox.rx)
+        send(1, 2, 50, PRIORITY_GRAPH)
+        done(3, (1, 2, 3))
+        session.put(keys.clock, ClockTick(4, 4.0, final=True).encode())
+        procs.wait_for(lambda: shaper.poll() is not None, 30, "the shaper's end at the final tick")
+        assert len(inbox.rx) == delivered_before
         for pub in tx.values():
             pub.undeclare()
-        procs.stop()  # SIGINT: the shaper writes its accounting and exits 0
     assert shaper.returncode == 0, procs.logs()
     log = procs.log("shaper")
     assert "uwmap shaper: warning: robot 4 did not report step 2 done" in log, log
@@ -133,3 +140,4 @@ def test_shaper_process_lockstep_deliveries_backlogs_and_sigint(tmp_path: Path) 
     assert {row["step"] for row in rows} == {0, 1, 2, 3}
     totals = json.loads((tmp_path / LINK_TOTALS_FILE).read_text())
     assert totals["end_to_end"]["delivered_bytes"] == 1092
+    assert totals["in_flight_at_end_bytes"] == 50

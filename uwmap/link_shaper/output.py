@@ -11,8 +11,11 @@ from uwmap.link_shaper.accounting import Counters
 from uwmap.link_shaper.stats_wire import StatsReport
 
 
-def write_accounting(out_dir: Path, reports: list[StatsReport], totals: Counters) -> None:
-    """``link_stats.jsonl`` (every channel's row of every step) and ``link_totals.json``."""
+def write_accounting(
+    out_dir: Path, reports: list[StatsReport], totals: Counters, in_flight_bytes: int = 0
+) -> None:
+    """``link_stats.jsonl`` (every channel's row of every step) and ``link_totals.json``
+    (``in_flight_at_end_bytes``: what was still on its way when the mission ended)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     refusals: dict[str, dict[str, int]] = {}
     with (out_dir / LINK_STATS_FILE).open("w", encoding="utf-8") as stream:
@@ -24,5 +27,10 @@ def write_accounting(out_dir: Path, reports: list[StatsReport], totals: Counters
                 entry = refusals.setdefault(refusal.reason, {"msgs": 0, "bytes": 0})
                 entry["msgs"] += refusal.msgs
                 entry["bytes"] += refusal.bytes
-    summary = {"steps": len(reports), "end_to_end": asdict(totals), "refusals": refusals}
+    summary = {
+        "steps": len(reports),
+        "end_to_end": asdict(totals),
+        "in_flight_at_end_bytes": in_flight_bytes,
+        "refusals": refusals,
+    }
     (out_dir / LINK_TOTALS_FILE).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")

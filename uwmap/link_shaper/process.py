@@ -146,6 +146,9 @@ class _Loop:
         stale = self.last_step is not None and tick.step <= self.last_step
         if stale and not tick.final:
             return  # a repeated tick: already done
+        if tick.final:  # no step follows: what is on its way stays there, read by nobody
+            self.finished = True
+            return
         output = self.shaper.advance(tick.step, tick.mission_time_s)
         for dst, envelope in output.deliveries:
             self.rx[dst].put(envelope)
@@ -190,7 +193,7 @@ def main(
         source = link.watch_source()
         source_gone = _run(link, loop, source)
         if out_dir is not None:  # before the token drops: the source waits for it
-            write_accounting(out_dir, loop.reports, shaper.totals)
+            write_accounting(out_dir, loop.reports, shaper.totals, shaper.queued_bytes())
     if loop.bad_control:
         log.warning("ignored malformed control messages: %s", loop.bad_control)
     if source_gone:
