@@ -153,3 +153,19 @@ def test_an_agent_takes_mutated_peer_traffic_without_harm():
 def test_an_agent_takes_a_hundred_thousand_mutated_envelopes_without_harm():
     bad = _agent_under_fire(SLOW)
     assert sum(bad.values()) > 0, bad
+
+
+@pytest.mark.parametrize("side, reason", [(4000, "wrong_frame_size"), (60000, "bad_jpeg")])
+def test_a_jpeg_bomb_is_refused_from_its_header_without_decoding(side, reason):
+    import time
+
+    from uwmap.robot_agent.codec import check_jpeg, encode_jpeg
+
+    jpeg = bytearray(encode_jpeg(np.full((16, 16), 90, np.uint8), 30))
+    sof = next(i for i in range(2, len(jpeg) - 1) if jpeg[i] == 0xFF and jpeg[i + 1] == 0xC0)
+    jpeg[sof + 5 : sof + 9] = side.to_bytes(2, "big") * 2  # side x side declared
+    started = time.perf_counter()
+    with pytest.raises(WireError) as refused:
+        check_jpeg(bytes(jpeg), (16, 16))
+    assert refused.value.reason == reason  # past Pillow's bomb limit: unreadable header
+    assert time.perf_counter() - started < 0.5  # nothing of that size was decoded

@@ -21,6 +21,7 @@ Decoding validates everything and raises ``WireError`` with a reason tag to coun
 
 from __future__ import annotations
 
+import io
 import math
 import struct
 from collections.abc import Collection
@@ -276,12 +277,27 @@ def check_jpeg(jpeg: bytes, frame_shape: tuple[int, int]) -> np.ndarray:
     """The grey frame in ``jpeg``; raises ``WireError`` unless it decodes to the frame size."""
     if len(jpeg) < 4 or jpeg[:2] != b"\xff\xd8":
         raise WireError("bad_jpeg", "no JPEG start marker")
+    declared = _declared_shape(jpeg)  # from the header: a bomb is refused undecoded
+    if declared != tuple(frame_shape):
+        raise WireError("wrong_frame_size", f"image {declared}, frames are {frame_shape}")
     image = cv2.imdecode(np.frombuffer(jpeg, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
     if image is None:
         raise WireError("bad_jpeg", "JPEG does not decode")
     if image.shape != tuple(frame_shape):
         raise WireError("wrong_frame_size", f"image {image.shape}, frames are {frame_shape}")
     return image
+
+
+def _declared_shape(jpeg: bytes) -> tuple[int, int]:
+    """(rows, cols) as the JPEG's frame header declares them, read without decoding."""
+    from PIL import Image  # Pillow reads the header alone
+
+    try:
+        with Image.open(io.BytesIO(jpeg)) as header:
+            cols, rows = header.size
+    except Exception as exc:  # Pillow raises many kinds on garbage, bombs included
+        raise WireError("bad_jpeg", f"JPEG header unreadable: {type(exc).__name__}") from None
+    return rows, cols
 
 
 def encode_jpeg(image: np.ndarray, quality: int) -> bytes:
