@@ -42,10 +42,12 @@ class ConnectionOptions:
         return args
 
 
-def add_connection_args(parser: argparse.ArgumentParser) -> None:
-    """Add the shared Zenoh flags to ``parser``."""
+def add_connection_args(parser: argparse.ArgumentParser, *, mode: bool = True) -> None:
+    """Add the shared Zenoh flags to ``parser`` (``mode=False``: no ``--mode``, for a
+    command that has only one, as ``uwmap router``)."""
     group = parser.add_argument_group("zenoh")
-    group.add_argument("--mode", choices=["peer", "client", "router"], default="peer")
+    if mode:
+        group.add_argument("--mode", choices=["peer", "client", "router"], default="peer")
     group.add_argument(
         "--connect",
         "-e",
@@ -85,10 +87,12 @@ def parse_cfg(item: str) -> tuple[str, str]:
     return key.strip(), value.strip()
 
 
-def connection_from_args(args: argparse.Namespace) -> ConnectionOptions:
-    """The connection options given on the command line."""
+def connection_from_args(
+    args: argparse.Namespace, *, mode: ZenohMode | None = None
+) -> ConnectionOptions:
+    """The connection options given on the command line (``mode``: instead of ``--mode``)."""
     return ConnectionOptions(
-        mode=args.mode,
+        mode=mode or args.mode,
         connect=tuple(args.connect),
         listen=tuple(args.listen),
         multicast_scouting=not args.no_multicast_scouting,

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import queue
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 
 import zenoh
@@ -19,6 +19,7 @@ import zenoh
 from uwmap.common.connection import ConnectionOptions
 from uwmap.common.keys import MissionKeys
 from uwmap.common.liveliness import SourceWatch
+from uwmap.common.presence import Presence
 from uwmap.common.session import declare_lossless_publisher, open_session, stop_on_signals
 
 Sample = tuple[str, str, bytes]  # (kind given at subscription, key expression, payload)
@@ -67,6 +68,19 @@ class ProcessLink:
     def keep(self, declared: object) -> None:
         """Undeclare ``declared`` (a token, a subscriber) with the rest when the link closes."""
         self._declared.append(declared)
+
+    def presence(self, expected: Iterable[str] = ()) -> Presence:
+        """A ``Presence`` of ``expected`` (``agent/2``, ``shaper``), kept up to date from
+        every liveliness token of the mission, those alive already included."""
+        presence = Presence(expected)
+
+        def follow(sample: zenoh.Sample) -> None:
+            name = self.keys.process_of(str(sample.key_expr))
+            if name is not None:
+                presence.update(name, sample.kind == zenoh.SampleKind.PUT)
+
+        self.on_sample(self.keys.alive_all, follow, liveliness=True)
+        return presence
 
     def watch_source(self) -> SourceWatch:
         """Follow the mission source's token (an agent or the shaper ends when it drops)."""

@@ -8,12 +8,13 @@ mission time of the frame in seconds, which names the vertex within one robot's 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
 
 from uwmap.common.errors import UwmapError
+from uwmap.common.run_layout import vertex_at_time
 
 
 def write_tum(path: Path, rows: Iterable[tuple[float, float, float, float]]) -> None:
@@ -43,3 +44,18 @@ def read_tum(path: Path) -> np.ndarray:
     # yaw of a general quaternion: exact for rotations about z only
     heading = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy**2 + qz**2))
     return np.column_stack([table[:, 0], table[:, 1], table[:, 2], heading])
+
+
+def read_vertex_poses(
+    files: Mapping[int, Path], start_steps: Mapping[int, int], step_s: float
+) -> tuple[dict[tuple[int, int], tuple[float, float, float]], dict[tuple[int, int], float]]:
+    """Each owner's TUM file read as vertex poses keyed (owner, vertex) (the timestamp names
+    the vertex, ``run_layout.vertex_at_time``), and the mission time of each."""
+    poses: dict[tuple[int, int], tuple[float, float, float]] = {}
+    times: dict[tuple[int, int], float] = {}
+    for owner, path in files.items():
+        for time_s, x_px, y_px, heading_rad in read_tum(path):
+            key = (owner, vertex_at_time(start_steps[owner], time_s, step_s))
+            poses[key] = (x_px, y_px, heading_rad)
+            times[key] = time_s
+    return poses, times

@@ -43,8 +43,8 @@ def run(args: argparse.Namespace) -> int:
     results = {}
     for strategy in STRATEGY_NAMES:
         mission = mission_for_strategy(base, strategy)
-        outcome = run_processes(mission, out_dir / strategy, show_progress=not args.quiet)
-        results[strategy] = evaluate_run(mission, outcome.out_dir)
+        run_processes(mission, out_dir / strategy, show_progress=not args.quiet)
+        results[strategy] = evaluate_run(mission, out_dir / strategy)
         print(summary_line(results[strategy]))
     (out_dir / EXPERIMENT_FILE).write_text(json.dumps(results, indent=2) + "\n")
     table = [ERROR_HEADER, *(error_row(name, results[name]) for name in STRATEGY_NAMES)]

@@ -10,8 +10,12 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from uwmap.common.errors import EXIT_FAILURE, EXIT_TIMEOUT, exit_codes_epilog
+
+if TYPE_CHECKING:
+    from uwmap.mission.model import Mission
 
 EPILOG = exit_codes_epilog(
     {
@@ -40,14 +44,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from uwmap.common.errors import UwmapError, WaitTimeout
-    from uwmap.common.run_layout import mission_file
     from uwmap.launch.recording import merge_recordings, process_recordings
     from uwmap.launch.report import summary_line
     from uwmap.launch.results import evaluate_run
-    from uwmap.mission.loading import load_mission
 
     run_dir: Path = args.run_dir
-    missing = _wait_for_outputs(run_dir, args.wait)
+    mission, missing = _wait_for_outputs(run_dir, args.wait)
     if missing and args.wait > 0:
         raise WaitTimeout(f"{run_dir}: the run did not finish in {args.wait:g} s: no {missing[0]}")
     if missing:
@@ -55,7 +57,6 @@ def run(args: argparse.Namespace) -> int:
             f"no {missing[0]}: every process of the run writes into the folder it is given "
             f"with --out {run_dir} (the source: the mission, the truth, the clock's summary)"
         )
-    mission = load_mission(str(mission_file(run_dir)), [])
     metrics = evaluate_run(mission, run_dir)
     print(summary_line(metrics))
     print(f"report: {run_dir / 'report.md'}")
@@ -67,18 +68,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _wait_for_outputs(run_dir: Path, wait_s: float) -> list[str]:
-    """Until the source's clock summary is in ``run_dir`` (or ``wait_s`` passed); what
-    of the run's outputs is still missing."""
-    from uwmap.common.run_layout import CLOCK_FILE
-
-    deadline = time.monotonic() + wait_s
-    while not (run_dir / CLOCK_FILE).is_file() and time.monotonic() < deadline:
-        time.sleep(0.5)
-    return _missing_outputs(run_dir)
-
-
-def _missing_outputs(run_dir: Path) -> list[str]:
+def _wait_for_outputs(run_dir: Path, wait_s: float) -> tuple[Mission | None, list[str]]:
+    """Until the source's clock summary is in ``run_dir`` (or ``wait_s`` passed): the
+    run's mission, and what of the run's outputs is still missing."""
     from uwmap.common.errors import UwmapError
     from uwmap.common.run_layout import (
         CLOCK_FILE,
@@ -89,13 +81,16 @@ def _missing_outputs(run_dir: Path) -> list[str]:
     )
     from uwmap.mission.loading import load_mission
 
+    deadline = time.monotonic() + wait_s
+    while not (run_dir / CLOCK_FILE).is_file() and time.monotonic() < deadline:
+        time.sleep(0.5)
     path = mission_file(run_dir)
     if not path.is_file():
-        return [str(path)]
+        return None, [str(path)]
     try:
         mission = load_mission(str(path), [])
     except UwmapError:
-        return [f"{path} (readable)"]
+        return None, [f"{path} (readable)"]
     wanted = [run_dir / CLOCK_FILE, run_dir / LINK_TOTALS_FILE]
     wanted += [robot_dir(run_dir, robot) / COUNTERS_FILE for robot in mission.robot_ids]
-    return [str(p) for p in wanted if not p.is_file()]
+    return mission, [str(p) for p in wanted if not p.is_file()]

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import logging
 
+from uwmap.common.connection import add_connection_args, connection_from_args
 from uwmap.common.errors import exit_codes_epilog
 
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"  # Zenoh's own default router port, on every interface
@@ -21,47 +22,20 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--listen",
-        "-l",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help=f"endpoint to listen on (repeatable; default: {DEFAULT_LISTEN})",
-    )
-    parser.add_argument(
-        "--connect",
-        "-e",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="another router to join, e.g. tcp/10.0.0.1:7447 (repeatable)",
-    )
-    parser.add_argument(
-        "--no-multicast-scouting",
-        action="store_true",
-        help="do not answer or send UDP multicast scouting",
-    )
-    parser.add_argument(
-        "--cfg",
-        action="append",
-        default=[],
-        metavar="KEY:VALUE",
-        help="any other Zenoh setting: a configuration path and a JSON5 value (repeatable)",
-    )
+    """The shared Zenoh flags but ``--mode``: ``--listen`` (default ``DEFAULT_LISTEN``),
+    ``--connect`` another router, ``--no-multicast-scouting``, ``--cfg``."""
+    add_connection_args(parser, mode=False)
+    parser.description = f"{parser.description}; it listens on {DEFAULT_LISTEN} unless told"
 
 
 def run(args: argparse.Namespace) -> int:
-    from uwmap.common.connection import ConnectionOptions, parse_cfg
+    import dataclasses
+
     from uwmap.common.session import open_session, stop_on_signals
 
-    options = ConnectionOptions(
-        mode="router",
-        connect=tuple(args.connect),
-        listen=tuple(args.listen) or (DEFAULT_LISTEN,),
-        multicast_scouting=not args.no_multicast_scouting,
-        config=tuple(parse_cfg(item) for item in args.cfg),
-    )
+    options = connection_from_args(args, mode="router")
+    if not options.listen:
+        options = dataclasses.replace(options, listen=(DEFAULT_LISTEN,))
     stop = stop_on_signals()
     with open_session(options) as session:
         endpoints = ", ".join(options.listen)

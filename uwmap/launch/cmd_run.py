@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     viewer_args: list[str] = []
     if record or live:
         viewer_args = _start_recording(args, mission, out_dir, record=record)
-    outcome = run_processes(
+    run_processes(
         mission,
         out_dir,
         viewer_args=viewer_args,
@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
         recording = merge_recordings(out_dir, remove_parts=True)
         if args.viewer_save:
             shutil.copyfile(recording, args.viewer_save)
-    metrics = evaluate_run(mission, outcome.out_dir)
+    metrics = evaluate_run(mission, out_dir)
     print(summary_line(metrics))
     print(f"report: {report_file(out_dir)}")
     if recording is not None:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 from uwmap.link_shaper.factory import shaper_from_link_config
 from uwmap.mission.model import Mission
+from uwmap.mission.paths import RobotPath
 from uwmap.mosaic_source.world import World
 from uwmap.robot_agent.agent import RobotAgent
 from uwmap.robot_agent.build import build_agent
@@ -23,10 +24,11 @@ from uwmap.robot_agent.build import build_agent
 
 @dataclass
 class TeamRun:
-    """What an in-process run leaves: the agents as they ended, and per robot the vertices
-    whose frames it took."""
+    """What an in-process run leaves: the agents as they ended, the paths they flew, and
+    per robot the vertices whose frames it took."""
 
     agents: dict[int, RobotAgent]
+    paths: list[RobotPath]
     frames_taken: dict[int, list[int]] = field(default_factory=dict)
     steps: int = 0
 
@@ -40,7 +42,7 @@ def run_team(
     world = World.from_mission(mission)
     shaper = shaper_from_link_config(mission.link, mission.robot_ids, mission.clock.step_s)
     agents = {robot: build_agent(mission, robot) for robot in mission.robot_ids}
-    run = TeamRun(agents, {robot: [] for robot in mission.robot_ids})
+    run = TeamRun(agents, world.paths, {robot: [] for robot in mission.robot_ids})
     for step in range(world.steps):
         time_s = step * mission.clock.step_s
         output = shaper.advance(step, time_s)

@@ -17,9 +17,8 @@ from uwmap.common.run_layout import (
     report_file,
     robot_dir,
     trajectory_file,
-    vertex_at_time,
 )
-from uwmap.common.tum import read_tum
+from uwmap.common.tum import read_vertex_poses
 from uwmap.launch.evaluation import MapErrors, Poses, map_errors, team_errors, vertex_errors
 from uwmap.launch.link_summary import load_link_table
 from uwmap.launch.mosaic_sheet import compose_mosaics
@@ -32,21 +31,13 @@ from uwmap.mosaic_source.truth_log import read_clock, read_truth
 def load_map(out_dir: Path, holder: int, mission: Mission) -> tuple[Poses, dict]:
     """Robot ``holder``'s final map: every vertex it holds, keyed (owner, vertex), and
     the mission time of each."""
-    poses: dict[tuple[int, int], tuple[float, float, float]] = {}
-    times: dict[tuple[int, int], float] = {}
     folder = robot_dir(out_dir, holder)
     files = {o: trajectory_file(folder, o) for o in mission.robot_ids}
     files = {owner: path for owner, path in files.items() if path.exists()}
     if not files:
         raise UwmapError(f"{folder}: agent {holder} wrote no trajectories")
-    step_s = mission.clock.step_s
-    for owner, path in files.items():
-        start_step = mission.robot(owner).path.start_step
-        for time_s, x_px, y_px, heading_rad in read_tum(path):
-            vertex = vertex_at_time(start_step, time_s, step_s)
-            poses[(owner, vertex)] = (x_px, y_px, heading_rad)
-            times[(owner, vertex)] = time_s
-    return poses, times
+    starts = {robot.id: robot.path.start_step for robot in mission.robots}
+    return read_vertex_poses(files, starts, mission.clock.step_s)
 
 
 def load_counters(out_dir: Path, robot: int) -> dict:

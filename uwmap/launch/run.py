@@ -32,16 +32,6 @@ STARTUP_TIMEOUT_S = 60.0
 SHUTDOWN_TIMEOUT_S = 120.0
 
 
-@dataclass(frozen=True)
-class RunOutcome:
-    """What a finished run left behind."""
-
-    out_dir: Path
-    steps: int
-    mission_s: float
-    wall_s: float
-
-
 def mission_for_strategy(mission: Mission, strategy: str | None) -> Mission:
     """The mission with ``strategy`` applied; ``full`` runs on an unlimited link (the
     seed's Full Comms baseline), still accounting every byte against capacity."""
@@ -81,7 +71,7 @@ def run_processes(
     viewer_args: list[str] | None = None,
     recording_dir: Path | None = None,
     show_progress: bool = True,
-) -> RunOutcome:
+) -> None:
     """Start source, shaper and one agent per robot, each writing into ``out_dir``, and
     wait for the mission to end. A failing child stops the others and raises UwmapError
     after printing its last log lines. Every child gets ``viewer_args`` and, with a
@@ -100,14 +90,13 @@ def run_processes(
     record = MissionRecord(keys)
     steps = clock_steps(mission, list(mission_paths(mission).values()))
     progress = ProgressLine(steps, f"{mission.name}/{mission.strategy.name}")
-    started = time.monotonic()
     with open_session(hub) as session:
         subscribers = record.subscribe(session)
         try:
             children.start_shaper_and_agents(mission, out_dir)
             _wait_for_startup(children.group, record, mission.robot_ids)
             children.start("source", "source", "--out", str(out_dir))
-            last_tick = _follow_mission(children.group, record, progress if show_progress else None)
+            _follow_mission(children.group, record, progress if show_progress else None)
             _wait_for_exit(children.group)
             record.drain(timeout_s=0.0)
         except BaseException:
@@ -117,9 +106,6 @@ def run_processes(
             if show_progress:
                 progress.finish()
             del subscribers
-    wall_s = time.monotonic() - started
-    steps_run = last_tick.step if last_tick is not None else 0
-    return RunOutcome(out_dir, steps_run, steps_run * mission.clock.step_s, wall_s)
 
 
 def _child_connection(endpoint: str) -> list[str]:

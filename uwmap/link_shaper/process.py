@@ -15,11 +15,9 @@ import time
 from collections import deque
 from pathlib import Path
 
-import zenoh
-
 from uwmap.common.connection import ConnectionOptions
 from uwmap.common.errors import EXIT_OK, WireError
-from uwmap.common.keys import SHAPER
+from uwmap.common.keys import SHAPER, agent_process
 from uwmap.common.liveliness import SourceWatch
 from uwmap.common.process import ProcessLink, process_link
 from uwmap.common.wire import ClockTick, DoneReport, TruthPose
@@ -71,8 +69,7 @@ class _Loop:
         self.timeout_s = mission.clock.done_timeout_s
         self.shaper = shaper
         self.gate = StepGate(shaper.topology.robots, open_team=mission.clock.team == "open")
-        self.alive_agents: set[int] = set()  # from the agents' liveliness tokens
-        self._alive_lock = threading.Lock()
+        self.presence = link.presence()  # whose agents are up (an open team's members)
         self.pending: deque[tuple[ClockTick, float]] = deque()  # tick, wall time it came
         self.last_step: int | None = None
         self.finished = False
@@ -127,17 +124,6 @@ class _Loop:
         """Whether the final tick has come (it may still wait at the gate)."""
         return any(tick.final for tick, _ in self.pending)
 
-    def on_alive(self, sample: zenoh.Sample) -> None:
-        """An agent's liveliness token came or went (on Zenoh's thread)."""
-        name = self.keys.process_of(str(sample.key_expr)) or ""
-        robot = name.removeprefix("agent/")
-        if name.startswith("agent/") and robot.isdigit():
-            with self._alive_lock:
-                if sample.kind == zenoh.SampleKind.PUT:
-                    self.alive_agents.add(int(robot))
-                else:
-                    self.alive_agents.discard(int(robot))
-
     def heard_step(self) -> int | None:
         """The last step the clock announced (pending or processed)."""
         return self.pending[-1][0].step if self.pending else self.last_step
@@ -158,8 +144,10 @@ class _Loop:
         self.stats.put(output.stats.encode())
         self.reports.append(output.stats)
         log_stats(self.viewer, output.stats)
-        with self._alive_lock:
-            alive = set(self.alive_agents)
+        alive = None  # who is up matters to the gate at the first tick only
+        if self.last_step is None:
+            robots = self.shaper.topology.robots
+            alive = {r for r in robots if self.presence.alive(agent_process(r))}
         self.gate.processed(tick.step, alive)
         self.last_step = tick.step
         self.finished = tick.final
@@ -185,7 +173,6 @@ def main(
         link.subscribe(keys.clock, "clock")
         link.subscribe(keys.modem_tx_all, "tx")
         link.subscribe(keys.agent_done_all, "done")
-        link.on_sample(keys.alive_all, loop.on_alive, liveliness=True)
         if mission.link.propagation_delay:
             for robot in mission.robot_ids:
                 link.subscribe(keys.truth(robot), "truth")

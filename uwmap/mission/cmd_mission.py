@@ -93,17 +93,18 @@ def _fit(args: argparse.Namespace) -> int:
     from uwmap.mission.scene_size import scene_size_px
 
     mission = mission_from_args(args)
-    photo = str(Path(args.photo).expanduser().resolve())
+    scene = mission.scene
+    photo = scene.model_copy(
+        update={"kind": "file", "path": str(Path(args.photo).expanduser().resolve())}
+    )
+    size = scene_size_px(photo)
+    # paths written in pixels are fitted from the size of the mission's own scene
+    source = scene.paths_fit_from_px or (scene.width_px, scene.height_px)
+    robots = fitted_robots(mission, size, from_px=source)
     data = mission.model_dump()
-    data["scene"].update(kind="file", path=photo)
-    on_photo = Mission.model_validate(data)
-    size = scene_size_px(on_photo.scene)
-    if on_photo.scene.paths_fit_from_px is None:  # written in pixels: fit from the mission's size
-        on_photo.scene.paths_fit_from_px = (mission.scene.width_px, mission.scene.height_px)
-    robots = fitted_robots(on_photo, size)
-    data = on_photo.model_dump()
     data["robots"] = [robot.model_dump() for robot in robots]
-    data["scene"].update(width_px=size[0], height_px=size[1], paths_fit_from_px=None)
+    data["scene"] = {**photo.model_dump(), "width_px": size[0], "height_px": size[1]}
+    data["scene"]["paths_fit_from_px"] = None  # now written for the photo
     fitted = Mission.model_validate(data)
     mission_paths(fitted, size)  # inside the photo, or a MissionError naming the robot
     text = mission_to_toml(fitted)

@@ -193,15 +193,19 @@ def mission_paths(
     return {path.robot: path for path in paths}
 
 
-def fitted_robots(mission: Mission, scene_size_px: tuple[int, int]) -> list[RobotConfig]:
-    """The robots with their paths fitted to a scene of ``scene_size_px`` when the mission
-    says for which size they are written (``scene.paths_fit_from_px``) and it differs:
+def fitted_robots(
+    mission: Mission,
+    scene_size_px: tuple[int, int],
+    *,
+    from_px: tuple[int, int] | None = None,
+) -> list[RobotConfig]:
+    """The robots with their paths fitted to a scene of ``scene_size_px`` when they are
+    written for another size (``from_px``, else the mission's ``scene.paths_fit_from_px``):
     each coordinate mapped from [m, W - m] to [m, w - m], m half the widest footprint's
-    diagonal, so
-    that a path inside the one scene stays inside the other; pattern sizes scaled alike
-    (a rotated pattern by the smaller factor, keeping its shape); speeds kept, so frames
-    overlap as before, and ``frames`` cut to what a shorter path holds."""
-    source = mission.scene.paths_fit_from_px
+    diagonal, so that a path inside the one scene stays inside the other; pattern sizes
+    scaled alike (a rotated pattern by the smaller factor, keeping its shape); speeds kept,
+    so frames overlap as before, and ``frames`` cut to what a shorter path holds."""
+    source = from_px or mission.scene.paths_fit_from_px
     if source is None or tuple(source) == tuple(scene_size_px):
         return list(mission.robots)
     # half the footprint's diagonal: a frame turned any way stays inside

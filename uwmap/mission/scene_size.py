@@ -1,5 +1,5 @@
 """The size of a mission's scene without rendering it: a generated scene is as large as the
-mission says, a user's photo as large as the photo is. Every process that places the paths
+mission says, a user's photo as large as its header says. Every process that places the paths
 (the source, the agents, the launcher) must use the same size."""
 
 from __future__ import annotations
@@ -26,7 +26,16 @@ def scene_size_px(scene: SceneConfig) -> tuple[int, int]:
 
 @functools.lru_cache(maxsize=8)
 def _photo_size(path: str, stamp: int) -> tuple[int, int]:
-    import cv2  # only for a photo; decoding is the one portable way to its size
+    """From the file's header (Pillow decodes nothing for it); a format Pillow cannot
+    read is decoded by OpenCV, as the source reads it."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as header:
+            return tuple(int(v) for v in header.size)  # type: ignore[return-value]
+    except Exception:  # Pillow's many refusals: let OpenCV, the source's reader, decide
+        pass
+    import cv2
     import numpy as np
 
     image = cv2.imdecode(np.fromfile(path, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)

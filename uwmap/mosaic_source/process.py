@@ -26,7 +26,7 @@ from uwmap.common.process import ProcessLink, process_link
 from uwmap.common.wire import ClockTick, DoneReport
 from uwmap.mission.model import SOURCE_WAIT_FACTOR, Mission
 from uwmap.mission.paths import RobotPath
-from uwmap.mosaic_source.clock import DoneTracker, Presence, RealtimePacer
+from uwmap.mosaic_source.clock import DoneTracker, RealtimePacer
 from uwmap.mosaic_source.truth_log import TruthLog
 from uwmap.mosaic_source.world import World
 from uwmap.viewer import NullViewer, Viewer
@@ -62,13 +62,12 @@ class MissionClock:
         self.left_at: dict[int, int] = {}  # open team: an agent's last report when left out
         self.config = mission.clock
         self.tracker = DoneTracker(mission.robot_ids)
-        self.presence = Presence(participants)
+        self.presence = link.presence(participants)
         self.bad_reports: dict[str, int] = {}
         self.last_published = -1
         keys = link.keys
         link.announce(SOURCE)
         link.on_sample(keys.agent_done_all, self._on_done)
-        link.on_sample(keys.alive_all, self._on_alive, liveliness=True)
         self.clock_pub = link.publisher(keys.clock)
         self.frame_pubs = {p.robot: link.publisher(keys.camera(p.robot)) for p in world.paths}
         self.truth_pubs = {p.robot: link.publisher(keys.truth(p.robot)) for p in world.paths}
@@ -84,11 +83,6 @@ class MissionClock:
 
     def _count_bad(self, reason: str) -> None:
         self.bad_reports[reason] = self.bad_reports.get(reason, 0) + 1
-
-    def _on_alive(self, sample: zenoh.Sample) -> None:
-        name = self.link.keys.process_of(str(sample.key_expr))
-        if name is not None:
-            self.presence.update(name, sample.kind == zenoh.SampleKind.PUT)
 
     def wait_for_participants(self) -> None:
         """Block until every expected process is up, so nobody misses step 0."""

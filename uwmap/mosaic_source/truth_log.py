@@ -16,8 +16,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from uwmap.common.errors import UwmapError
-from uwmap.common.run_layout import CLOCK_FILE, mission_file, truth_file, vertex_at_time
-from uwmap.common.tum import read_tum, write_tum
+from uwmap.common.run_layout import CLOCK_FILE, mission_file, truth_file
+from uwmap.common.tum import read_vertex_poses, write_tum
 from uwmap.common.wire import TruthPose
 from uwmap.mission.loading import mission_to_toml
 from uwmap.mission.model import Mission
@@ -65,15 +65,10 @@ class TruthLog:
 
 def read_truth(out_dir: Path, mission: Mission) -> Poses:
     """The true pose of every frame of the run in ``out_dir``, keyed (robot, vertex)."""
-    poses: Poses = {}
-    step_s = mission.clock.step_s
-    for robot in mission.robot_ids:
-        path = truth_file(out_dir, robot)
-        if not path.exists():
-            continue  # it never flew
-        start_step = mission.robot(robot).path.start_step
-        for time_s, x_px, y_px, heading_rad in read_tum(path):
-            poses[(robot, vertex_at_time(start_step, time_s, step_s))] = (x_px, y_px, heading_rad)
+    files = {robot: truth_file(out_dir, robot) for robot in mission.robot_ids}
+    files = {robot: path for robot, path in files.items() if path.exists()}  # others never flew
+    starts = {robot.id: robot.path.start_step for robot in mission.robots}
+    poses, _ = read_vertex_poses(files, starts, mission.clock.step_s)
     if not poses:
         raise UwmapError(f"{out_dir}: no truth; was the source given --out {out_dir}?")
     return poses

@@ -308,11 +308,8 @@ class PoseGraph:
         for i in range(count):
             kept.add(self._factors.at(i))
         self._factors = kept
-        values = gtsam.Values()
-        for ref, xyt in self._estimate.as_dict().items():
-            values.insert(ref.key, gtsam.Pose2(*xyt))
         self._isam = _robust_isam2()
-        self._isam.update(kept, values)
+        self._isam.update(kept, self._estimate_values())
 
     def _marginal(self, ref: VertexRef) -> np.ndarray:
         try:
@@ -332,6 +329,13 @@ class PoseGraph:
         self._isam.update(self._factors, solution)
         return self._isam.calculateEstimate()
 
+    def _estimate_values(self) -> gtsam.Values:
+        """The current estimate as gtsam Values."""
+        values = gtsam.Values()
+        for ref, xyt in self._estimate.as_dict().items():
+            values.insert(ref.key, gtsam.Pose2(*xyt))
+        return values
+
     def _store(self, estimate: gtsam.Values) -> None:
         self._estimate.set_from_values(estimate)
 
@@ -340,9 +344,7 @@ class PoseGraph:
         a converged answer that does not depend on the order the edges came in)."""
         if not len(self._estimate):
             return {}
-        initial = gtsam.Values()
-        for ref, xyt in self._estimate.as_dict().items():
-            initial.insert(ref.key, gtsam.Pose2(*xyt))
+        initial = self._estimate_values()
         params = gtsam.LevenbergMarquardtParams()
         params.setRelativeErrorTol(1e-10)
         params.setAbsoluteErrorTol(1e-10)
