@@ -43,3 +43,26 @@ def test_edge_from_registration_matches_the_truth(scene, ref_pose, mov_pose):
     assert wrap_angle(dtheta - truth.theta()) == pytest.approx(0.0, abs=0.01)
     assert abs(log_scale) < 0.05
     assert cov.shape == (3, 3) and np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+def test_a_frame_at_its_measured_altitude_gives_world_pixels_and_updates_at_the_plan(scene):
+    """Frames taken 6% above and 3% below the planned altitude: the edge uses the DVL's
+    altitude of the reference frame, and its Update, read at the planned altitude as a
+    peer reads it, gives the same edge."""
+    from uwmap.robot_agent import updates as U
+    from uwmap.robot_agent.frontend import Frontend
+
+    cam = camera.Camera(frame_px=128)
+    poses = [(380.0, 380.0, 0.3, 1.06), (405.0, 392.0, 0.35, 0.97)]
+    front = Frontend(1, scales={1: 1.0})
+    for vertex, (x, y, t, s) in enumerate(poses):
+        pose = paths.Pose(x, y, P.heading_from_camera_angle(t), s)
+        proposal, _ = front.own_frame(vertex, cam.render(scene, pose, robot=1, step=vertex), s)
+    assert proposal.edge is not None, proposal.reason
+    truth = gtsam.Pose2(*poses[0][:3]).between(gtsam.Pose2(*poses[1][:3]))
+    dx, dy, dtheta = proposal.edge.measurement
+    assert (dx, dy) == pytest.approx((truth.x(), truth.y()), abs=0.4)
+    assert proposal.measurement is not None
+    peer_edge = U.edge_of(U.update_of(proposal.edge, proposal.measurement), reference_scale=1.0)
+    assert peer_edge.measurement == pytest.approx(proposal.edge.measurement, abs=1e-4)
+    assert np.allclose(peer_edge.covariance, proposal.edge.covariance, rtol=1e-4)

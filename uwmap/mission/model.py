@@ -159,6 +159,18 @@ class StrategyConfig(_Section):
     )
 
 
+class RegistrationConfig(_Section):
+    """How each agent treats its own frames before it registers them."""
+
+    condition_frames: bool = Field(
+        True,
+        description="learn the camera's fixed light pattern (lamps, vignetting, veil) from "
+        "the own frames and flatten each frame by it, and fill what is not the floor "
+        "(marine snow, saturation) from its surroundings, before registration; the "
+        "conditioned frame is also what the peers receive",
+    )
+
+
 # In lockstep each wait sits behind the one before it (the shaper waits for the agents, the
 # agents for the shaper's report, the source for the agents' done reports), so the later
 # ones must be the longer: otherwise two give up at once and a step's deliveries slip.
@@ -215,6 +227,7 @@ class Mission(_Section):
     camera: CameraConfig = Field(default_factory=CameraConfig)
     link: LinkConfig = Field(default_factory=LinkConfig)
     strategy: StrategyConfig = Field(default_factory=StrategyConfig)
+    registration: RegistrationConfig = Field(default_factory=RegistrationConfig)
     clock: ClockConfig = Field(default_factory=ClockConfig)
     output: OutputConfig = Field(default_factory=OutputConfig)
     robots: list[RobotConfig] = Field(min_length=1, max_length=64)

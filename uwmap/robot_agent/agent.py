@@ -29,6 +29,7 @@ from uwmap.common.wire import BacklogReport, Envelope
 from uwmap.robot_agent import reliable as R
 from uwmap.robot_agent import updates as U
 from uwmap.robot_agent.codec import MessageCodec, encode_jpeg
+from uwmap.robot_agent.conditioning import FrameConditioner
 from uwmap.robot_agent.frontend import Frontend, PrepareFn, Proposal, RegisterFn
 from uwmap.robot_agent.graph import Edge, PoseGraph
 from uwmap.robot_agent.loop_search import search_radius_px
@@ -66,6 +67,7 @@ class RobotAgent:
         half_images: bool = False,
         half_image_quality: int = 50,
         last_frame_step: int | None = None,
+        condition_frames: bool = False,
         prepare: PrepareFn | None = None,
         register: RegisterFn | None = None,
     ) -> None:
@@ -86,6 +88,8 @@ class RobotAgent:
         self.last_frame_step = last_frame_step
         self.start_pose = start_pose
         self.footprint_px = float(frame_shape[1]) * scales.get(robot, 1.0)
+        # own frames flattened and masked before anything else sees them (``conditioning``)
+        self.conditioner = FrameConditioner(self.frame_shape) if condition_frames else None
         self.state = AgentState(
             robot=robot,
             peers=peers,
@@ -113,7 +117,8 @@ class RobotAgent:
         received: Iterable[bytes],
         backlog: BacklogReport | None,
     ) -> list[Envelope]:
-        """Handle one step; ``frame`` is (own vertex, mission time, image) if there is one."""
+        """Handle one step; ``frame`` is (own vertex, mission time, image) if there is one,
+        optionally with a fourth item: the footprint scale the DVL measured."""
         s = self.state
         t0 = time.perf_counter()
         regs0 = s.frontend.counters.registrations
@@ -134,8 +139,8 @@ class RobotAgent:
 
         new_vertex: VertexRef | None = None
         if frame is not None:
-            vertex, _, image = frame  # (vertex, mission time, image)
-            new_vertex = self._own_frame(vertex, image)
+            vertex, _, image, *altitude = frame  # (vertex, mission time, image[, scale])
+            new_vertex = self._own_frame(vertex, image, altitude[0] if altitude else None)
         t = time.perf_counter()
         accepted = s.graph.optimize()
         isam_ms += (time.perf_counter() - t) * 1e3
@@ -354,10 +359,12 @@ class RobotAgent:
 
     # --- registration -------------------------------------------------------------
 
-    def _own_frame(self, vertex: int, image: np.ndarray) -> VertexRef:
+    def _own_frame(self, vertex: int, image: np.ndarray, altitude_scale: float | None) -> VertexRef:
         s = self.state
         s.counters.frames += 1
-        proposal, failures = s.frontend.own_frame(vertex, image)
+        if self.conditioner is not None:
+            image = self.conditioner.condition(image)
+        proposal, failures = s.frontend.own_frame(vertex, image, altitude_scale)
         for reason in failures:
             s.graph.counters.rejected[reason] += 1
         self._propose(proposal)

@@ -66,6 +66,7 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         lean_images=mission.strategy.image_encoding == "lean",
         half_images=half_images(mission),
         half_image_quality=mission.strategy.half_image_quality,
+        condition_frames=mission.registration.condition_frames,
         **registration,  # type: ignore[arg-type]
     )
 

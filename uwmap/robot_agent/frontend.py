@@ -10,10 +10,14 @@ one before the previous ("skip" edge k-2 -> k); if that fails too, it bridges k-
 weak constant-velocity edge (the last good motion, with a large covariance), so the chain
 stays connected and loop or inter-robot edges can pull the vertex into place later.
 
-Every registration is guided: the expected scale is the ratio of the known altitudes, and the
-expected rotation comes from the last motion (consecutive frames) or from the caller's pose
-estimates (loop and inter-robot candidates). A guess only saves the rotation search; a wrong
-one costs the search it did not save (`registration.register`).
+Every registration is guided: the expected scale is the ratio of the altitudes (each own
+frame's as its DVL measured it; a peer's as its path plans it, the peer's altitude-hold
+error unknown), and the expected rotation comes from the last motion (consecutive frames)
+or from the caller's pose estimates (loop and inter-robot candidates). A guess only saves
+the rotation search; a wrong one costs the search it did not save (`registration.register`).
+
+An edge's own measurement uses the reference frame's measured altitude; the similarity kept
+for its Update is rescaled to the reference robot's planned altitude, the one a peer knows.
 """
 
 from __future__ import annotations
@@ -37,6 +41,9 @@ MAX_LOG_SCALE_ERROR = 0.25  # |measured - expected| log footprint ratio: beyond,
 # accept among 1577 pairs lay at 30 sigma.
 SCALE_GATE_SIGMAS = 8.0
 SCALE_GATE_FLOOR = 0.01  # log-scale; covers a registration bias the sigma does not model
+# A peer's frame is at its planned altitude only to within its altitude-hold error, which we
+# take to be like our own: this many times the largest own DVL deviation from the plan.
+PEER_ALTITUDE_ALLOWANCE = 2.0
 BRIDGE_SIGMAS = (10.0, 10.0, 0.15)  # px, px, rad: plus 30% of the motion in translation
 UNKNOWN_MOTION_PX_PER_STEP = 64.0  # a bridge with no motion known yet: this sigma per step
 # ... up to these: a weaker bridge leaves iSAM2's system indeterminate once the chain beyond
@@ -110,7 +117,9 @@ class Frontend:
         register: RegisterFn | None = None,
     ) -> None:
         self.robot = robot
-        self.scales = scales if scales is not None else {}  # robot -> footprint scale
+        self.scales = scales if scales is not None else {}  # robot -> planned footprint scale
+        self.measured_scales: dict[VertexRef, float] = {}  # own frames: the DVL's altitude
+        self._own_altitude_error = 0.0  # largest |log(measured / planned)| of own frames
         if prepare is None or register is None:
             prepare, register = _real_registration()
         self._prepare, self._register = prepare, register
@@ -121,7 +130,18 @@ class Frontend:
         self.counters = FrontendCounters()
 
     def scale_of(self, robot: int) -> float:
+        """The footprint scale ``robot``'s path plans (the mission's altitude)."""
         return self.scales.get(robot, 1.0)
+
+    def scale_at(self, ref: VertexRef) -> float:
+        """The footprint scale of one frame: measured for own frames, else planned."""
+        return self.measured_scales.get(ref, self.scale_of(ref.robot))
+
+    def _scale_allowance(self, ref: VertexRef) -> float:
+        """How far the true scale of ``ref`` may be from ``scale_at`` (log)."""
+        if ref in self.measured_scales or ref.robot == self.robot:
+            return 0.0
+        return PEER_ALTITUDE_ALLOWANCE * self._own_altitude_error
 
     def add_frame(self, ref: VertexRef, image: np.ndarray) -> None:
         """Keep a frame (own, or a received image) for later registrations."""
@@ -153,7 +173,7 @@ class Frontend:
             self.counters.no_frame += 1
             return Proposal(None, "no_frame")
         self.counters.registrations += 1
-        s_ref, s_mov = self.scale_of(reference.robot), self.scale_of(moving.robot)
+        s_ref, s_mov = self.scale_at(reference), self.scale_at(moving)
         guess = None if rotation_guess is None else (rotation_guess, s_mov / s_ref)
         reg = self._register(self.prepared(reference), self.prepared(moving), guess=guess)
         self.counters.guided += guess is not None
@@ -163,20 +183,34 @@ class Frontend:
         measurement, cov, log_scale = edge_from_registration(reg, reference_scale=s_ref)
         scale_error = abs(log_scale - math.log(s_mov / s_ref))
         scale_sigma = math.sqrt(max(float(reg.covariance[3][3]), 0.0))
+        allowance = self._scale_allowance(reference) + self._scale_allowance(moving)
         if scale_error > min(
-            MAX_LOG_SCALE_ERROR, SCALE_GATE_SIGMAS * scale_sigma + SCALE_GATE_FLOOR
+            MAX_LOG_SCALE_ERROR, SCALE_GATE_SIGMAS * scale_sigma + SCALE_GATE_FLOOR + allowance
         ):
             self.counters.scale_inconsistent += 1
             return Proposal(None, "scale_inconsistent")
         self.counters.trusted_by_search[reg.search] += 1
-        raw = (reg.dx_px, reg.dy_px, reg.rotation_rad, log_scale, np.asarray(reg.covariance))
+        # An Update's translation is in frame pixels at the reference robot's planned
+        # altitude, which is all a peer knows of it: so a measured altitude goes in here.
+        to_planned = s_ref / self.scale_of(reference.robot)
+        raw_cov = np.array(reg.covariance, dtype=np.float64)
+        raw_cov[:2, :] *= to_planned
+        raw_cov[:, :2] *= to_planned
+        raw = (reg.dx_px * to_planned, reg.dy_px * to_planned, reg.rotation_rad, log_scale, raw_cov)
         return Proposal(Edge(reference, moving, kind, measurement, cov), "", raw)
 
-    def own_frame(self, vertex: int, image: np.ndarray) -> tuple[Proposal, list[str]]:
+    def own_frame(
+        self, vertex: int, image: np.ndarray, altitude_scale: float | None = None
+    ) -> tuple[Proposal, list[str]]:
         """Store own frame ``vertex`` and link it to the chain: incremental, else skip,
-        else bridge. Returns the edge proposal (none for vertex 0) and the reasons of the
+        else bridge. ``altitude_scale`` is the footprint scale the DVL measured (None: as
+        planned). Returns the edge proposal (none for vertex 0) and the reasons of the
         registrations that failed on the way."""
         ref = VertexRef(self.robot, vertex)
+        if altitude_scale is not None and math.isfinite(altitude_scale) and altitude_scale > 0:
+            self.measured_scales[ref] = float(altitude_scale)
+            error = abs(math.log(altitude_scale / self.scale_of(self.robot)))
+            self._own_altitude_error = max(self._own_altitude_error, min(error, 1.0))
         last, self._last_own_vertex = self._last_own_vertex, vertex
         self.add_frame(ref, image)
         failures: list[str] = []
@@ -232,7 +266,7 @@ class Frontend:
             [(sx + 0.3 * travel + unknown) ** 2, (sy + 0.3 * travel + unknown) ** 2, st**2]
         )
         edge = Edge(prev, ref, "bridge", motion, cov)
-        s_ref = self.scale_of(prev.robot)
+        s_ref = self.scale_of(prev.robot)  # an Update's pixels are at the planned altitude
         cov4 = np.zeros((4, 4))
         cov4[:3, :3] = np.diag([cov[0, 0] / s_ref**2, cov[1, 1] / s_ref**2, cov[2, 2]])
         cov4[3, 3] = 1.0  # scale unobserved
