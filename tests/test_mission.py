@@ -77,3 +77,44 @@ def test_command_line_shows_the_mission_and_fails_in_one_line(tmp_path):
     assert "Traceback" not in bad.stderr
     unknown = run_uwmap("mission", "frobnicate")
     assert unknown.returncode == 2 and unknown.stderr.count("\n") == 1
+
+
+def _fraction_mission() -> dict:
+    mission = tomllib.loads(mission_to_toml(load_mission(None)))
+    mission["robots"] = [
+        {"id": 1, "path": {"kind": "lawnmower", "center": [0.5, 0.5], "size": [0.6, 0.5]}},
+        {"id": 2, "path": {"kind": "waypoints", "waypoints": [[0.2, 0.2], [0.8, 0.7]]}},
+    ]
+    return mission
+
+
+def test_paths_in_fractions_of_the_scene_fit_any_size():
+    from uwmap.mission.paths import mission_paths
+
+    mission = validate_mission(_fraction_mission())
+    small = mission_paths(mission, (1000, 800))
+    large = mission_paths(mission, (3000, 2400))
+    for robot in (1, 2):
+        a, b = small[robot].xy_px, large[robot].xy_px
+        assert a.min(axis=0) == pytest.approx(b.min(axis=0) / 3, abs=20)
+        assert a.max(axis=0) == pytest.approx(b.max(axis=0) / 3, abs=20)
+    assert small[2].xy_px[0] == pytest.approx((200, 160), abs=1)
+    assert large[2].xy_px[0] == pytest.approx((600, 480), abs=1)
+
+
+@pytest.mark.parametrize(
+    "path, expected",
+    [
+        (
+            {"kind": "loop", "center": [0.5, 0.5], "center_px": [9, 9], "size": [0.1, 0.1]},
+            "not both",
+        ),
+        ({"kind": "loop", "center": [1.5, 0.5], "size": [0.1, 0.1]}, "less than or equal to 1"),
+        ({"kind": "loop", "center": [0.5, 0.5]}, "center_px and size_px"),
+    ],
+)
+def test_bad_fractions_fail_clearly(path, expected):
+    mission = _fraction_mission()
+    mission["robots"][0]["path"] = path
+    with pytest.raises(MissionError, match=expected):
+        validate_mission(mission)

@@ -42,17 +42,29 @@ class SceneConfig(_Section):
         return self
 
 
+Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
 PathKind = Literal["waypoints", "lawnmower", "loop", "figure_eight", "spiral"]
 
 
 class PathConfig(_Section):
-    """A robot's pre-programmed path; heading follows the direction of travel."""
+    """A robot's pre-programmed path; heading follows the direction of travel.
+
+    Positions and sizes are in scene pixels (``*_px``) or in fractions of the scene's width
+    and height (``waypoints``, ``center``, ``size``: 0.5 is the middle), which fit any
+    photo as they are; one way or the other for each, not both."""
 
     kind: PathKind = "waypoints"
     waypoints_px: list[tuple[float, float]] = Field(default_factory=list)
     center_px: tuple[float, float] | None = None
     size_px: tuple[float, float] | None = Field(
         None, description="width and height of a generated pattern"
+    )
+    waypoints: list[tuple[Fraction, Fraction]] = Field(
+        default_factory=list, description="waypoints in fractions of the scene"
+    )
+    center: tuple[Fraction, Fraction] | None = Field(None, description="fractions of the scene")
+    size: tuple[Fraction, Fraction] | None = Field(
+        None, description="pattern width and height in fractions of the scene's"
     )
     lanes: int = Field(4, ge=1, le=1000, description="lawnmower lanes")
     turns: float = Field(2.0, gt=0, le=100, description="spiral turns")
@@ -67,11 +79,35 @@ class PathConfig(_Section):
 
     @model_validator(mode="after")
     def _pattern_complete(self) -> PathConfig:
-        if self.kind == "waypoints" and len(self.waypoints_px) < 2:
-            raise ValueError("a 'waypoints' path needs at least 2 waypoints_px")
-        if self.kind != "waypoints" and (self.center_px is None or self.size_px is None):
-            raise ValueError(f"a '{self.kind}' path needs center_px and size_px")
+        for px, frac in (
+            ("waypoints_px", "waypoints"),
+            ("center_px", "center"),
+            ("size_px", "size"),
+        ):
+            if getattr(self, px) and getattr(self, frac):
+                raise ValueError(f"give {px} or {frac} (fractions of the scene), not both")
+        waypoints = len(self.waypoints_px) + len(self.waypoints)
+        if self.kind == "waypoints" and waypoints < 2:
+            raise ValueError("a 'waypoints' path needs at least 2 waypoints_px (or waypoints)")
+        centre = self.center_px is not None or self.center is not None
+        size = self.size_px is not None or self.size is not None
+        if self.kind != "waypoints" and not (centre and size):
+            raise ValueError(f"a '{self.kind}' path needs center_px and size_px (or center, size)")
         return self
+
+    def in_pixels(self, scene_size_px: tuple[int, int]) -> PathConfig:
+        """This path with its fractions of the scene turned into pixels of one that size."""
+        if not (self.waypoints or self.center or self.size):
+            return self
+        w, h = scene_size_px
+        changes: dict = {"waypoints": [], "center": None, "size": None}
+        if self.waypoints:
+            changes["waypoints_px"] = [(fx * w, fy * h) for fx, fy in self.waypoints]
+        if self.center is not None:
+            changes["center_px"] = (self.center[0] * w, self.center[1] * h)
+        if self.size is not None:
+            changes["size_px"] = (self.size[0] * w, self.size[1] * h)
+        return self.model_copy(update=changes)
 
 
 class RobotConfig(_Section):

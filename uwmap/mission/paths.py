@@ -123,6 +123,7 @@ def path_from_config(
     robot: int, config: PathConfig, *, width_px: int, height_px: int, frame_px: int
 ) -> RobotPath:
     """The robot's path from its mission section, checked to stay inside the scene."""
+    config = config.in_pixels((width_px, height_px))
     xy = _frame_centres(config)
     if config.frames is not None and len(xy) < config.frames:
         raise MissionError(
@@ -225,6 +226,9 @@ def fitted_robots(
     fitted = []
     for robot in mission.robots:
         config = robot.path
+        if config.in_pixels(scene_size_px) is not config:
+            fitted.append(robot)  # in fractions of the scene: fits any size as it is
+            continue
         changes: dict = {"waypoints_px": [point(xy) for xy in config.waypoints_px]}
         if config.center_px is not None:
             changes["center_px"] = point(config.center_px)
