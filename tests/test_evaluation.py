@@ -69,3 +69,12 @@ def test_evo_ape_agrees_with_our_mean_within_one_percent(tmp_path):
     ape.process_data((reference, estimated))  # no alignment: start poses are known
     ours = map_errors(estimate, truth).position_mean_px
     assert ape.get_statistic(metrics.StatisticsType.mean) == pytest.approx(ours, rel=0.01)
+
+
+def test_own_drift_is_the_last_own_vertex_error_over_the_distance_travelled():
+    from uwmap.launch.evaluation import own_drift_percent
+
+    truth = {(1, k): (10.0 * k, 0.0, 0.0) for k in range(11)}  # 100 px travelled
+    estimate = {**truth, (1, 10): (100.0, 3.0, 0.0), (2, 0): (5.0, 5.0, 0.0)}
+    assert own_drift_percent(estimate, truth, 1) == pytest.approx(3.0)
+    assert own_drift_percent(estimate, truth, 2) is None  # a peer's single vertex

@@ -60,6 +60,22 @@ def map_errors(estimate: Poses, truth: Poses) -> MapErrors:
     )
 
 
+def own_drift_percent(estimate: Poses, truth: Poses, robot: int) -> float | None:
+    """Where ``robot``'s own last vertex ends up in its map, off the truth, as a
+    percentage of the distance the robot travelled to it (the truth's path length): the
+    drift a navigation figure is quoted in. None without two own vertices."""
+    keys = sorted(key for key in estimate if key[0] == robot and key in truth)
+    if len(keys) < 2:
+        return None
+    path = np.array([truth[key][:2] for key in keys], dtype=float)
+    travelled = float(np.hypot(*np.diff(path, axis=0).T).sum())
+    if travelled <= 0:
+        return None
+    last = keys[-1]
+    error = float(np.hypot(*(np.subtract(estimate[last][:2], truth[last][:2]))))
+    return 100.0 * error / travelled
+
+
 def team_errors(maps: Mapping[int, MapErrors]) -> dict:
     """The run's figures: each robot map's mean and std, averaged over robots."""
     scored = [m for m in maps.values() if m.vertices > 0]

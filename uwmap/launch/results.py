@@ -19,7 +19,14 @@ from uwmap.common.run_layout import (
     trajectory_file,
 )
 from uwmap.common.tum import read_vertex_poses
-from uwmap.launch.evaluation import MapErrors, Poses, map_errors, team_errors, vertex_errors
+from uwmap.launch.evaluation import (
+    MapErrors,
+    Poses,
+    map_errors,
+    own_drift_percent,
+    team_errors,
+    vertex_errors,
+)
 from uwmap.launch.link_summary import load_link_table
 from uwmap.launch.mosaic_sheet import compose_mosaics
 from uwmap.launch.plots import plot_bandwidth, plot_errors
@@ -85,9 +92,11 @@ def evaluate_run(mission: Mission, out_dir: Path) -> dict:
     truth = read_truth(out_dir, mission)
     maps: dict[int, MapErrors] = {}
     errors_over_time = {}
+    drift: dict[str, float | None] = {}
     for robot in mission.robot_ids:
         estimate, times = load_map(out_dir, robot, mission)
         maps[robot] = map_errors(estimate, truth)
+        drift[str(robot)] = own_drift_percent(estimate, truth, robot)
         keys, errors = vertex_errors(estimate, truth)
         errors_over_time[robot] = (np.array([times[k] for k in keys]), errors[:, 0])
     counters = {robot: load_counters(out_dir, robot) for robot in mission.robot_ids}
@@ -98,6 +107,10 @@ def evaluate_run(mission: Mission, out_dir: Path) -> dict:
         "frames": len(truth),
         "steps": clock["steps"],
         **team_errors(maps),
+        "own_drift_percent": {
+            "mean": _mean_of_known(drift.values()),
+            "per_robot": drift,
+        },
         "inter_robot_edges": sum(c.get("inter_robot_edges_found", 0) for c in counters.values()),
         "images_sent": sum(c.get("images_sent", 0) for c in counters.values()),
         "images_useful": sum(c.get("images_useful", 0) for c in counters.values()),
@@ -119,6 +132,11 @@ def evaluate_run(mission: Mission, out_dir: Path) -> dict:
     compose_mosaics(out_dir / MOSAIC_FILE, [robot_dir(out_dir, r) for r in mission.robot_ids])
     write_report(report_file(out_dir), mission, metrics)
     return metrics
+
+
+def _mean_of_known(values) -> float | None:
+    known = [v for v in values if v is not None]
+    return float(np.mean(known)) if known else None
 
 
 def _ratio(numerator: float | None, denominator: float | None) -> float | None:
