@@ -59,7 +59,10 @@ def mutate(rng: np.random.Generator, data: bytes, other: bytes) -> bytes:
 
 SAMPLES = {
     "clock": [ClockTick(5, 5.0).encode(), ClockTick(9, 9.0, final=True).encode()],
-    "camera": [CameraFrame(1, 3, 3.0, np.full((16, 16), 7, np.uint8)).encode()],
+    "camera": [
+        CameraFrame(1, 3, 3.0, np.full((16, 16), 7, np.uint8)).encode(),
+        CameraFrame(2, 4, 4.0, np.full((8, 8), 9, np.uint8), 1.04, 0.3).encode(),
+    ],
     "truth": [TruthPose(1, 3, 3, 10.0, 20.0, 0.5, 1.0).encode()],
     "done": [DoneReport(2, 7, 40).encode()],
     "backlog": [BacklogReport(1, 4, 3, (ChannelBacklog(2, 100, 600.0),)).encode()],

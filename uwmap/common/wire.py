@@ -54,27 +54,54 @@ class ClockTick:
 
 @dataclass(frozen=True, eq=False)
 class CameraFrame:
-    """A robot's grey frame at one step (uint8, rows x cols)."""
+    """A robot's grey frame at one step (uint8, rows x cols), with what the robot's own
+    sensors say at that moment: ``altitude_scale``, the DVL's altitude over the nominal
+    altitude (the frame's footprint scale as measured; exactly the path's planned
+    ``altitude`` in an ideal world), and ``compass_rad``, its compass heading in the world
+    frame's convention (NaN: the robot has no compass)."""
 
     robot: int
     step: int
     mission_time_s: float
     image: np.ndarray
+    altitude_scale: float = 1.0
+    compass_rad: float = math.nan
 
-    _LAYOUT = struct.Struct("<HIdHH")
+    _LAYOUT = struct.Struct("<HIdddHH")
 
     def encode(self) -> bytes:
         rows, cols = self.image.shape
-        header = self._LAYOUT.pack(self.robot, self.step, self.mission_time_s, rows, cols)
+        header = self._LAYOUT.pack(
+            self.robot,
+            self.step,
+            self.mission_time_s,
+            self.altitude_scale,
+            self.compass_rad,
+            rows,
+            cols,
+        )
         return header + np.ascontiguousarray(self.image, dtype=np.uint8).tobytes()
 
     @classmethod
     def decode(cls, data: bytes) -> CameraFrame:
-        robot, step, time_s, rows, cols = _unpack(cls._LAYOUT, data, "camera frame")
+        robot, step, time_s, altitude, compass, rows, cols = _unpack(
+            cls._LAYOUT, data, "camera frame"
+        )
         if len(data) != cls._LAYOUT.size + rows * cols or rows == 0 or cols == 0:
             raise WireError("bad_length", f"camera frame {rows}x{cols} in {len(data)} bytes")
+        if not _finite(altitude, "altitude scale") > 0:
+            raise WireError("bad_altitude", f"camera frame altitude scale {altitude}")
+        if math.isinf(compass):  # NaN is "no compass"
+            raise WireError("non_finite", f"compass heading is {compass}")
         pixels = np.frombuffer(data, dtype=np.uint8, offset=cls._LAYOUT.size)
-        return cls(robot, step, _finite(time_s, "mission time"), pixels.reshape(rows, cols))
+        return cls(
+            robot,
+            step,
+            _finite(time_s, "mission time"),
+            pixels.reshape(rows, cols),
+            altitude,
+            compass,
+        )
 
 
 @dataclass(frozen=True)
