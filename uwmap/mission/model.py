@@ -115,8 +115,158 @@ class RobotConfig(_Section):
     path: PathConfig
 
 
+class VehicleConfig(_Section):
+    """The vehicle that carries the camera: its nominal altitude, the camera's opening
+    angle, how it wanders off its plan, and what it knows of its altitude and heading.
+    Each wander is an AR(1) (Ornstein-Uhlenbeck) process of the given std and correlation
+    time, seeded per robot, starting at zero on the robot's first frame (its known start);
+    every std is 0 by default, which flies the path exactly as planned."""
+
+    altitude_m: float = Field(3.35, gt=0, le=1000, description="nominal altitude (the paper's)")
+    opening_deg: float = Field(
+        60.0, gt=1, lt=170, description="the camera's full opening angle across the frame"
+    )
+    altitude_std_m: float = Field(0.0, ge=0, le=10, description="altitude-hold error, std")
+    altitude_tau_steps: float = Field(30.0, ge=0, le=1e5, description="its correlation time")
+    roll_std_deg: float = Field(0.0, ge=0, le=20)
+    pitch_std_deg: float = Field(0.0, ge=0, le=20)
+    attitude_tau_steps: float = Field(5.0, ge=0, le=1e5, description="of roll and pitch")
+    heading_std_deg: float = Field(0.0, ge=0, le=90, description="heading wander off the track")
+    heading_tau_steps: float = Field(20.0, ge=0, le=1e5)
+    speed_std: float = Field(
+        0.0, ge=0, le=0.5, description="relative std of the speed along the track"
+    )
+    speed_tau_steps: float = Field(20.0, ge=0, le=1e5)
+    dvl_altitude_std: float = Field(
+        0.0, ge=0, le=0.5, description="relative std of the DVL's altitude reading per frame"
+    )
+    compass_std_deg: float | None = Field(
+        None, ge=0, le=90, description="compass noise per frame; None: no compass"
+    )
+    compass_bias_deg: float = Field(0.0, ge=-180, le=180, description="a fixed compass offset")
+    seed: int = Field(0, ge=0)
+
+
+class LampConfig(_Section):
+    """A lamp on the vehicle (Jaffe 1990): irradiance I * BP(angle off its axis) / R^2 with
+    its axis along the camera's, attenuated over lamp -> floor -> camera."""
+
+    position_m: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0),
+        description="from the camera in the vehicle frame: forward, starboard, down",
+    )
+    power: float = Field(1.0, gt=0, le=1e6, description="relative to the other lamps")
+    beam: Literal["cos_power", "gaussian"] = "cos_power"
+    beam_exponent: float = Field(2.0, ge=0, le=500, description="cos_power: BP = cos^k")
+    beam_sigma_deg: float = Field(
+        30.0, gt=0, le=90, description="gaussian: BP = exp(-angle^2 / (2 sigma^2))"
+    )
+
+    @model_validator(mode="after")
+    def _in_reach(self) -> LampConfig:
+        if max(abs(v) for v in self.position_m) > 20:
+            raise ValueError("a lamp must be within 20 m of the camera")
+        return self
+
+
+# Beam attenuation c and scattering b (1/m) near 540 nm, the grey camera's band: c from
+# Williamson & Hollins 2022 (Jerlov water types); b at IB and 5C from the same; between them
+# b = c - a with the absorption a interpolated between those two ends (our estimate).
+JERLOV_540NM: dict[str, tuple[float, float]] = {
+    "IB": (0.18, 0.12),
+    "II": (0.24, 0.17),
+    "III": (0.37, 0.28),
+    "1C": (0.53, 0.43),
+    "3C": (0.77, 0.65),
+    "5C": (1.36, 1.20),
+}
+JerlovType = Literal["IB", "II", "III", "1C", "3C", "5C"]
+
+
+class WaterConfig(_Section):
+    """The water between the lamps, the floor and the camera (needs a lamp)."""
+
+    jerlov: JerlovType | None = Field(None, description="water type; or give c_per_m, b_per_m")
+    c_per_m: float | None = Field(None, ge=0, le=20, description="beam attenuation")
+    b_per_m: float | None = Field(None, ge=0, le=20, description="scattering")
+    backscatter: float = Field(
+        1.0, ge=0, le=100, description="scale of the single-scattering veil; 0: none"
+    )
+    phase_g: float = Field(
+        0.924, ge=0, lt=1, description="Henyey-Greenstein asymmetry of the veil's scattering"
+    )
+    forward_scatter_px: float = Field(
+        0.5, ge=0, le=20, description="blur sigma in frame px per unit of b x range; 0: none"
+    )
+
+    @model_validator(mode="after")
+    def _coefficients_known(self) -> WaterConfig:
+        if self.jerlov is None and (self.c_per_m is None or self.b_per_m is None):
+            raise ValueError("camera.water needs jerlov, or both c_per_m and b_per_m")
+        c, b = self.coefficients
+        if b > c:
+            raise ValueError(f"scattering b = {b} cannot exceed attenuation c = {c}")
+        return self
+
+    @property
+    def coefficients(self) -> tuple[float, float]:
+        """(c, b) in 1/m: the explicit values where given, else the Jerlov type's."""
+        c, b = JERLOV_540NM[self.jerlov] if self.jerlov is not None else (0.0, 0.0)
+        return (
+            self.c_per_m if self.c_per_m is not None else c,
+            self.b_per_m if self.b_per_m is not None else b,
+        )
+
+
+class SnowConfig(_Section):
+    """Marine snow: particles near the camera lit by the lamps, out of focus (needs a lamp)."""
+
+    per_frame: float = Field(3.0, ge=0, le=1000, description="Poisson mean of flakes a frame")
+    radius_px: tuple[float, float] = Field((1.0, 3.0), description="blur disc radius, range")
+    distance_m: tuple[float, float] = Field((0.3, 1.5), description="from the camera, range")
+    albedo: float = Field(0.02, gt=0, le=1, description="of a flake, as a floor's is 1 at white")
+
+    @model_validator(mode="after")
+    def _ranges(self) -> SnowConfig:
+        for name in ("radius_px", "distance_m"):
+            low, high = getattr(self, name)
+            if not 0 < low <= high:
+                raise ValueError(f"{name} must be a range 0 < low <= high, got {low}, {high}")
+        if self.radius_px[1] > 32 or self.distance_m[1] > 20:
+            raise ValueError("snow flakes are at most 32 px wide and 20 m away")
+        return self
+
+
+class SensorConfig(_Section):
+    """Photo-electrons, shot noise, read noise, the gain; 8-bit output with clipping."""
+
+    white_e: float = Field(
+        4000.0,
+        gt=0,
+        le=1e7,
+        description="electrons from a white floor at the frame centre at nominal altitude, "
+        "at the fixed exposure: the light level",
+    )
+    full_well_e: float = Field(10000.0, gt=0, le=1e7, description="a pixel saturates here")
+    read_noise_e: float = Field(3.0, ge=0, le=1000)
+    gain_e_per_dn: float | None = Field(
+        None, gt=0, le=1e6, description="at the fixed exposure; default white_e / 255"
+    )
+
+
+class AutoExposureConfig(_Section):
+    """A gain that follows the frames' mean towards a target, one step behind."""
+
+    target_dn: float = Field(110.0, gt=1, lt=255)
+    rate: float = Field(0.5, gt=0, le=1, description="share of the log error corrected a frame")
+    min_gain: float = Field(0.1, gt=0, le=1, description="relative to the fixed exposure")
+    max_gain: float = Field(10.0, ge=1, le=1000)
+
+
 class CameraConfig(_Section):
-    """The downward camera; each imperfection can be switched off with 0."""
+    """The downward camera; each imperfection can be switched off with 0. The realistic
+    options (lamps, water, snow, sensor, auto-exposure, lens fall-off, motion blur) are
+    all off by default; docs/world.md describes them."""
 
     frame_px: int = Field(128, ge=32, le=1024)
     noise_std_dn: float = Field(2.0, ge=0, le=64, description="sensor noise, grey levels")
@@ -124,6 +274,24 @@ class CameraConfig(_Section):
     vignetting: float = Field(0.25, ge=0, le=0.9, description="relative fall-off at corners")
     light_gradient: float = Field(0.1, ge=0, le=0.9, description="uneven light across frame")
     seed: int = Field(0, ge=0)
+    lamps: list[LampConfig] = Field(
+        default_factory=list, max_length=8, description="none: the floor evenly lit"
+    )
+    lens_cos4: bool = Field(False, description="the lens's cos^4 fall-off off its axis")
+    exposure_ms: float = Field(
+        0.0, ge=0, le=1000, description="exposure time: blur along the track; 0: none"
+    )
+    water: WaterConfig | None = None
+    snow: SnowConfig | None = None
+    sensor: SensorConfig | None = None
+    auto_exposure: AutoExposureConfig | None = None
+
+    @model_validator(mode="after")
+    def _lit(self) -> CameraConfig:
+        for name in ("water", "snow"):
+            if getattr(self, name) is not None and not self.lamps:
+                raise ValueError(f"camera.{name} needs at least one camera.lamps (its light)")
+        return self
 
 
 class LossConfig(_Section):
@@ -261,6 +429,7 @@ class Mission(_Section):
     name: MissionName = "paper"
     scene: SceneConfig = Field(default_factory=SceneConfig)
     camera: CameraConfig = Field(default_factory=CameraConfig)
+    vehicle: VehicleConfig = Field(default_factory=VehicleConfig)
     link: LinkConfig = Field(default_factory=LinkConfig)
     strategy: StrategyConfig = Field(default_factory=StrategyConfig)
     registration: RegistrationConfig = Field(default_factory=RegistrationConfig)
