@@ -51,7 +51,9 @@ def run_team(
             inbox[dst].append(envelope)
         backlogs = {report.robot: report for report in output.backlogs}
         rendered = world.render(step, time_s)
-        frames = {f.robot: (t.vertex, f.mission_time_s, f.image) for f, t in rendered}
+        frames = {
+            f.robot: (t.vertex, f.mission_time_s, f.image, f.altitude_scale) for f, t in rendered
+        }
         for robot, agent in agents.items():
             frame = frames.get(robot)
             if frame is not None:

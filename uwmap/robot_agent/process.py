@@ -135,7 +135,7 @@ class StepLoop:
         frame = None
         if self.frame is not None and self.frame.step == k:
             vertex = self.vertex_at(k)
-            frame = (vertex, self.frame.mission_time_s, self.frame.image)
+            frame = (vertex, self.frame.mission_time_s, self.frame.image, self.frame.altitude_scale)
         backlog = self.backlog if self.backlog is not None and self.backlog.step == k else None
         if backlog is not None and self.lockstep:
             count = backlog.delivered + self.late
