@@ -187,15 +187,18 @@ class Optics:
         rays /= np.linalg.norm(rays, axis=1, keepdims=True)
         lit = self._irradiance(distance[:, None] * rays) * np.exp(-self.c * distance)
         brightness = snow.albedo * lit / self.reference
-        for (u, v), r, value in zip(uv, radius, brightness, strict=True):
-            reach = int(math.ceil(r + 1))
-            u0, u1 = max(int(u) - reach, 0), min(int(u) + reach + 2, n)
-            v0, v1 = max(int(v) - reach, 0), min(int(v) + reach + 2, n)
-            if u0 >= u1 or v0 >= v1:
-                continue
-            du = np.arange(u0, u1, dtype=np.float32) - np.float32(u)
-            dv = np.arange(v0, v1, dtype=np.float32) - np.float32(v)
-            dist = np.sqrt(du[None, :] ** 2 + dv[:, None] ** 2)
-            disc = np.clip(np.float32(r + 0.5) - dist, 0, 1)  # a disc with a one-pixel edge
-            light[v0:v1, u0:u1] += np.float32(value) * disc
+        # every flake in a window of the same size about its pixel, all at once
+        reach = int(math.ceil(snow.radius_px[1] + 1))
+        offsets = np.arange(-reach, reach + 2)
+        cols = np.floor(uv[:, 0]).astype(int)[:, None] + offsets  # (count, window)
+        rows = np.floor(uv[:, 1]).astype(int)[:, None] + offsets
+        du, dv = cols - uv[:, :1], rows - uv[:, 1:]
+        dist = np.sqrt(du[:, None, :] ** 2 + dv[:, :, None] ** 2)  # (count, rows, cols)
+        disc = np.clip((radius + 0.5)[:, None, None] - dist, 0, 1)  # a one-pixel soft edge
+        value = (brightness[:, None, None] * disc).astype(np.float32)
+        inside = (rows[:, :, None] >= 0) & (rows[:, :, None] < n)
+        inside = inside & (cols[:, None, :] >= 0) & (cols[:, None, :] < n) & (disc > 0)
+        r_index = np.broadcast_to(rows[:, :, None], disc.shape)[inside]
+        c_index = np.broadcast_to(cols[:, None, :], disc.shape)[inside]
+        np.add.at(light, (r_index, c_index), value[inside])
         return count
