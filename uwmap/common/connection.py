@@ -2,7 +2,9 @@
 
 Modelled on zenoh-python's examples ``common.py``: the same ``--mode``, ``--connect``,
 ``--listen`` and ``--cfg`` flags everywhere, so any process can be started by hand on any
-host. ``session.open_session`` turns the options into a Zenoh session.
+host. ``--zenoh-config FILE`` starts from a Zenoh configuration file (the credentials of
+``common/access.py``: a password stays off the command line). ``session.open_session``
+turns the options into a Zenoh session.
 """
 
 from __future__ import annotations
@@ -20,13 +22,15 @@ ZenohMode = Literal["peer", "client", "router"]
 @dataclass(frozen=True)
 class ConnectionOptions:
     """How a process joins the Zenoh network. ``config`` holds extra Zenoh configuration
-    as (key path, JSON5 value) pairs, applied last (``--cfg KEY:VALUE``)."""
+    as (key path, JSON5 value) pairs, applied last (``--cfg KEY:VALUE``); ``config_file``
+    is a Zenoh configuration file the rest is applied to (``--zenoh-config FILE``)."""
 
     mode: ZenohMode = "peer"
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     multicast_scouting: bool = True
     config: tuple[tuple[str, str], ...] = ()
+    config_file: str | None = None
 
     def to_args(self) -> list[str]:
         """The command-line flags that reproduce these options (for spawning children)."""
@@ -39,6 +43,8 @@ class ConnectionOptions:
             args.append("--no-multicast-scouting")
         for key, value in self.config:
             args += ["--cfg", f"{key}:{value}"]
+        if self.config_file is not None:
+            args += ["--zenoh-config", self.config_file]
         return args
 
 
@@ -77,6 +83,12 @@ def add_connection_args(parser: argparse.ArgumentParser, *, mode: bool = True) -
         help="any other Zenoh setting: a configuration path and a JSON5 value, e.g. "
         "transport/unicast/max_links:2 (repeatable)",
     )
+    group.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="a Zenoh configuration file (JSON5) the other flags are applied to, e.g. the "
+        "credentials file `uwmap router --access DIR` writes for this process",
+    )
 
 
 def parse_cfg(item: str) -> tuple[str, str]:
@@ -97,6 +109,7 @@ def connection_from_args(
         listen=tuple(args.listen),
         multicast_scouting=not args.no_multicast_scouting,
         config=tuple(parse_cfg(item) for item in args.cfg),
+        config_file=args.zenoh_config,
     )
 
 

@@ -33,6 +33,11 @@ class MissionKeys:
         return "/".join([PREFIX, self.mission, *map(str, leaves)])
 
     @property
+    def mission_all(self) -> str:
+        """Every key of the mission."""
+        return self._key("**")
+
+    @property
     def clock(self) -> str:
         return self._key("clock")
 
@@ -81,6 +86,10 @@ class MissionKeys:
         """Liveliness token of an agent claiming robot ``robot`` (``uwmap agent --robot
         auto``) at ``stage`` (``try``, then ``held``); ``nonce`` tells claimants apart."""
         return self._key("claim", robot, stage, nonce)
+
+    @property
+    def claim_all(self) -> str:
+        return self._key("claim", "**")
 
     # --- parsing: the inverse of the keys above -------------------------------------------
 

@@ -15,8 +15,16 @@ from uwmap.common.errors import UsageError, UwmapError
 
 
 def zenoh_config(options: ConnectionOptions) -> zenoh.Config:
-    """A Zenoh configuration for ``options``; a ``--cfg`` Zenoh refuses is a UsageError."""
+    """A Zenoh configuration for ``options`` (from its file, if it names one); a file or a
+    ``--cfg`` Zenoh refuses is a UsageError."""
     config = zenoh.Config()
+    if options.config_file is not None:
+        try:
+            config = zenoh.Config.from_file(options.config_file)
+        except (zenoh.ZError, OSError) as exc:
+            raise UsageError(
+                f"--zenoh-config {options.config_file}: Zenoh refused it: {_reason(exc)}"
+            ) from None
     config.insert_json5("mode", json.dumps(options.mode))
     if options.connect:
         config.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
