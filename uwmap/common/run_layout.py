@@ -3,6 +3,8 @@ these names.
 
     <run>/mission.toml                     the mission as it was used
     <run>/logs/<process>.log               each child's output (uwmap run)
+    <run>/access/acl.json5                 the access control a run enforced (uwmap run; the
+                                           passwords beside it are deleted at its end)
     <run>/truth/robot_<r>.tum, clock.json   the true trajectories, the clock's summary (source)
     <run>/link_stats.jsonl, link_totals.json   the shaper's accounting
     <run>/robot_<r>/graph.g2o, trajectory_robot_<o>.tum, counters.json, mosaic.png
@@ -36,6 +38,11 @@ def mission_file(run_dir: Path) -> Path:
 
 def logs_dir(run_dir: Path) -> Path:
     return Path(run_dir) / "logs"
+
+
+def access_dir(run_dir: Path) -> Path:
+    """Each process's credentials, the dictionary and the ACL (``common/access.py``)."""
+    return Path(run_dir) / "access"
 
 
 def truth_file(run_dir: Path, robot: int) -> Path:

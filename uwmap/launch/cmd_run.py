@@ -35,6 +35,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="run folder (default: the mission's output.dir, else runs/<time>-<strategy>)",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress line")
+    parser.add_argument(
+        "--no-access-control",
+        action="store_true",
+        help="let every child say anything (peers, no credentials): by default each "
+        "authenticates and may publish only its own keys (docs/deployment.md)",
+    )
     add_viewer_args(parser)
     parser.add_argument(
         "--no-recording",
@@ -62,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
         viewer_args=viewer_args,
         recording_dir=out_dir if record else None,
         show_progress=not args.quiet,
+        access_control=not args.no_access_control,
     )
     recording = None
     if record:

@@ -1,7 +1,11 @@
 """Run one mission: every process on its own, watched to the end, then evaluated.
 
 The launcher opens a Zenoh session listening on a free loopback port; every child
-connects to it with multicast scouting off, so two runs on one machine never meet.
+connects to it with multicast scouting off, so two runs on one machine never meet. With
+access control (the default) that session is a router holding the run's ACL and password
+dictionary, and each child joins it as a client with credentials of its own (a file in
+``<run>/access/``, mode 0600, deleted at the end; ``common/access.py``); without, all are
+peers.
 It follows the clock and the link's statistics to show progress, stops every child
 when one fails, and on success evaluates the maps and writes the run folder.
 """
@@ -15,10 +19,17 @@ from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
+from uwmap.common.access import (
+    SHAPER_USER,
+    SOURCE_USER,
+    AccessFolder,
+    agent_user,
+    prepare_access,
+)
 from uwmap.common.connection import ConnectionOptions, free_tcp_port
 from uwmap.common.errors import UwmapError, WaitTimeout, WireError
 from uwmap.common.keys import MissionKeys, waited_processes
-from uwmap.common.run_layout import logs_dir, mission_file
+from uwmap.common.run_layout import access_dir, logs_dir, mission_file
 from uwmap.common.session import open_session
 from uwmap.common.wire import ClockTick
 from uwmap.launch.children import ProcessGroup, uwmap_argv
@@ -71,48 +82,81 @@ def run_processes(
     viewer_args: list[str] | None = None,
     recording_dir: Path | None = None,
     show_progress: bool = True,
+    access_control: bool = True,
 ) -> None:
     """Start source, shaper and one agent per robot, each writing into ``out_dir``, and
     wait for the mission to end. A failing child stops the others and raises UwmapError
     after printing its last log lines. Every child gets ``viewer_args`` and, with a
-    ``recording_dir``, writes its part of the Rerun recording to ``<dir>/<child>.rrd``."""
+    ``recording_dir``, writes its part of the Rerun recording to ``<dir>/<child>.rrd``.
+    With ``access_control`` each child may say only what its part needs (see the module)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     mission_path = mission_file(out_dir)
     mission_path.write_text(mission_to_toml(mission), encoding="utf-8")
     keys = MissionKeys(mission.name)
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    hub = ConnectionOptions(mode="peer", listen=(endpoint,), multicast_scouting=False)
+    access = None
+    if access_control:
+        access = prepare_access(access_dir(out_dir), keys, mission.robot_ids)
+    hub = launcher_connection(endpoint, access)
     children = _Children(
         ProcessGroup(logs_dir(out_dir)),
-        common=["--mission", str(mission_path), *_child_connection(endpoint), *(viewer_args or [])],
+        common=["--mission", str(mission_path), *(viewer_args or [])],
         recording_dir=recording_dir,
+        endpoint=endpoint,
+        access=access,
     )
     record = MissionRecord(keys)
     steps = clock_steps(mission, list(mission_paths(mission).values()))
     progress = ProgressLine(steps, f"{mission.name}/{mission.strategy.name}")
-    with open_session(hub) as session:
-        subscribers = record.subscribe(session)
-        try:
-            children.start_shaper_and_agents(mission, out_dir)
-            _wait_for_startup(children.group, record, mission.robot_ids)
-            children.start("source", "source", "--out", str(out_dir))
-            _follow_mission(children.group, record, progress if show_progress else None)
-            _wait_for_exit(children.group)
-            record.drain(timeout_s=0.0)
-        except BaseException:
-            children.group.stop()
-            raise
-        finally:
-            if show_progress:
-                progress.finish()
-            del subscribers
+    try:
+        with open_session(hub) as session:
+            subscribers = record.subscribe(session)
+            try:
+                children.start_shaper_and_agents(mission, out_dir)
+                _wait_for_startup(children.group, record, mission.robot_ids)
+                children.start("source", "source", "--out", str(out_dir), user=SOURCE_USER)
+                _follow_mission(children.group, record, progress if show_progress else None)
+                _wait_for_exit(children.group)
+                record.drain(timeout_s=0.0)
+            except BaseException:
+                children.group.stop()
+                raise
+            finally:
+                if show_progress:
+                    progress.finish()
+                del subscribers
+    finally:
+        if access is not None:
+            access.remove_secrets()
 
 
-def _child_connection(endpoint: str) -> list[str]:
-    """Every child connects to the launcher's session and listens on a port of its own."""
+def launcher_connection(endpoint: str, access: AccessFolder | None) -> ConnectionOptions:
+    """The launcher's session: listening on ``endpoint``; with ``access``, a router that
+    authenticates every child and enforces the ACL."""
+    if access is None:
+        return ConnectionOptions(mode="peer", listen=(endpoint,), multicast_scouting=False)
     return ConnectionOptions(
-        mode="peer", connect=(endpoint,), listen=("tcp/127.0.0.1:0",), multicast_scouting=False
-    ).to_args()
+        mode="router",
+        listen=(endpoint,),
+        multicast_scouting=False,
+        config=access.router_settings(),
+    )
+
+
+def child_connection(endpoint: str, access: AccessFolder | None, user: str) -> ConnectionOptions:
+    """A child's connection to the launcher's session. With ``access``, a client with the
+    credentials of ``user`` (a client talks only through the router, so every message it
+    sends or gets passes the ACL); else a peer listening on a port of its own."""
+    if access is None:
+        return ConnectionOptions(
+            mode="peer", connect=(endpoint,), listen=("tcp/127.0.0.1:0",), multicast_scouting=False
+        )
+    return ConnectionOptions(
+        mode="client",
+        connect=(endpoint,),
+        multicast_scouting=False,
+        config_file=str(access.credentials(user).resolve()),
+    )
 
 
 @dataclass
@@ -122,17 +166,28 @@ class _Children:
     group: ProcessGroup
     common: list[str]
     recording_dir: Path | None
+    endpoint: str
+    access: AccessFolder | None
 
-    def start(self, name: str, command: str, *args: str) -> None:
+    def start(self, name: str, command: str, *args: str, user: str) -> None:
         save = []  # the child's part of the recording, in the run folder
         if self.recording_dir is not None:
             save = ["--viewer-save", str(self.recording_dir / f"{name}.rrd")]
-        self.group.start(name, uwmap_argv(command, *self.common, *save, *args))
+        connection = child_connection(self.endpoint, self.access, user).to_args()
+        self.group.start(name, uwmap_argv(command, *self.common, *connection, *save, *args))
 
     def start_shaper_and_agents(self, mission: Mission, out_dir: Path) -> None:
-        self.start("shaper", "shaper", "--out", str(out_dir))
+        self.start("shaper", "shaper", "--out", str(out_dir), user=SHAPER_USER)
         for robot in mission.robot_ids:
-            self.start(f"agent_{robot}", "agent", "--robot", str(robot), "--out", str(out_dir))
+            self.start(
+                f"agent_{robot}",
+                "agent",
+                "--robot",
+                str(robot),
+                "--out",
+                str(out_dir),
+                user=agent_user(robot),
+            )
 
 
 def _wait_for_startup(group: ProcessGroup, record: MissionRecord, robots: list[int]) -> None:
