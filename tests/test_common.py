@@ -1,14 +1,17 @@
 """What the processes share: key expressions and their parsing, vertex keys, the Zenoh
-connection flags."""
+connection flags, the watch on the source's token."""
 
 from __future__ import annotations
 
 import argparse
+from types import SimpleNamespace
 
 import pytest
+import zenoh
 from hypothesis import given
 from hypothesis import strategies as st
 
+from uwmap.common import liveliness
 from uwmap.common.connection import (
     ConnectionOptions,
     add_connection_args,
@@ -106,3 +109,61 @@ def test_cfg_reaches_zenohs_configuration_or_is_refused_in_one_line() -> None:
     assert config.get_json("transport/unicast/max_links") == "2"
     with pytest.raises(UsageError, match=r"^--cfg no/such/key:1: Zenoh refused it: [^\n]+$"):
         zenoh_config(_parse(["--cfg", "no/such/key:1"]))
+
+
+class _FakeSession:
+    """A session as ``SourceWatch`` sees it: one liveliness subscriber, the routers."""
+
+    def __init__(self) -> None:
+        self.routers: list[str] = ["router"]
+        self.info = SimpleNamespace(routers_zid=lambda: self.routers, peers_zid=lambda: [])
+        self.on_sample = None
+
+    def liveliness(self) -> SimpleNamespace:
+        def declare_subscriber(key, callback, history):
+            self.on_sample = callback
+            return SimpleNamespace(undeclare=lambda: None)
+
+        return SimpleNamespace(declare_subscriber=declare_subscriber)
+
+    def token(self, up: bool) -> None:
+        kind = zenoh.SampleKind.PUT if up else zenoh.SampleKind.DELETE
+        self.on_sample(SimpleNamespace(kind=kind))
+
+
+def test_a_rejoined_process_waits_for_the_source_token_to_follow_its_link(monkeypatch) -> None:
+    """Cut off, a process loses every token at once and waits for the network. When its
+    link is back, the tokens come a moment later: the source is not taken for gone in
+    that moment, only if its token stays away ``REJOIN_GRACE_S``; and one that drops its
+    token while the process hears the network is gone as before."""
+    now = [0.0]
+    monkeypatch.setattr(liveliness, "time", SimpleNamespace(monotonic=lambda: now[0]))
+    session = _FakeSession()
+    watch = liveliness.SourceWatch(session, KEYS)  # type: ignore[arg-type]
+    session.token(True)
+    assert not watch.went_away()
+    session.routers, now[0] = [], 10.0  # the link is cut: every token drops
+    session.token(False)
+    now[0] = 20.0
+    assert not watch.went_away()  # cut off: waits for the network
+    session.routers = ["router"]  # the link is back, the source's token not yet
+    assert not watch.went_away()
+    now[0] += liveliness.REJOIN_GRACE_S - 0.1
+    assert not watch.went_away()
+    session.token(True)  # ... and there it is
+    assert not watch.went_away()
+    now[0] = 40.0
+    session.token(False)  # the source goes, heard: gone after the final tick's grace
+    now[0] += liveliness.SOURCE_GONE_GRACE_S
+    assert watch.went_away()
+    # cut off again; back, but the source's token does not come back: gone after the grace
+    watch = liveliness.SourceWatch(session, KEYS)  # type: ignore[arg-type]
+    session.token(True)
+    session.routers = []
+    session.token(False)
+    now[0] += 10.0
+    assert not watch.went_away()
+    session.routers = ["router"]
+    assert not watch.went_away()
+    now[0] += liveliness.REJOIN_GRACE_S + 0.1
+    assert watch.went_away()

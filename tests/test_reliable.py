@@ -213,3 +213,54 @@ def test_the_last_segment_lost_goes_again_as_soon_as_the_link_is_idle() -> None:
     again = [step for step, envelopes in handed.items() if envelopes and step > 0]
     assert again and again[0] <= 5, again
     assert box.counters.resent_msgs == len(again)
+
+
+def test_after_an_outage_a_stale_report_of_a_long_queue_does_not_stall_the_stream() -> None:
+    """An outage longer than the longest allowance (the window full, every allowance at
+    its cap), then recovery during which no report of the shaper's comes in time to be
+    read (in realtime a report reaches the agent after the step it belongs to), the
+    last one read having shown a queue beyond the horizon (the half-duplex channel busy
+    with the peer's own backlog). The sender must not wait for a report that never
+    comes: it reckons its queue drains, and every segment is acknowledged within a
+    bounded number of steps."""
+    outage = range(5, 5 + R.MAX_ALLOWANCE_STEPS + 30)
+    reports_until = outage.stop + 3  # then no report is read in time again
+    messages = outage.stop + 10
+    sender = Outbox(2, [1], default_capacity_bytes_per_step=CAPACITY, frame_bytes=64)
+    receiver = Outbox(1, [2], default_capacity_bytes_per_step=CAPACITY, frame_bytes=64)
+    sent, got = [], []
+    queue: list[Envelope] = []  # at the shaper, 2 -> 1, in order
+    credit, acks = 0.0, []
+    for step in range(messages + 200):
+        if step < reports_until:
+            queued = sum(len(e.payload) for e in queue)
+            if step == reports_until - 1:
+                queued = int(6 * CAPACITY)  # the last report read: a long queue
+            sender.set_channels({1: ChannelState(queued, CAPACITY)})
+        receiver.set_channels({2: ChannelState(0, CAPACITY)})
+        for payload in acks:
+            sender.take(1, payload, step)
+        if step < messages:  # one Update a step
+            update = f"update {step} ".encode() + bytes(30)
+            sender.queue_graph(update)
+            sent.append(update)
+        queue += sender.step(step, lambda peer, n: [])
+        credit, delivered = credit + CAPACITY, []
+        while queue and credit >= len(queue[0].payload):
+            credit -= len(queue[0].payload)
+            delivered.append(queue.pop(0))
+        if not queue:
+            credit = 0.0  # no burst: an idle channel saves nothing
+        for envelope in delivered:
+            if step not in outage:
+                message = receiver.take(2, envelope.payload, step)
+                if message is not None:
+                    got.append(message)
+        acks = [e.payload for e in receiver.step(step, lambda peer, n: [])]
+        if step in outage:
+            acks = []
+        if step >= messages and sender.unacked(1) == 0:
+            break
+    assert sender.unacked(1) == 0, (step, len(sender.send[1].outstanding), sender.budget(1))
+    assert sorted(got) == sorted(sent)
+    assert step < messages + R.MAX_ALLOWANCE_STEPS, step

@@ -80,11 +80,6 @@ def _can_make_namespaces() -> str | None:
 
 
 @pytest.mark.skipif(_can_make_namespaces() is not None, reason=str(_can_make_namespaces()))
-@pytest.mark.xfail(
-    strict=False,
-    reason="known defect: in about one run of three the cut robot ends without part of its "
-    "peer's stream (117 of 173 edges), the resends after the cut not reaching it",
-)
 def test_a_robot_cut_off_for_30_s_catches_up_with_its_peers(tmp_path):
     clock = (
         f'mode = "realtime"\nrealtime_speedup = {SPEEDUP}\ndrain_steps = 60\ndone_timeout_s = 60.0'

@@ -28,6 +28,7 @@ from uwmap.common.keys import SOURCE, MissionKeys
 log = logging.getLogger("uwmap.liveliness")
 SOURCE_GONE_GRACE_S = 0.5  # how long a final tick may trail the source's dropped token
 DISCONNECTED_LIMIT_S = 600.0  # a process cut off from everyone waits this long to rejoin
+REJOIN_GRACE_S = 5.0  # after a rejoin, how long the source's token may trail the link
 
 
 class TokenWatch:
@@ -76,12 +77,15 @@ def source_gone_line(step: int | None, outputs: Path | None) -> str:
 class SourceWatch(TokenWatch):
     """The mission source's token, as the agents and the shaper watch it. A process whose
     own link is down loses every token at once: that is not the source going away, so it
-    waits (up to ``DISCONNECTED_LIMIT_S``) for the network to come back."""
+    waits (up to ``DISCONNECTED_LIMIT_S``) for the network to come back; once its link is
+    back, the tokens follow it a moment later (the router sends them when the session's
+    declarations are through), so it gives the source's ``REJOIN_GRACE_S`` to reappear."""
 
     def __init__(self, session: zenoh.Session, keys: MissionKeys) -> None:
         super().__init__(session, keys.alive(SOURCE))
         self.session = session
         self._cut_since: float | None = None
+        self._rejoined_at: float | None = None  # the link back, the source's token not yet
 
     def went_away(self) -> bool:
         """Whether the source dropped its token long enough ago for a trailing final tick,
@@ -89,11 +93,16 @@ class SourceWatch(TokenWatch):
         if not self.gone_for(SOURCE_GONE_GRACE_S):
             if self._cut_since is not None:
                 log.info("the network is back after %.0f s", time.monotonic() - self._cut_since)
-                self._cut_since = None
+                self._cut_since = self._rejoined_at = None
             return False
-        if self._connected():
-            return True
         now = time.monotonic()
+        if self._connected():
+            if self._cut_since is None:
+                return True
+            if self._rejoined_at is None:
+                self._rejoined_at = now
+            return now - self._rejoined_at > REJOIN_GRACE_S
+        self._rejoined_at = None
         if self._cut_since is None:
             self._cut_since = now
             log.warning(

@@ -78,7 +78,8 @@ class Outbox:
         self.send = {p: R.SendStream(body_bytes=max(body, 16)) for p in self.peers}
         self.receive = {p: R.ReceiveStream() for p in self.peers}
         self.channels: dict[int, ChannelState] = {}
-        self._unreported: dict[int, float] = {p: 0 for p in self.peers}  # bytes since report
+        # bytes handed over since the last report, less what the steps since drained
+        self._unreported: dict[int, float] = {p: 0 for p in self.peers}
         self._reported: set[int] = set()  # peers with a report since the last step
         self._class_bytes = {p: {"graph": 0.0, "bulk": 0.0} for p in self.peers}
         self.graph_share = GRAPH_SHARE  # 1.0: graph messages strictly first
@@ -124,12 +125,23 @@ class Outbox:
         """The envelopes to hand the modem at ``step``, in order."""
         out: list[Envelope] = []
         for peer in self.peers:
-            if peer not in self._reported:  # no word from the shaper: assume a step drained
-                capacity = self._state(peer).capacity_bytes_per_step
-                self._unreported[peer] = max(0.0, self._unreported[peer] - capacity)
+            if peer not in self._reported:
+                self._assume_a_step_drained(peer)
             out += self._peer_step(peer, step, pick_images)
         self._reported.clear()
         return out
+
+    def _assume_a_step_drained(self, peer: int) -> None:
+        """No word from the shaper since the last step (its report is late, as in realtime,
+        where it comes after the step it belongs to, or lost): the channel carried up to a
+        step's capacity of all we reckon queued, the last report's bytes as well as those
+        handed over since. (Draining only the latter kept a report of a queue beyond the
+        horizon standing for good: the budget stayed below zero, and nothing, not even a
+        resend, went to that peer again.) The tally since the report becomes what the
+        reckoning adds to the report, negative once the report's bytes drain."""
+        capacity = self._state(peer).capacity_bytes_per_step
+        reported = self._state(peer).queued_bytes
+        self._unreported[peer] = max(0.0, self._queued(peer) - capacity) - reported
 
     def _peer_step(self, peer: int, step: int, pick_images: ImagePicker) -> list[Envelope]:
         stream, receive = self.send[peer], self.receive[peer]

@@ -98,7 +98,9 @@ class StepLoop:
         report = BacklogReport.decode(data)
         if report.robot != self.agent.state.robot:
             return
-        if report.step > self.done_step:
+        if report.step > self.done_step or not self.lockstep:
+            # realtime: a report that came after its step ran (it goes source -> shaper ->
+            # agent, the frame source -> agent) is still the newest word on the channels
             self.backlog = report
         elif report.step in self.read_unreported:  # its step ran without it
             self.late += max(0, report.delivered - self.read_unreported.pop(report.step))
@@ -136,7 +138,12 @@ class StepLoop:
         if self.frame is not None and self.frame.step == k:
             vertex = self.vertex_at(k)
             frame = (vertex, self.frame.mission_time_s, self.frame.image, self.frame.altitude_scale)
-        backlog = self.backlog if self.backlog is not None and self.backlog.step == k else None
+        if self.lockstep:
+            backlog = self.backlog if self.backlog is not None and self.backlog.step == k else None
+        else:  # the newest report not read yet: this step's, or one that came late
+            backlog = self.backlog if self.backlog is not None and self.backlog.step <= k else None
+            if backlog is not None:
+                self.backlog = None
         if backlog is not None and self.lockstep:
             count = backlog.delivered + self.late
         else:  # no report (timed out, or realtime): all that is there
