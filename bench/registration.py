@@ -7,6 +7,14 @@ known similarity, under two conditions (`clean`; `noisy`: Gaussian noise of 5% o
 std, then JPEG quality 30). The same pairs go through every method. Prints a table and writes
 results[method][texture][condition] = {trans_rms_px, rot_rms_deg, scale_rms_pct, success_rate,
 ms_prepared, ms_cold, nees_ratio, false_accept_rate}, null where a figure does not apply.
+
+The `realistic` condition (``--realistic MISSION ...``, default the `realistic` and `murky`
+missions) takes every robot's frames as the source renders them for a built-in mission (its
+camera, water, lamps, snow and vehicle motion) through the agent's own frontend, in order:
+consecutive registration guided by the last motion and the DVL altitudes, skip and bridge
+edges when it fails. It scores the chain's edges against the truth, with the frames raw and
+conditioned (``robot_agent.conditioning``), under realistic[mission][raw|conditioned].
+``--only-realistic`` runs it alone.
 """
 
 from __future__ import annotations
@@ -556,6 +564,166 @@ def run(args: argparse.Namespace) -> dict:
     }
 
 
+# ---------------------------------------------------------------- the realistic condition
+
+REALISTIC_WRONG_PX = 2.0  # a trusted registration further off than this is trusted-but-wrong
+
+
+def realistic_chains(mission_name: str, steps: int) -> dict[str, dict]:
+    """Every robot's own frames of a built-in mission, as the source renders them, through
+    the agent's own frontend (its consecutive registration with the motion prior, its scale
+    from the DVL), raw and conditioned: figures of the incremental edges against the truth."""
+    import gtsam
+
+    from uwmap.mission.loading import load_mission
+    from uwmap.mosaic_source.world import World
+    from uwmap.robot_agent import pose as P
+    from uwmap.robot_agent.conditioning import FrameConditioner
+    from uwmap.robot_agent.frontend import Frontend
+
+    mission = load_mission(mission_name)
+    world = World.from_mission(mission)
+    scales = {r.id: r.path.altitude for r in mission.robots}
+    kinds = ("raw", "conditioned")
+    calibration = mission.registration.covariance_scale
+    fronts = {
+        k: {r: Frontend(r, scales=scales, covariance_scale=calibration) for r in scales}
+        for k in kinds
+    }
+    conditioners = {r: FrameConditioner((mission.camera.frame_px,) * 2) for r in scales}
+    truth_of: dict[tuple[int, int], gtsam.Pose2] = {}
+    rows: dict[str, list] = {k: [] for k in kinds}
+    held: dict[str, list] = {k: [] for k in kinds}  # (x, y, frame) for the disjoint pairs
+    for step in range(min(steps, world.frame_steps)):
+        for frame, truth in world.render(step, float(step)):
+            robot, vertex = frame.robot, truth.vertex
+            truth_of[robot, vertex] = gtsam.Pose2(
+                truth.x_px, truth.y_px, P.camera_angle_from_heading(truth.heading_rad)
+            )
+            images = {"raw": frame.image, "conditioned": conditioners[robot].condition(frame.image)}
+            for kind in kinds:
+                if vertex % 3 == 0:
+                    held[kind].append((truth.x_px, truth.y_px, images[kind]))
+                proposal, _ = fronts[kind][robot].own_frame(
+                    vertex, images[kind], frame.altitude_scale
+                )
+                edge = proposal.edge
+                if vertex == 0 or edge is None:
+                    continue
+                if edge.kind == "bridge":
+                    rows[kind].append(None)
+                    continue
+                a, b = edge.from_ref.vertex, edge.to_ref.vertex
+                rel = truth_of[robot, a].between(truth_of[robot, b])
+                err = np.array(edge.measurement) - (rel.x(), rel.y(), rel.theta())
+                err[2] = float(_wrap(np.array(err[2])))
+                rows[kind].append((edge.kind, err, np.asarray(edge.covariance)))
+    gate = mission.registration.min_ncc
+    out = {kind: score_chain(items) for kind, items in rows.items()}
+    for kind in kinds:
+        out[kind].update(disjoint_figures(held[kind], mission.camera.frame_px, gate))
+    return out | {
+        "motion_checked": {
+            k: sum(f.counters.motion_checked for f in fronts[k].values()) for k in kinds
+        }
+    }
+
+
+REALISTIC_FALSE_PAIRS = 400
+
+
+def disjoint_figures(held: list, frame_px: int, gate: float | None) -> dict:
+    """Frames of the mission that cannot overlap, registered as loop candidates are (a
+    rotation guess, no motion prior) at the mission's trust gate: how well they correlate
+    and how many are trusted (false accepts)."""
+    rng = np.random.default_rng(7)
+    quality, trusted = [], 0
+    apart = frame_px * np.sqrt(2) * 1.3
+    tries = 0
+    while len(quality) < REALISTIC_FALSE_PAIRS and tries < 20 * REALISTIC_FALSE_PAIRS:
+        tries += 1
+        i, j = rng.choice(len(held), 2, replace=False)
+        (xa, ya, a), (xb, yb, b) = held[i], held[j]
+        if np.hypot(xa - xb, ya - yb) < apart:
+            continue
+        r = register(
+            prepare_frame(a), prepare_frame(b), guess=Guess(rng.uniform(-3, 3), 1.0), min_ncc=gate
+        )
+        quality.append(r.quality)
+        trusted += r.trusted
+    q = np.array(quality)
+    return {
+        "disjoint_pairs": len(q),
+        "disjoint_ncc_p999": float(np.percentile(q, 99.9)) if len(q) else None,
+        "false_accept_rate": trusted / len(q) if len(q) else None,
+        "trust_gate": gate,
+    }
+
+
+def score_chain(rows: list) -> dict:
+    """Share of own frames linked by a registration (incremental or skip, not a bridge),
+    trusted-but-wrong share, and the accuracy and NEES per degree of freedom (x, y, theta)
+    of the right ones."""
+    n = len(rows)
+    linked = [r for r in rows if r is not None]
+    errors = np.array([r[1] for r in linked]) if linked else np.zeros((0, 3))
+    wrong = (
+        np.hypot(errors[:, 0], errors[:, 1]) > REALISTIC_WRONG_PX if linked else np.zeros(0, bool)
+    )
+    right = [r for r, w in zip(linked, wrong, strict=True) if not w]
+    nees = [float(e @ np.linalg.solve(c, e)) / 3 for _, e, c in right]
+    e = np.array([r[1] for r in right]) if right else np.zeros((0, 3))
+    return {
+        "frames": n,
+        "trusted_rate": len(linked) / n if n else None,
+        "incremental_rate": sum(r[0] == "incremental" for r in linked) / n if n else None,
+        "trusted_but_wrong_rate": float(wrong.sum()) / n if n else None,
+        "trans_rms_px": float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))) if len(e) else None,
+        "trans_bias_px": e[:, :2].mean(axis=0).round(4).tolist() if len(e) else None,
+        "nees_per_dof_mean": float(np.mean(nees)) if nees else None,
+        "nees_per_dof_median": float(np.median(nees)) if nees else None,
+    }
+
+
+def run_realistic(missions: list[str], steps: int) -> dict:
+    out = {}
+    for name in missions:
+        t0 = time.perf_counter()
+        out[name] = realistic_chains(name, steps)
+        print(f"  realistic/{name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return out
+
+
+def print_realistic(realistic: dict) -> None:
+    print(
+        "\nrealistic (consecutive frames as the source renders them; wrong: trusted and "
+        f"> {REALISTIC_WRONG_PX} px off):"
+    )
+    print(
+        f"  {'mission':<11}{'frames as':<13}{'pairs':>6}{'trusted':>9}{'wrong':>8}"
+        f"{'trans_px':>9}{'nees/dof':>9}{'median':>8}"
+    )
+    for name, kinds in realistic.items():
+        for kind in ("raw", "conditioned"):
+            r = kinds[kind]
+            print(
+                f"  {name:<11}{kind:<13}{r['frames']:>6}{_fmt(r['trusted_rate'], '9.3f')}"
+                f"{_fmt(r['trusted_but_wrong_rate'], '8.3f')}{_fmt(r['trans_rms_px'], '9.3f')}"
+                f"{_fmt(r['nees_per_dof_mean'], '9.2f')}{_fmt(r['nees_per_dof_median'], '8.2f')}"
+            )
+        for kind in ("raw", "conditioned"):
+            r = kinds[kind]
+            print(
+                f"  {name} {kind}: disjoint pairs {r['disjoint_pairs']}, NCC 99.9th pct "
+                f"{_fmt(r['disjoint_ncc_p999'], '.3f')}, false accepts "
+                f"{_fmt(r['false_accept_rate'], '.4f')} at gate {r['trust_gate'] or 'default'}"
+            )
+        print(
+            f"  {name}: trusted on the motion prior below the default gate "
+            f"{kinds['motion_checked']}"
+        )
+
+
 def _fmt(v: object, spec: str) -> str:
     if v is None:
         width = "".join(ch for ch in spec.split(".")[0] if ch.isdigit())
@@ -637,9 +805,24 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5, help="timing repeats per pair")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--no-imreg", action="store_true", help="skip imreg_dft (slow)")
+    ap.add_argument(
+        "--realistic",
+        nargs="*",
+        default=["realistic", "murky"],
+        metavar="MISSION",
+        help="built-in missions for the realistic condition (none: skip it)",
+    )
+    ap.add_argument("--realistic-steps", type=int, default=120, help="steps of each mission")
+    ap.add_argument("--only-realistic", action="store_true", help="the realistic condition only")
     args = ap.parse_args()
-    out = run(args)
-    print_table(out)
+    config = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
+    out = {"config": config} if args.only_realistic else run(args)
+    if args.realistic:
+        out["realistic"] = run_realistic(args.realistic, args.realistic_steps)
+    if not args.only_realistic:
+        print_table(out)
+    if args.realistic:
+        print_realistic(out["realistic"])
     emit(out, args.json, show=False)
 
 

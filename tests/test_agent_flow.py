@@ -34,7 +34,9 @@ class FakeWorld:
     def prepare(self, image: np.ndarray) -> int:
         return int(round(float(image.mean())))
 
-    def register(self, ref_id: int, mov_id: int, guess: object = None) -> Registration:
+    def register(
+        self, ref_id: int, mov_id: int, guess: object = None, min_ncc: object = None
+    ) -> Registration:
         a, b = gtsam.Pose2(*self.poses[ref_id]), gtsam.Pose2(*self.poses[mov_id])
         rel = a.between(b)
         trusted = math.hypot(rel.x(), rel.y()) < 100.0 and (ref_id, mov_id) not in self.bad

@@ -373,6 +373,23 @@ class RegistrationConfig(_Section):
         "(marine snow, saturation) from its surroundings, before registration; the "
         "conditioned frame is also what the peers receive",
     )
+    min_ncc: float | None = Field(
+        None,
+        ge=0.3,
+        le=0.99,
+        description="the correlation a registration without a motion prior (loops, other "
+        "robots' images) must reach to be trusted; None: the registration's calibrated "
+        "0.73. Conditioned frames of a noisy camera correlate less when right and far "
+        "less when wrong (`bench/registration.py --only-realistic` prints both)",
+    )
+    covariance_scale: float = Field(
+        1.0,
+        gt=0,
+        le=1e4,
+        description="registration covariances are multiplied by this: the calibration of a "
+        "camera in its water, measured on its own frames (`bench/registration.py "
+        "--only-realistic` prints the NEES a value gives)",
+    )
 
 
 # In lockstep each wait sits behind the one before it (the shaper waits for the agents, the

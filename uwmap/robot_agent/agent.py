@@ -68,6 +68,8 @@ class RobotAgent:
         half_image_quality: int = 50,
         last_frame_step: int | None = None,
         condition_frames: bool = False,
+        covariance_scale: float = 1.0,
+        min_ncc: float | None = None,
         prepare: PrepareFn | None = None,
         register: RegisterFn | None = None,
     ) -> None:
@@ -94,7 +96,14 @@ class RobotAgent:
             robot=robot,
             peers=peers,
             graph=PoseGraph(),
-            frontend=Frontend(robot, scales=dict(scales), prepare=prepare, register=register),
+            frontend=Frontend(
+                robot,
+                scales=dict(scales),
+                prepare=prepare,
+                register=register,
+                covariance_scale=covariance_scale,
+                min_ncc=min_ncc,
+            ),
             strategy=strategy,
             outbox=Outbox(
                 robot,

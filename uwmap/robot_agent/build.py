@@ -67,6 +67,8 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         half_images=half_images(mission),
         half_image_quality=mission.strategy.half_image_quality,
         condition_frames=mission.registration.condition_frames,
+        covariance_scale=mission.registration.covariance_scale,
+        min_ncc=mission.registration.min_ncc,
         **registration,  # type: ignore[arg-type]
     )
 

@@ -22,6 +22,7 @@ for its Update is rescaled to the reference robot's planned altitude, the one a 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import Counter, OrderedDict
 from collections.abc import Callable, Iterable
@@ -33,6 +34,7 @@ import numpy as np
 from uwmap.common.vertex import VertexRef
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.graph import Edge, EdgeKind
+from uwmap.robot_agent.registration.calibration import MIN_NCC
 
 MAX_LOG_SCALE_ERROR = 0.25  # |measured - expected| log footprint ratio: beyond, a false match
 # The altitudes are known, so the expected scale is too: a match whose scale misses it by
@@ -44,6 +46,13 @@ SCALE_GATE_FLOOR = 0.01  # log-scale; covers a registration bias the sigma does 
 # A peer's frame is at its planned altitude only to within its altitude-hold error, which we
 # take to be like our own: this many times the largest own DVL deviation from the plan.
 PEER_ALTITUDE_ALLOWANCE = 2.0
+# Consecutive frames have a prior of their own, the last step's motion: a registration that
+# lands near it is no chance match (one lands within MOTION_AGREEMENT_PX of a given point
+# of a +-64 px search about 1% of the time, and correlates this well far less often), so it
+# is trusted at a lower correlation than a pair without a prior. On dim, noisy frames
+# (murky water, weak lamps) right answers correlate below the default gate.
+MOTION_CHECKED_MIN_NCC = 0.5
+MOTION_AGREEMENT_PX = 6.0  # plus 20% of the predicted motion
 BRIDGE_SIGMAS = (10.0, 10.0, 0.15)  # px, px, rad: plus 30% of the motion in translation
 UNKNOWN_MOTION_PX_PER_STEP = 64.0  # a bridge with no motion known yet: this sigma per step
 # ... up to these: a weaker bridge leaves iSAM2's system indeterminate once the chain beyond
@@ -88,6 +97,8 @@ class FrontendCounters:
     trusted_by_search: Counter[str] = field(default_factory=Counter)
     untrusted: int = 0
     scale_inconsistent: int = 0
+    motion_checked: int = 0  # trusted below the default gate, being where the motion said
+    motion_disagrees: int = 0  # ... or not, and so refused
     skip_edges: int = 0
     bridge_edges: int = 0
     gap_bridges: int = 0  # own frames that came after a gap (frames missed, a late start)
@@ -115,8 +126,14 @@ class Frontend:
         scales: dict[int, float] | None = None,
         prepare: PrepareFn | None = None,
         register: RegisterFn | None = None,
+        covariance_scale: float = 1.0,
+        min_ncc: float | None = None,
     ) -> None:
         self.robot = robot
+        # the trust gate for pairs without a motion prior (None: the registration's own)
+        self.min_ncc = min_ncc
+        # the camera's calibration: registration covariances are this many times larger
+        self.covariance_scale = float(covariance_scale)
         self.scales = scales if scales is not None else {}  # robot -> planned footprint scale
         self.measured_scales: dict[VertexRef, float] = {}  # own frames: the DVL's altitude
         self._own_altitude_error = 0.0  # largest |log(measured / planned)| of own frames
@@ -164,23 +181,43 @@ class Frontend:
         moving: VertexRef,
         kind: EdgeKind,
         rotation_guess: float | None = None,
+        expected_motion: tuple[float, float, float] | None = None,
     ) -> Proposal:
         """Register ``moving`` onto ``reference``: an edge reference -> moving, or why not.
         ``rotation_guess`` (moving heading minus reference heading) guides the registration,
-        with the scale the altitudes give. A vertex without a frame here yet (a robot's
-        first vertex is placed by its start pose before its first frame) is no edge."""
+        with the scale the altitudes give. ``expected_motion`` (the edge's predicted
+        measurement) lets a lower correlation be trusted where the answer agrees with it.
+        A vertex without a frame here yet (a robot's first vertex is placed by its start
+        pose before its first frame) is no edge."""
         if reference not in self.frames or moving not in self.frames:
             self.counters.no_frame += 1
             return Proposal(None, "no_frame")
         self.counters.registrations += 1
         s_ref, s_mov = self.scale_at(reference), self.scale_at(moving)
         guess = None if rotation_guess is None else (rotation_guess, s_mov / s_ref)
-        reg = self._register(self.prepared(reference), self.prepared(moving), guess=guess)
+        prepared = self.prepared(reference), self.prepared(moving)
+        gate = self.min_ncc if expected_motion is None else MOTION_CHECKED_MIN_NCC
+        if gate is None:
+            reg = self._register(*prepared, guess=guess)
+        else:
+            reg = self._register(*prepared, guess=guess, min_ncc=gate)
         self.counters.guided += guess is not None
         if not reg.trusted:
             self.counters.untrusted += 1
             return Proposal(None, "untrusted")
+        if self.covariance_scale != 1.0:
+            reg = dataclasses.replace(
+                reg, covariance=np.asarray(reg.covariance) * self.covariance_scale
+            )
         measurement, cov, log_scale = edge_from_registration(reg, reference_scale=s_ref)
+        if expected_motion is not None and reg.quality < (self.min_ncc or MIN_NCC):
+            off = math.hypot(
+                measurement[0] - expected_motion[0], measurement[1] - expected_motion[1]
+            )
+            if off > MOTION_AGREEMENT_PX + 0.2 * math.hypot(*expected_motion[:2]):
+                self.counters.motion_disagrees += 1
+                return Proposal(None, "motion_disagrees")
+            self.counters.motion_checked += 1
         scale_error = abs(log_scale - math.log(s_mov / s_ref))
         scale_sigma = math.sqrt(max(float(reg.covariance[3][3]), 0.0))
         allowance = self._scale_allowance(reference) + self._scale_allowance(moving)
@@ -221,14 +258,17 @@ class Frontend:
             return self._across_gap(last, ref), failures
         # Constant turn rate: this step turns as much as the last good one did.
         turn = None if self._last_motion is None else self._last_motion[2]
-        proposal = self.register_pair(prev, ref, "incremental", turn)
+        proposal = self.register_pair(prev, ref, "incremental", turn, self._last_motion)
         if proposal.edge is not None:
             self._last_motion = proposal.edge.measurement
             return proposal, failures
         failures.append(proposal.reason)
         before = VertexRef(self.robot, vertex - 2)
         if before in self.frames:
-            proposal = self.register_pair(before, ref, "skip", None if turn is None else 2 * turn)
+            twice = None if self._last_motion is None else _twice(self._last_motion)
+            proposal = self.register_pair(
+                before, ref, "skip", None if turn is None else 2 * turn, twice
+            )
             if proposal.edge is not None:
                 self.counters.skip_edges += 1
                 return proposal, failures
@@ -291,3 +331,10 @@ class Frontend:
             )
             for reference in references
         ]
+
+
+def _twice(motion: tuple[float, float, float]) -> tuple[float, float, float]:
+    """Two steps of a constant motion (a Pose2 composed with itself)."""
+    x, y, theta = motion
+    c, s = math.cos(theta), math.sin(theta)
+    return (x + c * x - s * y, y + s * x + c * y, 2 * theta)

@@ -124,15 +124,15 @@ def _levels(ref: PreparedFrame, mov: PreparedFrame) -> list[Level]:
     ]
 
 
-def _verdict(fit: Refined) -> str:
+def _verdict(fit: Refined, min_ncc: float = calib.MIN_NCC) -> str:
     """Why a fit is not trusted, or "" when it is."""
     scale = float(np.exp(fit.log_scale))
     if not np.all(np.isfinite(fit.covariance_raw)):
         return "singular fit"
     if fit.overlap_fraction < MIN_OVERLAP_FRACTION:
         return f"overlap {fit.overlap_fraction:.2f} < {MIN_OVERLAP_FRACTION}"
-    if fit.ncc < calib.MIN_NCC:
-        return f"ncc {fit.ncc:.2f} < {calib.MIN_NCC}"
+    if fit.ncc < min_ncc:
+        return f"ncc {fit.ncc:.2f} < {min_ncc}"
     if not fit.converged:
         return "refinement did not converge"
     if not SCALE_RANGE[0] <= scale <= SCALE_RANGE[1]:
@@ -143,8 +143,8 @@ def _verdict(fit: Refined) -> str:
 Attempt = tuple[Refined, str, str]  # fit, verdict ("" when trusted), search stage
 
 
-def _attempt(fit: Refined, search: str) -> Attempt:
-    return fit, _verdict(fit), search
+def _attempt(fit: Refined, search: str, min_ncc: float = calib.MIN_NCC) -> Attempt:
+    return fit, _verdict(fit, min_ncc), search
 
 
 def _better(a: Attempt, b: Attempt) -> Attempt:
@@ -171,14 +171,20 @@ def _checked_guess(guess: object) -> tuple[float, float] | None:
 
 
 def register(
-    reference: PreparedFrame, moving: PreparedFrame, *, guess: Guess | None = None
+    reference: PreparedFrame,
+    moving: PreparedFrame,
+    *,
+    guess: Guess | None = None,
+    min_ncc: float | None = None,
 ) -> Registration:
     """Similarity mapping `moving` onto `reference`, with covariance, quality and trust.
 
     p_reference = scale R(rotation_rad) p_moving + (dx_px, dy_px), pixels from frame centres
     (module docstring). `guess`, if given, is the expected (rotation_rad, scale): tried first
     (with half a turn more), and the full search runs only if it does not lead to a trusted
-    fit; a guessed scale outside SCALE_RANGE is not tried. Raises
+    fit; a guessed scale outside SCALE_RANGE is not tried. `min_ncc` lowers (or raises) the
+    correlation the trust gate asks for (default calibration.MIN_NCC): for a caller that
+    checks the answer against a prior of its own, as the agent does with its motion. Raises
     RegistrationInputError only when the shapes differ or the guess is not a finite rotation
     and positive scale; any other pair gives a Registration, untrusted (with its reason) when
     it cannot be relied on.
@@ -186,6 +192,7 @@ def register(
     if reference.shape != moving.shape:
         raise RegistrationInputError("shape_mismatch", f"{reference.shape} vs {moving.shape}")
     guessed = None if guess is None else _checked_guess(guess)
+    gate = calib.MIN_NCC if min_ncc is None else float(min_ncc)
     if reference.featureless or moving.featureless:
         return _rejected("featureless frame")
     levels = _levels(reference, moving)
@@ -195,12 +202,14 @@ def register(
     #    (Its correlation peak cannot tell a right guess from a wrong one on soft sand, so
     #    every guess is polished; a wrong one costs one polish.)
     if guessed is not None:
-        best = _attempt(refine(levels, guided_start(reference, moving, *guessed)), "guess")
+        start = guided_start(reference, moving, *guessed)
+        best = _attempt(refine(levels, start), "guess", gate)
 
     if best is None or best[1]:
         surface = rotation_scale_surface(reference, moving)
         # 1. Spectral start (log-polar peaks, 180-degree twins, phase correlation), polished.
-        found = _attempt(refine(levels, spectral_start(reference, moving, surface)), "spectral")
+        start = spectral_start(reference, moving, surface)
+        found = _attempt(refine(levels, start), "spectral", gate)
         best = found if best is None else _better(best, found)
         # 2. Soft texture and JPEG can hide the true rotation among the log-polar side
         #    lobes: if no answer is trusted yet, search every rotation before giving up.
@@ -208,7 +217,7 @@ def register(
             fit = refine(
                 levels, exhaustive_start(reference, moving, surface), ITERATIONS_FROM_COARSE
             )
-            best = _better(best, _attempt(fit, "exhaustive"))
+            best = _better(best, _attempt(fit, "exhaustive", gate))
     fit, reason, search = best
     if reason == "singular fit":
         return _rejected(reason, max(fit.ncc, 0.0))
