@@ -17,6 +17,7 @@ from uwmap.robot_agent.codec import (
     encode_jpeg,
 )
 from uwmap.robot_agent.messages import (
+    HeadingMessage,
     ImageMessage,
     StartMessage,
     UpdateMessage,
@@ -276,3 +277,25 @@ def test_images_must_decode_to_the_frame_size(codec, jpeg):
     data = codec.encode(ImageMessage(VertexRef(1, 1), jpeg))
     with pytest.raises(WireError, match="bad_length"):
         codec.decode(data + b"\x00")
+
+
+@pytest.mark.parametrize("theta", [0.0, 1.234, -3.14159, 3.14159, 7.0, -20.0])
+def test_a_heading_round_trips_within_its_quanta_in_ten_bytes(codec, theta):
+    data = codec.encode(HeadingMessage(VertexRef(2, 40), theta, math.radians(2.0)))
+    assert len(data) == 10
+    back = codec.decode(data)
+    assert isinstance(back, HeadingMessage) and back.ref == VertexRef(2, 40)
+    assert math.remainder(back.theta_rad - theta, 2 * math.pi) == pytest.approx(0, abs=1e-4)
+    assert back.sigma_rad == pytest.approx(math.radians(2.0), abs=math.radians(0.05))
+
+
+def test_bad_headings_are_rejected_with_a_reason(codec):
+    good = codec.encode(HeadingMessage(VertexRef(2, 40), 0.5, 0.03))
+    with pytest.raises(WireError, match="robot 9"):
+        codec.decode(good[:1] + (9).to_bytes(2, "little") + good[3:])
+    with pytest.raises(WireError) as error:
+        codec.decode(good[:-1] + bytes([0]))
+    assert error.value.reason == "bad_sigma"
+    for cut in range(len(good)):
+        with pytest.raises(WireError):
+            codec.decode(good[:cut])

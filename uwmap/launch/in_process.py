@@ -52,7 +52,8 @@ def run_team(
         backlogs = {report.robot: report for report in output.backlogs}
         rendered = world.render(step, time_s)
         frames = {
-            f.robot: (t.vertex, f.mission_time_s, f.image, f.altitude_scale) for f, t in rendered
+            f.robot: (t.vertex, f.mission_time_s, f.image, f.altitude_scale, f.compass_rad)
+            for f, t in rendered
         }
         for robot, agent in agents.items():
             frame = frames.get(robot)

@@ -15,6 +15,7 @@ and gets back the envelopes to hand the modem. Order within a step (repeatable i
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Iterable
@@ -33,9 +34,15 @@ from uwmap.robot_agent.conditioning import FrameConditioner
 from uwmap.robot_agent.frontend import Frontend, PrepareFn, Proposal, RegisterFn
 from uwmap.robot_agent.graph import Edge, PoseGraph
 from uwmap.robot_agent.loop_search import search_radius_px
-from uwmap.robot_agent.messages import ImageMessage, StartMessage, UpdateMessage
+from uwmap.robot_agent.messages import (
+    HeadingMessage,
+    ImageMessage,
+    StartMessage,
+    UpdateMessage,
+)
 from uwmap.robot_agent.odometry import PeerChain, backbone_parent
 from uwmap.robot_agent.outbox import GRAPH_SHARE, ChannelState, Outbox
+from uwmap.robot_agent.pose import camera_angle_from_heading
 from uwmap.robot_agent.state import AgentState
 from uwmap.robot_agent.strategy import ExchangeStrategy
 
@@ -44,6 +51,9 @@ LOOP_CANDIDATES = 2  # registrations per new frame against older own frames
 IMAGE_CANDIDATES = 3  # registrations of a received image against own frames
 PEER_IMAGE_CANDIDATES = 2  # registrations of a new own frame against held peer images
 UPDATE_RATE_MEMORY = 0.05  # weight of the newest step in the mean Update bytes per step
+# Each peer gets one compass heading in this many own vertices (10 bytes): the drift it
+# bounds builds up over tens of steps, and the link's bytes go to images and edges.
+COMPASS_EVERY = 5
 IMAGE_MAX_WAIT_STEPS = 60  # a received image whose vertex is not placed by then is dropped
 
 
@@ -70,6 +80,7 @@ class RobotAgent:
         condition_frames: bool = False,
         covariance_scale: float = 1.0,
         min_ncc: float | None = None,
+        compass_sigma_rad: float | None = None,
         prepare: PrepareFn | None = None,
         register: RegisterFn | None = None,
     ) -> None:
@@ -92,6 +103,7 @@ class RobotAgent:
         self.footprint_px = float(frame_shape[1]) * scales.get(robot, 1.0)
         # own frames flattened and masked before anything else sees them (``conditioning``)
         self.conditioner = FrameConditioner(self.frame_shape) if condition_frames else None
+        self.compass_sigma_rad = compass_sigma_rad  # None: no compass, or none to trust
         self.state = AgentState(
             robot=robot,
             peers=peers,
@@ -127,7 +139,8 @@ class RobotAgent:
         backlog: BacklogReport | None,
     ) -> list[Envelope]:
         """Handle one step; ``frame`` is (own vertex, mission time, image) if there is one,
-        optionally with a fourth item: the footprint scale the DVL measured."""
+        optionally with a fourth item, the footprint scale the DVL measured, and a fifth,
+        the compass heading (NaN: none)."""
         s = self.state
         t0 = time.perf_counter()
         regs0 = s.frontend.counters.registrations
@@ -148,8 +161,10 @@ class RobotAgent:
 
         new_vertex: VertexRef | None = None
         if frame is not None:
-            vertex, _, image, *altitude = frame  # (vertex, mission time, image[, scale])
-            new_vertex = self._own_frame(vertex, image, altitude[0] if altitude else None)
+            vertex, _, image, *sensors = frame  # (vertex, time, image[, scale[, compass]])
+            altitude = sensors[0] if sensors else None
+            compass = sensors[1] if len(sensors) > 1 else None
+            new_vertex = self._own_frame(vertex, image, altitude, compass)
         t = time.perf_counter()
         accepted = s.graph.optimize()
         isam_ms += (time.perf_counter() - t) * 1e3
@@ -354,6 +369,11 @@ class RobotAgent:
             s.counters.updates_received += 1
             s.received_edges.add((message.from_ref, message.to_ref))
             s.graph.add_edge(U.edge_of(message, reference_scale=scale))
+        elif isinstance(message, HeadingMessage):
+            if message.ref.robot != sender:
+                raise WireError("not_sender", f"heading of robot {message.ref.robot} from {sender}")
+            s.counters.headings_received += 1
+            s.graph.add_heading(message.ref, message.theta_rad, message.sigma_rad)
         elif isinstance(message, ImageMessage):
             if message.ref.robot != sender:
                 raise WireError("not_sender", f"image of robot {message.ref.robot} from {sender}")
@@ -368,9 +388,17 @@ class RobotAgent:
 
     # --- registration -------------------------------------------------------------
 
-    def _own_frame(self, vertex: int, image: np.ndarray, altitude_scale: float | None) -> VertexRef:
+    def _own_frame(
+        self,
+        vertex: int,
+        image: np.ndarray,
+        altitude_scale: float | None,
+        compass_rad: float | None = None,
+    ) -> VertexRef:
         s = self.state
         s.counters.frames += 1
+        if self.compass_sigma_rad and compass_rad is not None and math.isfinite(compass_rad):
+            self._compass(VertexRef(s.robot, vertex), compass_rad)
         if self.conditioner is not None:
             image = self.conditioner.condition(image)
         proposal, failures = s.frontend.own_frame(vertex, image, altitude_scale)
@@ -378,6 +406,19 @@ class RobotAgent:
             s.graph.counters.rejected[reason] += 1
         self._propose(proposal)
         return VertexRef(s.robot, vertex)
+
+    def _compass(self, ref: VertexRef, compass_rad: float) -> None:
+        """The own compass heading into the graph, and every ``COMPASS_EVERY``-th one to
+        the peers (their copy of this robot's chain drifts in heading as this one would)."""
+        s = self.state
+        theta = camera_angle_from_heading(compass_rad)
+        sigma = self.compass_sigma_rad
+        assert sigma is not None
+        s.graph.add_heading(ref, theta, sigma)
+        if s.strategy.sends_updates and ref.vertex % COMPASS_EVERY == 0:
+            message = HeadingMessage(ref, theta, sigma)
+            s.outbox.queue_graph(self.codec.encode(message), s.peers, facts=())
+            s.counters.headings_sent += 1
 
     def _propose(self, proposal: Proposal) -> None:
         s = self.state

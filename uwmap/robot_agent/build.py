@@ -3,6 +3,7 @@ strategy (pure: no Zenoh; the process and the in-process team both build agents 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 from uwmap.mission.model import Mission
@@ -45,6 +46,13 @@ def half_images(mission: Mission) -> bool:
     return _lean_on_slow_link(mission, mission.strategy.image_size, "half", HALF_IMAGE_BELOW_BPS)
 
 
+def compass_sigma_rad(mission: Mission) -> float | None:
+    """The compass accuracy the agent trusts: its vehicle's stated noise (None: no compass),
+    at least half a degree."""
+    std = mission.vehicle.compass_std_deg
+    return None if std is None else math.radians(max(std, 0.5))
+
+
 def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAgent:
     """The agent of ``robot`` as the mission describes it (``registration`` may replace the
     prepare / register functions, for tests)."""
@@ -69,6 +77,7 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         condition_frames=mission.registration.condition_frames,
         covariance_scale=mission.registration.covariance_scale,
         min_ncc=mission.registration.min_ncc,
+        compass_sigma_rad=compass_sigma_rad(mission),
         **registration,  # type: ignore[arg-type]
     )
 

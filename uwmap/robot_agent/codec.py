@@ -15,6 +15,8 @@ Sizes, type byte included (docs/design.md, "Wire format"):
   size and the quality, is left out and rebuilt by the receiver (``lean_jpeg``). A half
   image (its own type) is the same for a frame reduced to half its sides.
 - Compact Update (``compact`` module): a registration edge in 34 or 38 bytes.
+- Heading: type u8, robot u16, vertex u32, heading i16 (2 pi / 65536 rad), its standard
+  deviation u8 (0.1 degree) = 10 bytes.
 
 Decoding validates everything and raises ``WireError`` with a reason tag to count by.
 """
@@ -33,6 +35,7 @@ from uwmap.common.errors import WireError
 from uwmap.robot_agent import compact, lean_jpeg
 from uwmap.robot_agent.messages import (
     POSE_DIM,
+    HeadingMessage,
     ImageMessage,
     Message,
     StartMessage,
@@ -40,7 +43,7 @@ from uwmap.robot_agent.messages import (
     VertexRef,
 )
 
-START, UPDATE, IMAGE, UPDATE_COMPACT, IMAGE_LEAN, IMAGE_LEAN_HALF = 1, 2, 3, 4, 5, 6
+START, UPDATE, IMAGE, UPDATE_COMPACT, IMAGE_LEAN, IMAGE_LEAN_HALF, HEADING = 1, 2, 3, 4, 5, 6, 7
 DENSE = 0xFF
 QUAT_NORM_TOLERANCE = 1e-3
 PSD_TOLERANCE = 1e-6  # relative to the largest eigenvalue
@@ -51,6 +54,9 @@ _SPARSE_ENTRY = struct.Struct("<Bf")
 _DENSE_BODY = struct.Struct(f"<{POSE_DIM * POSE_DIM}f")
 _IMAGE_HEAD = struct.Struct("<BHII")
 _LEAN_HEAD = struct.Struct("<BHIB")
+_HEADING = struct.Struct("<BHIhB")
+HEADING_QUANTUM_RAD = 2 * math.pi / 65536
+HEADING_SIGMA_QUANTUM_RAD = math.radians(0.1)
 _UPPER = np.triu_indices(POSE_DIM)
 
 START_BYTES = _START.size
@@ -88,6 +94,12 @@ class MessageCodec:
                 if packed is not None:
                     return packed
             return _encode_update(message, dense=dense)
+        if isinstance(message, HeadingMessage):
+            ref = message.ref
+            turns = math.remainder(message.theta_rad, 2 * math.pi) / HEADING_QUANTUM_RAD
+            sigma = round(message.sigma_rad / HEADING_SIGMA_QUANTUM_RAD)
+            heading = max(-32768, min(32767, round(turns)))
+            return _HEADING.pack(HEADING, ref.robot, ref.vertex, heading, max(1, min(255, sigma)))
         if isinstance(message, ImageMessage):
             ref = message.ref
             if message.reduction not in (1, 2):
@@ -127,6 +139,8 @@ class MessageCodec:
             return self._decode_image(data)
         if kind in (IMAGE_LEAN, IMAGE_LEAN_HALF):
             return self._decode_lean_image(data, reduction=1 if kind == IMAGE_LEAN else 2)
+        if kind == HEADING:
+            return self._decode_heading(data)
         raise WireError("unknown_type", f"message type {kind}")
 
     def _decode_start(self, data: bytes) -> StartMessage:
@@ -164,6 +178,19 @@ class MessageCodec:
         jpeg = bytes(data[_IMAGE_HEAD.size :])
         check_jpeg(jpeg, self.frame_shape)
         return ImageMessage(VertexRef(robot, vertex), jpeg)
+
+    def _decode_heading(self, data: bytes) -> HeadingMessage:
+        if len(data) != _HEADING.size:
+            raise WireError("bad_length", f"heading message of {len(data)} bytes")
+        _, robot, vertex, heading, sigma = _HEADING.unpack(data)
+        self._check_robot(robot)
+        if sigma == 0:
+            raise WireError("bad_sigma", "heading with a standard deviation of 0")
+        return HeadingMessage(
+            VertexRef(robot, vertex),
+            heading * HEADING_QUANTUM_RAD,
+            sigma * HEADING_SIGMA_QUANTUM_RAD,
+        )
 
     def image_shape(self, reduction: int) -> tuple[int, int]:
         """The shape of an image ``reduction`` times smaller than a frame."""

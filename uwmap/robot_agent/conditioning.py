@@ -48,7 +48,10 @@ SPECK_SPREADS = 8.0  # a speck stands this many robust spreads above the top-hat
 SPECK_MIN_DN = 12.0  # ... and at least this much (a flat frame's spread is near zero)
 MASK_MARGIN_PX = 2  # the out-of-focus rim around a speck
 FILL_SIGMA_PX = 3.0
-PATTERN_SIGMA_PX = 6.0  # the learnt pattern is smooth: texture left in it averages away
+# The learnt pattern is smoothed only a little: a lamp and a lens fall off steeply towards
+# the corners, and a smoother pattern left part of that in the frame (realistic mission,
+# robot 2: 6 px gave -0.12 px along track and +2.0 mrad a step, 1 px -0.007 px and +1.0).
+PATTERN_SIGMA_PX = 1.0
 LOCAL_SIGMA_PX = 12.0  # the stand-in before enough frames are in
 FRAMES_TO_TRUST = 20  # learnt statistics weigh n / (n + this) against the stand-in
 MEMORY_FRAMES = 400  # the pattern follows slow changes (altitude, water) over this many

@@ -35,6 +35,7 @@ EdgeKind = Literal["incremental", "skip", "bridge", "loop", "inter_robot"]
 CHI2_3DOF_999 = 16.27  # 99.9% quantile of chi-square with 3 degrees of freedom
 PRIOR_SIGMAS = (0.5, 0.5, 0.005)  # known start pose: px, px, rad
 MIN_SIGMAS = (0.25, 0.25, 0.002)  # floor on edge noise: keeps long chains well-conditioned
+HEADING_ONLY_PX = 1e4  # a compass prior's position sigma: it says nothing of the position
 ROBUST_K = 3.0  # Cauchy kernel width in sigmas, for loop and inter-robot edges
 
 
@@ -80,6 +81,7 @@ class GraphCounters:
     duplicates: int = 0
     conflicts: int = 0  # same key, other values: the first one is kept
     optimizer_restarts: int = 0
+    headings: int = 0  # compass headings in the graph
 
 
 class PoseGraph:
@@ -103,6 +105,7 @@ class PoseGraph:
         self.pending: dict[tuple[VertexRef, VertexRef], Edge] = {}
         self.counters = GraphCounters()
         self._new_priors: list[VertexRef] = []
+        self._headings: list[tuple[VertexRef, float, float]] = []  # waiting to be placed
         self._isam = gtsam.ISAM2()
         self._factors = gtsam.NonlinearFactorGraph()  # every factor given to iSAM2
         self._initial: dict[VertexRef, gtsam.Pose2] = {}  # first estimate of every vertex
@@ -119,6 +122,11 @@ class PoseGraph:
         self.priors[ref] = tuple(float(v) for v in pose_xyt)  # type: ignore[assignment]
         self._new_priors.append(ref)
         return True
+
+    def add_heading(self, ref: VertexRef, theta_rad: float, sigma_rad: float) -> None:
+        """A measured heading of ``ref`` (a compass), with its standard deviation; it
+        joins the graph once ``ref`` is placed."""
+        self._headings.append((ref, float(theta_rad), float(sigma_rad)))
 
     def add_edge(self, edge: Edge) -> bool:
         """Queue ``edge`` for the next ``optimize``; False if its key is already known."""
@@ -235,6 +243,20 @@ class PoseGraph:
                 accepted.append(edge)
                 del self.pending[key]
                 progress = True
+        waiting = []
+        for ref, theta, sigma in self._headings:
+            if not known(ref):
+                waiting.append((ref, theta, sigma))
+                continue
+            noise = gtsam.noiseModel.Diagonal.Sigmas(
+                np.array([HEADING_ONLY_PX, HEADING_ONLY_PX, sigma])
+            )
+            pose = self._initial.get(ref) if ref in placed else self._pose_of(ref)
+            factors.add(
+                gtsam.PriorFactorPose2(ref.key, gtsam.Pose2(pose.x(), pose.y(), theta), noise)
+            )
+            self.counters.headings += 1
+        self._headings = waiting
         return factors, values, accepted, to_gate
 
     def _pose_of(self, ref: VertexRef) -> gtsam.Pose2:

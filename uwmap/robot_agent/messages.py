@@ -1,4 +1,4 @@
-"""What robots tell each other over the acoustic link: Start, Update and Image.
+"""What robots tell each other over the acoustic link: Start, Update, Image and Heading.
 
 Values only; the bytes are in ``codec``. Conventions, written once here:
 
@@ -149,4 +149,15 @@ class ImageMessage:
     reduction: int = 1
 
 
-Message = Union[StartMessage, UpdateMessage, ImageMessage]  # noqa: UP007
+@dataclass(frozen=True)
+class HeadingMessage:
+    """A vertex's heading as the robot's compass measured it (graph convention: the
+    Pose2 angle), with the compass's standard deviation; a peer puts it in its graph as a
+    prior on that vertex's heading, which keeps the robot's chain from turning away."""
+
+    ref: VertexRef
+    theta_rad: float
+    sigma_rad: float
+
+
+Message = Union[StartMessage, UpdateMessage, ImageMessage, HeadingMessage]  # noqa: UP007

@@ -137,7 +137,8 @@ class StepLoop:
         frame = None
         if self.frame is not None and self.frame.step == k:
             vertex = self.vertex_at(k)
-            frame = (vertex, self.frame.mission_time_s, self.frame.image, self.frame.altitude_scale)
+            f = self.frame
+            frame = (vertex, f.mission_time_s, f.image, f.altitude_scale, f.compass_rad)
         if self.lockstep:
             backlog = self.backlog if self.backlog is not None and self.backlog.step == k else None
         else:  # the newest report not read yet: this step's, or one that came late

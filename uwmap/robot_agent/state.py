@@ -31,6 +31,8 @@ class AgentCounters:
     images_received: int = 0
     images_useful: int = 0  # received images that produced an accepted inter-robot edge
     images_expired: int = 0  # received images whose vertex never got placed
+    headings_sent: int = 0  # own compass headings queued for the peers
+    headings_received: int = 0
     composed_updates: int = 0  # Updates that compose a run of own backbone edges
     updates_deferred: int = 0  # own loop edges that waited for a peer's slow link, per peer
     bad_messages: Counter = field(default_factory=Counter)  # by reason
