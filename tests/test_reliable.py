@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from uwmap.common.errors import WireError
 from uwmap.common.wire import Envelope
 from uwmap.robot_agent import reliable as R
-from uwmap.robot_agent.outbox import ChannelState, Outbox
+from uwmap.robot_agent.outbox import MAC_BYTES, ChannelState, Outbox
 
 CAPACITY = 150.0  # bytes per step: a slow link, so messages cross over many steps
 
@@ -25,12 +25,15 @@ def _run(
     messages: int,
     image_every: int,
     steps: int = 4000,
+    team_key: bytes | None = None,
 ) -> dict:
     """Robots 1 and 2 exchange Updates and images through a link that drops, repeats and
     delays each envelope at random; returns what each delivered and what was sent."""
     rng = random.Random(seed)
     boxes = {
-        r: Outbox(r, [3 - r], default_capacity_bytes_per_step=CAPACITY, frame_bytes=64)
+        r: Outbox(
+            r, [3 - r], default_capacity_bytes_per_step=CAPACITY, frame_bytes=64, team_key=team_key
+        )
         for r in (1, 2)
     }
     sent: dict[int, list[bytes]] = {1: [], 2: []}
@@ -264,3 +267,45 @@ def test_after_an_outage_a_stale_report_of_a_long_queue_does_not_stall_the_strea
     assert sender.unacked(1) == 0, (step, len(sender.send[1].outstanding), sender.budget(1))
     assert sorted(got) == sorted(sent)
     assert step < messages + R.MAX_ALLOWANCE_STEPS, step
+
+
+TEAM_KEY = bytes(range(32))
+
+
+def test_an_authenticated_link_delivers_everything_once_despite_replays() -> None:
+    plain = _run(5, loss=0.1, duplicate=0.3, max_delay=3, messages=60, image_every=7)
+    signed = _run(
+        5, loss=0.1, duplicate=0.3, max_delay=3, messages=60, image_every=7, team_key=TEAM_KEY
+    )
+    for r in (1, 2):
+        assert sorted(signed["got"][3 - r]) == sorted(signed["sent"][r])  # replays: taken once
+        assert len(signed["sent"][r]) == len(plain["sent"][r])
+    envelopes = sum(b.counters.envelopes_sent for b in signed["boxes"].values())
+    assert envelopes > 0 and all(b.team_key == TEAM_KEY for b in signed["boxes"].values())
+
+
+def test_a_payload_without_the_team_mac_is_refused() -> None:
+    sender = Outbox(1, [2], default_capacity_bytes_per_step=CAPACITY, team_key=TEAM_KEY)
+    receiver = Outbox(2, [1], default_capacity_bytes_per_step=CAPACITY, team_key=TEAM_KEY)
+    stranger = Outbox(1, [2], default_capacity_bytes_per_step=CAPACITY, team_key=b"x" * 32)
+    unsigned = Outbox(1, [2], default_capacity_bytes_per_step=CAPACITY)
+    for box in (sender, stranger, unsigned):
+        box.queue_graph(b"an update of twenty bytes")
+    good = sender.step(0, lambda peer, count: [])[0].payload
+    assert receiver.take(1, good, 0) == b"an update of twenty bytes"
+    forged = [
+        stranger.step(0, lambda peer, count: [])[0].payload,  # another key
+        unsigned.step(0, lambda peer, count: [])[0].payload,  # no MAC at all
+        good[:-1] + bytes([good[-1] ^ 1]),  # a bit flipped
+        good[:MAC_BYTES],
+        b"",
+    ]
+    for payload in forged:
+        with pytest.raises(WireError) as error:
+            receiver.take(1, payload, 1)
+        assert error.value.reason == "bad_mac"
+    # from robot 1 to robot 2 is not from robot 3: the MAC covers the addresses
+    other = Outbox(2, [1, 3], default_capacity_bytes_per_step=CAPACITY, team_key=TEAM_KEY)
+    with pytest.raises(WireError):
+        other.take(3, good, 1)
+    assert receiver.take(1, good, 2) is None  # a replay changes nothing

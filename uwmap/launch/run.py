@@ -12,7 +12,9 @@ when one fails, and on success evaluates the maps and writes the run folder.
 
 from __future__ import annotations
 
+import os
 import queue
+import secrets
 import sys
 import time
 from dataclasses import dataclass
@@ -75,6 +77,24 @@ def out_dir_for(mission: Mission, given: Path | None, *, label: str) -> Path:
     return default_out_dir(label)
 
 
+TEAM_KEY_FILE = "team.key"
+
+
+def _with_team_key(mission: Mission, out_dir: Path) -> tuple[Mission, Path | None]:
+    """The mission with a team key of its own in the run folder (0600, deleted when the
+    run ends), when its link is authenticated and it names no key; and that key's path."""
+    if not mission.link.authenticate or mission.link.team_key_file:
+        return mission, None
+    folder = access_dir(out_dir)
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    path = (folder / TEAM_KEY_FILE).resolve()
+    descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(descriptor, "wb") as key:
+        key.write(secrets.token_bytes(32))
+    link = mission.link.model_copy(update={"team_key_file": str(path)})
+    return mission.model_copy(update={"link": link}), path
+
+
 def run_processes(
     mission: Mission,
     out_dir: Path,
@@ -90,6 +110,7 @@ def run_processes(
     ``recording_dir``, writes its part of the Rerun recording to ``<dir>/<child>.rrd``.
     With ``access_control`` each child may say only what its part needs (see the module)."""
     out_dir.mkdir(parents=True, exist_ok=True)
+    mission, team_key = _with_team_key(mission, out_dir)
     mission_path = mission_file(out_dir)
     mission_path.write_text(mission_to_toml(mission), encoding="utf-8")
     keys = MissionKeys(mission.name)
@@ -128,6 +149,8 @@ def run_processes(
     finally:
         if access is not None:
             access.remove_secrets()
+        if team_key is not None:
+            team_key.unlink(missing_ok=True)
 
 
 def launcher_connection(endpoint: str, access: AccessFolder | None) -> ConnectionOptions:

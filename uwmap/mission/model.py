@@ -332,6 +332,17 @@ class LinkConfig(_Section):
     propagation_delay: bool = False
     sound_speed_m_per_s: float = Field(1500.0, gt=0)
     metres_per_px: float = Field(0.01, gt=0)
+    authenticate: bool = Field(
+        False,
+        description="every payload on the acoustic link ends in a 4-byte HMAC-SHA256 with "
+        "the team key; the agents refuse one that does not (forged), and a replayed one "
+        "changes nothing",
+    )
+    team_key_file: str | None = Field(
+        None,
+        description="the team key (a file of at least 16 bytes, kept secret) when "
+        "authenticate is on; uwmap run makes one in the run folder if none is given",
+    )
     seed: int = Field(0, ge=0)
 
 

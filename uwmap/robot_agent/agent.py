@@ -81,6 +81,7 @@ class RobotAgent:
         covariance_scale: float = 1.0,
         min_ncc: float | None = None,
         compass_sigma_rad: float | None = None,
+        team_key: bytes | None = None,
         prepare: PrepareFn | None = None,
         register: RegisterFn | None = None,
     ) -> None:
@@ -122,6 +123,7 @@ class RobotAgent:
                 peers,
                 default_capacity_bytes_per_step=default_capacity_bytes_per_step,
                 frame_bytes=frame_bytes,
+                team_key=team_key,
             ),
         )
         self.state.graph.set_prior(VertexRef(robot, 0), start_pose)

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from pathlib import Path
 
+from uwmap.common.errors import MissionError
 from uwmap.mission.model import Mission
 from uwmap.mission.paths import RobotPath, mission_paths, mission_steps
 from uwmap.robot_agent import pose as P
@@ -53,6 +55,28 @@ def compass_sigma_rad(mission: Mission) -> float | None:
     return None if std is None else math.radians(max(std, 0.5))
 
 
+MIN_TEAM_KEY_BYTES = 16
+
+
+def team_key(mission: Mission) -> bytes | None:
+    """The team key the acoustic link is authenticated with, or None when it is not."""
+    if not mission.link.authenticate:
+        return None
+    if not mission.link.team_key_file:
+        raise MissionError("link.authenticate needs link.team_key_file (the team key)")
+    path = Path(mission.link.team_key_file).expanduser()
+    try:
+        key = path.read_bytes()
+    except OSError as exc:
+        raise MissionError(f"link.team_key_file: cannot read {path}: {exc.strerror}") from None
+    if len(key) < MIN_TEAM_KEY_BYTES:
+        raise MissionError(
+            f"link.team_key_file: {path} holds {len(key)} bytes, a key needs at least "
+            f"{MIN_TEAM_KEY_BYTES}"
+        )
+    return key
+
+
 def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAgent:
     """The agent of ``robot`` as the mission describes it (``registration`` may replace the
     prepare / register functions, for tests)."""
@@ -78,6 +102,7 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         covariance_scale=mission.registration.covariance_scale,
         min_ncc=mission.registration.min_ncc,
         compass_sigma_rad=compass_sigma_rad(mission),
+        team_key=team_key(mission),
         **registration,  # type: ignore[arg-type]
     )
 

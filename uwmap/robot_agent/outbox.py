@@ -15,14 +15,24 @@ other; a class with nothing to send leaves its share to the other and earns no c
 it. The strategy is asked for an image at most once per peer and step, when no image
 segment to that peer is waiting. Acknowledgements ride on the first segment to a peer, or
 go alone (tiny, graph priority) when nothing else does.
+
+With a team key, every payload ends in a ``MAC_BYTES`` HMAC-SHA256 of the sender, the
+receiver and the payload, truncated: a payload that does not carry it is refused
+(``bad_mac``) before anything else reads it, so a forger without the key cannot inject a
+segment or an ack, even on a modem that is not behind our Zenoh. A replayed one carries a
+good MAC but is a segment the stream has taken already (or an old ack), and changes nothing.
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import math
+import struct
 from collections.abc import Callable, Hashable, Iterable
 from dataclasses import dataclass, field
 
+from uwmap.common.errors import WireError
 from uwmap.common.wire import PRIORITY_BULK, PRIORITY_GRAPH, Envelope
 from uwmap.robot_agent import reliable as R
 
@@ -31,6 +41,8 @@ GRAPH_SHARE = 2.0 / 3.0  # of the bytes to a peer, when graph messages and image
 ACK_MARGIN_STEPS = 3  # lockstep round trip: to the peer in one step, its ack back in the next
 SEND_WINDOW = 96  # segments in flight to a peer (unacknowledged): what its acks can describe
 DEFAULT_FRAME_BYTES = 256
+MAC_BYTES = 4  # a forgery passes with odds 2^-32 a try; the link carries a few a second
+_MAC_ADDRESS = struct.Struct("<HH")
 
 
 @dataclass(frozen=True)
@@ -69,12 +81,15 @@ class Outbox:
         default_capacity_bytes_per_step: float,
         horizon_steps: float = HORIZON_STEPS,
         frame_bytes: int = DEFAULT_FRAME_BYTES,
+        team_key: bytes | None = None,
     ) -> None:
         self.robot = robot
+        self.team_key = team_key  # None: payloads go unauthenticated
         self.peers = sorted(peers)
         self.default_capacity = default_capacity_bytes_per_step
         self.horizon_steps = horizon_steps
-        body = frame_bytes - R.SEGMENT_HEADER_BYTES - R.MAX_ACK_BYTES
+        mac = MAC_BYTES if team_key else 0
+        body = frame_bytes - R.SEGMENT_HEADER_BYTES - R.MAX_ACK_BYTES - mac
         self.send = {p: R.SendStream(body_bytes=max(body, 16)) for p in self.peers}
         self.receive = {p: R.ReceiveStream() for p in self.peers}
         self.channels: dict[int, ChannelState] = {}
@@ -232,7 +247,14 @@ class Outbox:
         """Bytes at the shaper for ``peer``: as last reported, and handed over since."""
         return self._state(peer).queued_bytes + self._unreported.get(peer, 0)
 
+    def _mac(self, src: int, dst: int, payload: bytes) -> bytes:
+        assert self.team_key is not None
+        message = _MAC_ADDRESS.pack(src, dst) + payload
+        return hmac.new(self.team_key, message, hashlib.sha256).digest()[:MAC_BYTES]
+
     def _envelope(self, peer: int, priority: int, payload: bytes) -> Envelope:
+        if self.team_key:
+            payload += self._mac(self.robot, peer, payload)
         envelope = Envelope(self.robot, peer, self.next_seq, priority, payload)
         self.next_seq += 1
         size = Envelope.HEADER_BYTES + len(payload)
@@ -247,7 +269,14 @@ class Outbox:
     def take(self, peer: int, payload: bytes, step: int | None = None) -> bytes | None:
         """One envelope's payload from ``peer``, received at ``step``: its ack is applied,
         and the message its segment completes (if any) returned. Raises ``WireError`` on a
-        malformed payload."""
+        malformed payload, or one without the team's MAC."""
+        if self.team_key:
+            body, mac = payload[:-MAC_BYTES], payload[-MAC_BYTES:]
+            if len(payload) <= MAC_BYTES or not hmac.compare_digest(
+                mac, self._mac(peer, self.robot, body)
+            ):
+                raise WireError("bad_mac", f"payload from {peer} without the team's MAC")
+            payload = body
         received = R.decode(payload)
         if received.ack_cumulative16 is not None:
             self.send[peer].on_ack(received.ack_cumulative16, received.ack_ranges, step)
