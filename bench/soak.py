@@ -1,0 +1,154 @@
+"""Soak: a large team over a long lockstep mission, and the memory each process holds.
+
+    .venv/bin/python bench/soak.py --robots 16 --steps 1000 --json bench/results/soak.json
+
+Draws a random mission (``uwmap mission random``) of ``--robots`` robots, cuts it to
+``--steps`` frame steps, runs it with ``uwmap run`` and samples every child's resident
+memory (VmRSS from /proc) as the mission goes. Prints and saves, per process, the resident
+memory at 25%, 50% and 100% of the mission and its peak (VmHWM), the ratio of the end to
+the half-way mark (what memory that grows with the map only keeps near 1-2), the run's
+figures and its real-time factor.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from figures import emit
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE_S = 1.0
+MARKS = (0.25, 0.5, 1.0)
+STEP_LINE = re.compile(rb"step (\d+)/(\d+)")
+
+
+def _children(pid: int) -> dict[int, str]:
+    """pid -> name (``agent_3``, ``shaper``...) of the uwmap processes under ``pid``."""
+    out = {}
+    try:
+        tasks = Path(f"/proc/{pid}/task").iterdir()
+        kids = [int(c) for t in tasks for c in (t / "children").read_text().split()]
+    except OSError:
+        return out
+    for kid in kids:
+        try:
+            argv = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        words = [a.decode(errors="replace") for a in argv]
+        if "agent" in words and "--robot" in words:
+            out[kid] = f"agent_{words[words.index('--robot') + 1]}"
+        elif "shaper" in words:
+            out[kid] = "shaper"
+        elif "source" in words:
+            out[kid] = "source"
+    return out
+
+
+def _memory_mb(pid: int) -> tuple[float, float] | None:
+    """(VmRSS, VmHWM) of ``pid`` in MB, or None once it is gone."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return None
+    values = dict(re.findall(r"^(VmRSS|VmHWM):\s+(\d+) kB", status, re.M))
+    if "VmRSS" not in values:
+        return None
+    return int(values["VmRSS"]) / 1024, int(values["VmHWM"]) / 1024
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robots", type=int, default=16)
+    parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=3)
+    parser.add_argument("--json", metavar="OUT", help="also write the figures to this file")
+    args = parser.parse_args()
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    uwmap = [sys.executable, "-m", "uwmap.cli"]
+    with tempfile.TemporaryDirectory(prefix="uwmap-soak-") as tmp:
+        mission = Path(tmp) / "soak.toml"
+        subprocess.run(
+            [*uwmap, "mission", "random", "--seed", str(args.seed), "--robots",
+             str(args.robots), "--frames", str(args.steps), "--out", str(mission)],
+            check=True, env=env, cwd=REPO,
+        )  # fmt: skip
+        out_dir = Path(tmp) / "run"
+        run = subprocess.Popen(
+            [*uwmap, "run", "--mission", str(mission), "--set",
+             f"clock.max_steps={args.steps}", "--out", str(out_dir)],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, cwd=REPO,
+        )  # fmt: skip
+        progress = {"step": 0, "of": None}
+        log: list[bytes] = []
+
+        def follow() -> None:
+            assert run.stdout is not None
+            for chunk in iter(lambda: run.stdout.read1(4096), b""):
+                log.append(chunk)
+                for step, total in STEP_LINE.findall(chunk):
+                    progress["step"], progress["of"] = int(step), int(total)
+
+        reader = threading.Thread(target=follow, daemon=True)
+        reader.start()
+        marks: dict[str, dict[str, float]] = {}
+        peaks: dict[str, float] = {}
+        start = time.monotonic()
+        while run.poll() is None:
+            names = _children(run.pid)
+            fraction = progress["step"] / progress["of"] if progress["of"] else 0.0
+            for pid, name in names.items():
+                memory = _memory_mb(pid)
+                if memory is None:
+                    continue
+                rss, hwm = memory
+                peaks[name] = max(peaks.get(name, 0.0), hwm)
+                for mark in MARKS:
+                    key = f"{int(mark * 100)}%"
+                    if fraction >= mark and key not in marks.setdefault(name, {}):
+                        marks[name][key] = round(rss, 1)
+            print(f"\r{progress['step']}/{progress['of']}  {time.monotonic() - start:.0f} s",
+                  end="", file=sys.stderr, flush=True)  # fmt: skip
+            time.sleep(SAMPLE_S)
+        reader.join(timeout=5)
+        wall_s = time.monotonic() - start
+        print(file=sys.stderr)
+        metrics_path = out_dir / "metrics.json"
+        if run.returncode != 0 or not metrics_path.exists():
+            sys.stderr.write(b"".join(log)[-3000:].decode(errors="replace"))
+            print(f"uwmap run failed with exit code {run.returncode}", file=sys.stderr)
+            return 1
+        metrics = json.loads(metrics_path.read_text())
+    agents = {n: m for n, m in marks.items() if n.startswith("agent_")}
+    ratios = {
+        n: round(m["100%"] / m["50%"], 2) for n, m in agents.items() if "50%" in m and "100%" in m
+    }
+    figures = {
+        "robots": args.robots,
+        "steps": metrics.get("steps"),
+        "completed": metrics.get("mission_ended"),
+        "wall_s": round(wall_s, 1),
+        "realtime_factor": metrics.get("realtime_factor"),
+        "position_error_px": metrics["position_error_px"]["mean"],
+        "inter_robot_edges": metrics.get("inter_robot_edges"),
+        "rss_mb_at": marks,
+        "peak_rss_mb": {n: round(v, 1) for n, v in peaks.items()},
+        "agent_rss_end_over_half": ratios,
+        "agent_rss_end_over_half_max": max(ratios.values()) if ratios else None,
+        "agent_peak_rss_mb_max": max((peaks[n] for n in agents), default=None),
+    }
+    emit(figures, Path(args.json) if args.json else None)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
