@@ -629,7 +629,7 @@ def realistic_chains(mission_name: str, steps: int) -> dict[str, dict]:
     }
 
 
-REALISTIC_FALSE_PAIRS = 400
+REALISTIC_FALSE_PAIRS = 1000
 
 
 def disjoint_figures(held: list, frame_px: int, gate: float | None) -> dict:
