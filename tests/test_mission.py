@@ -37,7 +37,7 @@ def test_list_items_are_overridden_by_index():
 @pytest.mark.parametrize(
     ("override", "expected"),
     [
-        ("link.ratee=3", "link.ratee: unknown key; allowed: drop_policy"),
+        ("link.ratee=3", "link.ratee: unknown key; allowed: authenticate, drop_policy"),
         ("link.rate_bps=-4", "link.rate_bps: Input should be greater than 0 (got -4)"),
         ("clock.mode=fast", "clock.mode: Input should be 'lockstep' or 'realtime'"),
         ("robots.0.path.lanes=0", "robots.0.path.lanes: Input should be greater than or equal"),
