@@ -2,8 +2,10 @@
 
     .venv/bin/python bench/soak.py --robots 16 --steps 1000 --json bench/results/soak.json
 
-Draws a random mission (``uwmap mission random``) of ``--robots`` robots, cuts it to
-``--steps`` frame steps, runs it with ``uwmap run`` and samples every child's resident
+Draws a random mission (``uwmap mission random``) of ``--robots`` robots, slows every
+robot by ``--speed-factor`` so that its path holds that many times the frames (a random
+mission's paths fill a few hundred steps), cuts it to ``--steps`` steps, runs it with
+``uwmap run`` and samples every child's resident
 memory (VmRSS from /proc) as the mission goes. Prints and saves, per process, the resident
 memory at 25%, 50% and 100% of the mission and its peak (VmHWM), the ratio of the end to
 the half-way mark (what memory that grows with the map only keeps near 1-2), the run's
@@ -66,11 +68,50 @@ def _memory_mb(pid: int) -> tuple[float, float] | None:
     return int(values["VmRSS"]) / 1024, int(values["VmHWM"]) / 1024
 
 
+def _sample(
+    run: subprocess.Popen, progress: dict, start: float
+) -> tuple[dict[str, dict[str, float]], dict[str, float]]:
+    """Every child's resident memory at the marks of the mission, and its peak, until
+    ``run`` ends."""
+    marks: dict[str, dict[str, float]] = {}
+    peaks: dict[str, float] = {}
+    while run.poll() is None:
+        fraction = progress["step"] / progress["of"] if progress["of"] else 0.0
+        for pid, name in _children(run.pid).items():
+            memory = _memory_mb(pid)
+            if memory is None:
+                continue
+            rss, hwm = memory
+            peaks[name] = max(peaks.get(name, 0.0), hwm)
+            for mark in MARKS:
+                key = f"{int(mark * 100)}%"
+                if fraction >= mark and key not in marks.setdefault(name, {}):
+                    marks[name][key] = round(rss, 1)
+        print(f"\r{progress['step']}/{progress['of']}  {time.monotonic() - start:.0f} s",
+              end="", file=sys.stderr, flush=True)  # fmt: skip
+        time.sleep(SAMPLE_S)
+    return marks, peaks
+
+
+def _slow_down(path: Path, factor: float) -> None:
+    """Every robot of the mission file at ``path`` flies ``factor`` times as fast."""
+    from uwmap.mission.loading import load_mission, mission_to_toml
+
+    mission = load_mission(path)
+    robots = []
+    for robot in mission.robots:
+        speed = robot.path.speed_px_per_step * factor
+        updated = robot.path.model_copy(update={"speed_px_per_step": speed, "frames": None})
+        robots.append(robot.model_copy(update={"path": updated}))
+    path.write_text(mission_to_toml(mission.model_copy(update={"robots": robots})))
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", type=int, default=16)
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=3)
+    parser.add_argument("--speed-factor", type=float, default=0.4)
     parser.add_argument("--json", metavar="OUT", help="also write the figures to this file")
     args = parser.parse_args()
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
@@ -82,6 +123,7 @@ def main() -> int:
              str(args.robots), "--frames", str(args.steps), "--out", str(mission)],
             check=True, env=env, cwd=REPO,
         )  # fmt: skip
+        _slow_down(mission, args.speed_factor)
         out_dir = Path(tmp) / "run"
         run = subprocess.Popen(
             [*uwmap, "run", "--mission", str(mission), "--set",
@@ -100,25 +142,13 @@ def main() -> int:
 
         reader = threading.Thread(target=follow, daemon=True)
         reader.start()
-        marks: dict[str, dict[str, float]] = {}
-        peaks: dict[str, float] = {}
         start = time.monotonic()
-        while run.poll() is None:
-            names = _children(run.pid)
-            fraction = progress["step"] / progress["of"] if progress["of"] else 0.0
-            for pid, name in names.items():
-                memory = _memory_mb(pid)
-                if memory is None:
-                    continue
-                rss, hwm = memory
-                peaks[name] = max(peaks.get(name, 0.0), hwm)
-                for mark in MARKS:
-                    key = f"{int(mark * 100)}%"
-                    if fraction >= mark and key not in marks.setdefault(name, {}):
-                        marks[name][key] = round(rss, 1)
-            print(f"\r{progress['step']}/{progress['of']}  {time.monotonic() - start:.0f} s",
-                  end="", file=sys.stderr, flush=True)  # fmt: skip
-            time.sleep(SAMPLE_S)
+        try:
+            marks, peaks = _sample(run, progress, start)
+        finally:
+            if run.poll() is None:  # interrupted: uwmap run stops its children
+                run.terminate()
+                run.wait(timeout=60)
         reader.join(timeout=5)
         wall_s = time.monotonic() - start
         print(file=sys.stderr)

@@ -35,6 +35,16 @@ class Child:
         return self.process.poll()
 
 
+def interrupt_on_sigterm() -> None:
+    """SIGTERM stops a launcher as Ctrl-C does (KeyboardInterrupt), so that it stops its
+    children on the way out: they run in sessions of their own, and would outlive it."""
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+
+
 def uwmap_argv(*args: str) -> list[str]:
     """The command line of a ``uwmap`` subcommand in this interpreter."""
     return [sys.executable, "-m", "uwmap.cli", *args]

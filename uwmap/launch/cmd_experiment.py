@@ -34,9 +34,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from uwmap.launch.children import interrupt_on_sigterm
     from uwmap.launch.report import ERROR_HEADER, error_row, summary_line
     from uwmap.launch.results import evaluate_run
     from uwmap.launch.run import mission_for_strategy, out_dir_for, run_processes
+
+    interrupt_on_sigterm()
 
     base = mission_from_args(args)
     out_dir = out_dir_for(base, args.out, label="experiment")

@@ -51,10 +51,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from uwmap.launch.children import interrupt_on_sigterm
     from uwmap.launch.report import summary_line
     from uwmap.launch.results import evaluate_run
     from uwmap.launch.run import mission_for_strategy, out_dir_for, run_processes
 
+    interrupt_on_sigterm()
     mission = mission_for_strategy(mission_from_args(args), args.strategy)
     out_dir = out_dir_for(mission, args.out, label=mission.strategy.name)
     record = not (args.viewer_off or args.no_recording)
