@@ -123,3 +123,39 @@ def test_children_we_stop_are_not_reported_as_failed(tmp_path):
     other.start("sleeper", [sys.executable, "-c", "import time; time.sleep(60)"])
     other.stop(grace_s=5)
     assert other.failed() is None
+
+
+def test_a_terminated_run_stops_its_children(tmp_path):
+    """SIGTERM to ``uwmap run`` stops the processes it started (they run in sessions of
+    their own, so nothing else would)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from helpers import child_env, wait_until
+
+    def children_of(pid: int) -> list[int]:
+        try:
+            tasks = Path(f"/proc/{pid}/task").iterdir()
+            return [int(c) for t in tasks for c in (t / "children").read_text().split()]
+        except OSError:
+            return []
+
+    run = subprocess.Popen(
+        [sys.executable, "-m", "uwmap.cli", "run", "--quiet", "--out", str(tmp_path / "run")],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=child_env(),
+    )
+    try:
+        assert wait_until(lambda: len(children_of(run.pid)) >= 6, 60), "children did not start"
+        started = children_of(run.pid)
+        time.sleep(2)
+        run.send_signal(signal.SIGTERM)
+        assert run.wait(timeout=60) == 130  # interrupted
+        assert wait_until(lambda: not any(Path(f"/proc/{p}").exists() for p in started), 30)
+    finally:
+        if run.poll() is None:
+            run.kill()
