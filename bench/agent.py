@@ -7,6 +7,10 @@ the frames the source's camera renders and linked by the link shaper's pure core
 "loop_search_ms_mean"}`` plus robot 1's final position error against the truth.
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/agent.py --json bench/results/agent.json
+
+With ``--teams 4,8,16`` it runs the mission with its team grown to each size (the paths
+again, mirrored through the scene's centre and later, see ``grown_team``) and reports the
+figures per size and each size's cost per step against the first's.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import time  # noqa: E402
+import tomllib  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
@@ -26,25 +31,42 @@ from figures import emit  # noqa: E402
 
 from uwmap.common.vertex import VertexRef  # noqa: E402
 from uwmap.launch.in_process import run_team  # noqa: E402
-from uwmap.mission.loading import load_mission  # noqa: E402
+from uwmap.mission.loading import load_mission, mission_to_toml, validate_mission  # noqa: E402
+from uwmap.mission.model import Mission  # noqa: E402
+
+TEAM_DELAY_STEPS = 25  # each copy of the team starts this much later than the one before
 
 cv2.setNumThreads(1)
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--json", type=Path, metavar="OUT", help="write the figures here")
-    parser.add_argument("--mission", default=None, help="mission file (default: paper)")
-    parser.add_argument("--robot", type=int, default=1, help="the robot that is timed")
-    parser.add_argument("--steps", type=int, default=None, help="stop after this many steps")
-    args = parser.parse_args()
+def grown_team(mission: Mission, size: int) -> Mission:
+    """``mission`` with ``size`` robots: copies of its robots, every other copy mirrored
+    through the scene's centre (the same pattern turned half a turn, so it stays inside),
+    each copy starting ``TEAM_DELAY_STEPS`` later."""
+    base = list(mission.robots)
+    width, height = mission.scene.width_px, mission.scene.height_px
+    robots = []
+    for i in range(size):
+        copy, robot = divmod(i, len(base))
+        path = base[robot].path
+        changes: dict = {"start_step": path.start_step + copy * TEAM_DELAY_STEPS}
+        if copy % 2:
+            if path.center_px is not None:
+                changes["center_px"] = (width - path.center_px[0], height - path.center_px[1])
+            changes["waypoints_px"] = [(width - x, height - y) for x, y in path.waypoints_px]
+            changes["rotation_rad"] = path.rotation_rad + np.pi
+        new_path = path.model_copy(update=changes)
+        robots.append(base[robot].model_copy(update={"id": i + 1, "path": new_path}))
+    grown = mission.model_copy(update={"robots": robots})
+    return validate_mission(tomllib.loads(mission_to_toml(grown)))  # checked as a file is
 
-    overrides = [f"clock.max_steps={args.steps}"] if args.steps is not None else []
-    mission = load_mission(args.mission, overrides)
+
+def time_team(mission: Mission, robot: int) -> dict:
+    """The figures of ``robot``'s steps with the whole team run in this process."""
     started = time.perf_counter()
     run = run_team(mission)  # the agent times its own steps (state.times.step_ms)
     wall_s = time.perf_counter() - started
-    agent, paths, steps = run.agents[args.robot], run.paths, run.steps
+    agent, paths, steps = run.agents[robot], run.paths, run.steps
     times = agent.state.times
     timed = times.step_ms
     estimate = agent.state.graph.final_estimate()
@@ -54,19 +76,53 @@ def main() -> int:
         for v in range(p.frames)
         if VertexRef(p.robot, v) in estimate
     ]
-    figures = {
+    return {
+        "robots": len(mission.robots),
         "ms_per_step_mean": float(np.mean(timed)),
         "ms_per_step_p95": float(np.percentile(timed, 95)),
         "registrations_per_step": float(np.mean(times.registrations)),
         "isam2_ms_mean": float(np.mean(times.isam2_ms)),
         "loop_search_ms_mean": float(np.mean(times.loop_search_ms)),
         "steps": steps,
-        "robot": args.robot,
+        "robot": robot,
         "vertices_held": len(estimate),
         "position_error_px_mean": float(np.mean(errors)) if errors else None,
         "inter_robot_edges": agent.state.graph.counters.accepted.get("inter_robot", 0),
         "wall_s_all_agents": wall_s,
+        "realtime_factor_all_agents": steps * mission.clock.step_s / wall_s,
     }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--json", type=Path, metavar="OUT", help="write the figures here")
+    parser.add_argument("--mission", default=None, help="mission file (default: paper)")
+    parser.add_argument("--robot", type=int, default=1, help="the robot that is timed")
+    parser.add_argument("--steps", type=int, default=None, help="stop after this many steps")
+    parser.add_argument(
+        "--teams", default=None, metavar="N,N,...", help="team sizes to run the mission with"
+    )
+    args = parser.parse_args()
+
+    overrides = [f"clock.max_steps={args.steps}"] if args.steps is not None else []
+    mission = load_mission(args.mission, overrides)
+    if args.teams is None:
+        figures = time_team(mission, args.robot)
+    else:
+        sizes = [int(n) for n in args.teams.split(",")]
+        by_size = {}
+        for size in sizes:
+            by_size[str(size)] = time_team(grown_team(mission, size), args.robot)
+            print(f"{size} robots: {by_size[str(size)]['ms_per_step_mean']:.1f} ms a step")
+        first = by_size[str(sizes[0])]["ms_per_step_mean"]
+        figures = {
+            "teams": by_size,
+            "cost_ratio": {n: f["ms_per_step_mean"] / first for n, f in by_size.items()},
+            "isam2_ratio": {
+                n: f["isam2_ms_mean"] / by_size[str(sizes[0])]["isam2_ms_mean"]
+                for n, f in by_size.items()
+            },
+        }
     emit(figures, args.json)
     return 0
 
