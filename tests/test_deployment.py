@@ -4,12 +4,15 @@ their robot by themselves (``--robot auto``), and ``uwmap report DIR`` afterward
 from __future__ import annotations
 
 import json
+import os
 import signal
+import subprocess
 import threading
 import time
+from pathlib import Path
 
 import pytest
-from helpers import UWMAP, UwmapProcesses, crossing_mission, run_uwmap
+from helpers import UWMAP, UwmapProcesses, child_env, crossing_mission, run_uwmap, wait_until
 
 from uwmap.common.connection import ConnectionOptions, free_tcp_port
 from uwmap.common.errors import UwmapError
@@ -201,3 +204,47 @@ def test_an_agent_announces_itself_only_once_it_hears_the_shaper(tmp_path):
             procs.wait_for(lambda: alive.up("agent/1"), 30, "the agent's token")
         finally:
             token.undeclare()
+
+
+@pytest.mark.slow
+def test_in_an_open_team_uwmap_run_goes_on_when_an_agent_dies(tmp_path):
+    """SIGKILL robot 2's agent mid-mission: the run goes on and ends (exit 0), says so,
+    and evaluates robot 1's map, naming robot 2 as without outputs."""
+    mission = tmp_path / "m.toml"
+    clock = 'mode = "realtime"\nrealtime_speedup = 10.0\nteam = "open"\ndone_timeout_s = 5.0'
+    mission.write_text(
+        crossing_mission("dies", tmp_path / "cache", speed_px_per_step=2.5, frames=290, clock=clock)
+    )
+    run_dir = tmp_path / "run"
+    run = subprocess.Popen(
+        [*UWMAP, "run", "--mission", str(mission), "--quiet", "--out", str(run_dir)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=child_env(),
+    )
+    try:
+        agent = None
+
+        def agent_2_running() -> bool:
+            nonlocal agent
+            for task in Path(f"/proc/{run.pid}/task").iterdir():
+                for kid in (task / "children").read_text().split():
+                    argv = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
+                    if b"agent" in argv and argv[argv.index(b"--robot") + 1] == b"2":
+                        agent = int(kid)
+            return agent is not None
+
+        assert wait_until(agent_2_running, 120), "robot 2's agent did not start"
+        time.sleep(12.0)  # up, and some way into the mission's 29 s
+        os.kill(agent, signal.SIGKILL)
+        output, _ = run.communicate(timeout=600)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 0, output
+    assert "agent_2 exited with code -9" in output and "goes on without it" in output
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["robots_without_outputs"] == [2]
+    assert set(metrics["per_robot"]) == {"1"} and metrics["per_robot"]["1"]["vertices"] > 0
+    assert "left no outputs" in (run_dir / "report.md").read_text()

@@ -29,6 +29,7 @@ class Child:
     log_path: Path
     process: subprocess.Popen
     stopped: bool = False  # we signalled it: its exit code is ours, not a failure
+    excused: bool = False  # its failure was reported and the others go on without it
 
     @property
     def returncode(self) -> int | None:
@@ -95,7 +96,7 @@ class ProcessGroup:
         SIGINT, SIGTERM or SIGKILL from us is no failure of its own)."""
         for child in self.children:
             code = child.returncode
-            if code is not None and code != 0 and not child.stopped:
+            if code is not None and code != 0 and not child.stopped and not child.excused:
                 return child
         return None
 

@@ -68,6 +68,8 @@ def write_report(path: Path, mission: Mission, metrics: dict) -> None:
             f"| {robot} | {errors['vertices']} | {_number(errors['position_mean_px'])} | "
             f"{_number(errors['position_std_px'])} | {_number(errors['heading_mean_rad'], 3)} |"
         )
+    for robot in metrics.get("robots_without_outputs", []):
+        lines.append(f"| {robot} | its agent left no outputs (it exited early) | - | - | - |")
     lines += [
         "",
         "## Exchange",

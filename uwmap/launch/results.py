@@ -86,25 +86,32 @@ def _told(held: dict[str, dict], robot: str) -> int:
 def evaluate_run(mission: Mission, out_dir: Path) -> dict:
     """Evaluate every robot's final map in the run folder ``out_dir`` against the truth
     the source wrote there, and write the run's metrics, report and pictures. The same
-    for a ``uwmap run`` and for processes started by hand (``uwmap report DIR``)."""
+    for a ``uwmap run`` and for processes started by hand (``uwmap report DIR``). A robot
+    whose agent left no outputs (it died in an open team) is named in
+    ``robots_without_outputs`` and left out of the figures; none at all is an error."""
     out_dir = Path(out_dir)
     clock = read_clock(out_dir)
     truth = read_truth(out_dir, mission)
     maps: dict[int, MapErrors] = {}
     errors_over_time = {}
     drift: dict[str, float | None] = {}
-    for robot in mission.robot_ids:
+    missing = [r for r in mission.robot_ids if not (robot_dir(out_dir, r) / COUNTERS_FILE).exists()]
+    present = [r for r in mission.robot_ids if r not in missing]
+    if not present:
+        raise UwmapError(f"{out_dir}: no agent wrote its outputs")
+    for robot in present:
         estimate, times = load_map(out_dir, robot, mission)
         maps[robot] = map_errors(estimate, truth)
         drift[str(robot)] = own_drift_percent(estimate, truth, robot)
         keys, errors = vertex_errors(estimate, truth)
         errors_over_time[robot] = (np.array([times[k] for k in keys]), errors[:, 0])
-    counters = {robot: load_counters(out_dir, robot) for robot in mission.robot_ids}
+    counters = {robot: load_counters(out_dir, robot) for robot in present}
     link = load_link_table(out_dir)
     metrics = {
         "strategy": mission.strategy.name,
         "robots": len(mission.robots),
         "frames": len(truth),
+        "robots_without_outputs": missing,
         "steps": clock["steps"],
         **team_errors(maps),
         "own_drift_percent": {
@@ -123,13 +130,13 @@ def evaluate_run(mission: Mission, out_dir: Path) -> dict:
         "mission_s": clock.get("mission_s"),
         "realtime_factor": _ratio(clock.get("mission_s"), clock.get("wall_s")),
         "mission_ended": clock.get("ended"),
-        "per_robot": {str(robot): maps[robot].as_dict() for robot in mission.robot_ids},
+        "per_robot": {str(robot): maps[robot].as_dict() for robot in present},
     }
     (out_dir / METRICS_FILE).write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     title = f"{mission.name}, strategy {mission.strategy.name}"
     plot_errors(out_dir / ERRORS_PLOT, errors_over_time, title)
     plot_bandwidth(out_dir / BANDWIDTH_PLOT, link, title)
-    compose_mosaics(out_dir / MOSAIC_FILE, [robot_dir(out_dir, r) for r in mission.robot_ids])
+    compose_mosaics(out_dir / MOSAIC_FILE, [robot_dir(out_dir, r) for r in present])
     write_report(report_file(out_dir), mission, metrics)
     return metrics
 

@@ -78,6 +78,7 @@ def out_dir_for(mission: Mission, given: Path | None, *, label: str) -> Path:
 
 
 TEAM_KEY_FILE = "team.key"
+AGENT_CHILD_PREFIX = "agent_"  # an agent's child name: agent_<robot>
 
 
 def _with_team_key(mission: Mission, out_dir: Path) -> tuple[Mission, Path | None]:
@@ -136,8 +137,10 @@ def run_processes(
                 children.start_shaper_and_agents(mission, out_dir)
                 _wait_for_startup(children.group, record, mission.robot_ids)
                 children.start("source", "source", "--out", str(out_dir), user=SOURCE_USER)
-                _follow_mission(children.group, record, progress if show_progress else None)
-                _wait_for_exit(children.group)
+                open_team = mission.clock.team == "open"
+                line = progress if show_progress else None
+                _follow_mission(children.group, record, line, open_team=open_team)
+                _wait_for_exit(children.group, open_team=open_team)
                 record.drain(timeout_s=0.0)
             except BaseException:
                 children.group.stop()
@@ -203,7 +206,7 @@ class _Children:
         self.start("shaper", "shaper", "--out", str(out_dir), user=SHAPER_USER)
         for robot in mission.robot_ids:
             self.start(
-                f"agent_{robot}",
+                f"{AGENT_CHILD_PREFIX}{robot}",
                 "agent",
                 "--robot",
                 str(robot),
@@ -226,13 +229,17 @@ def _wait_for_startup(group: ProcessGroup, record: MissionRecord, robots: list[i
 
 
 def _follow_mission(
-    group: ProcessGroup, record: MissionRecord, progress: ProgressLine | None
+    group: ProcessGroup,
+    record: MissionRecord,
+    progress: ProgressLine | None,
+    *,
+    open_team: bool = False,
 ) -> ClockTick | None:
     """Until the final tick (or the source ended without one); the last tick heard."""
     last_tick: ClockTick | None = None
     source = next(child for child in group.children if child.name == "source")
     while True:
-        _check_children(group)
+        _check_children(group, open_team=open_team)
         for tick in record.drain(timeout_s=0.1):
             last_tick = tick
             if progress is not None:
@@ -243,10 +250,14 @@ def _follow_mission(
             return next(reversed(record.drain(timeout_s=1.0)), last_tick)
 
 
-def _wait_for_exit(group: ProcessGroup) -> None:
+def _wait_for_exit(group: ProcessGroup, *, open_team: bool = False) -> None:
     """Until every child has exited after the mission's end."""
-    if not group.wait({child.name for child in group.children}, SHUTDOWN_TIMEOUT_S):
-        _check_children(group)
+    names = {child.name for child in group.children}
+    deadline = time.monotonic() + SHUTDOWN_TIMEOUT_S
+    while not group.wait(names, max(deadline - time.monotonic(), 0.0)):
+        _check_children(group, open_team=open_team)  # a failure raises, or is excused
+        if time.monotonic() < deadline:
+            continue
         stuck = ", ".join(child.name for child in group.running())
         raise WaitTimeout(
             f"processes did not finish within {SHUTDOWN_TIMEOUT_S:.0f} s "
@@ -306,11 +317,18 @@ class MissionRecord:
                 return ticks
 
 
-def _check_children(group: ProcessGroup) -> None:
-    failed = group.failed()
-    if failed is None:
-        return
-    group.stop()
-    tail = ProcessGroup.tail(failed)
-    print(f"\n--- last lines of {failed.name} ({failed.log_path}) ---\n{tail}", file=sys.stderr)
-    raise UwmapError(f"{failed.name} failed with exit code {failed.returncode}")
+def _check_children(group: ProcessGroup, *, open_team: bool = False) -> None:
+    """Raise (stopping every child) if one failed; in an open team an agent's failure is
+    reported and the others go on without it, as the source does (``clock.team``)."""
+    while (failed := group.failed()) is not None:
+        tail = ProcessGroup.tail(failed)
+        print(f"\n--- last lines of {failed.name} ({failed.log_path}) ---\n{tail}", file=sys.stderr)
+        if not (open_team and failed.name.startswith(AGENT_CHILD_PREFIX)):
+            group.stop()
+            raise UwmapError(f"{failed.name} failed with exit code {failed.returncode}")
+        failed.excused = True
+        print(
+            f"uwmap run: {failed.name} exited with code {failed.returncode}; the team is "
+            "open (clock.team), so the mission goes on without it",
+            file=sys.stderr,
+        )
