@@ -585,11 +585,17 @@ def realistic_chains(mission_name: str, steps: int) -> dict[str, dict]:
     world = World.from_mission(mission)
     scales = {r.id: r.path.altitude for r in mission.robots}
     kinds = ("raw", "conditioned")
-    calibration = mission.registration.covariance_scale
-    fronts = {
-        k: {r: Frontend(r, scales=scales, covariance_scale=calibration) for r in scales}
-        for k in kinds
-    }
+    calibration = mission.registration
+
+    def frontend(robot: int) -> Frontend:  # as the mission's agent has it
+        return Frontend(
+            robot,
+            scales=scales,
+            covariance_scale=calibration.covariance_scale,
+            min_ncc=calibration.min_ncc,
+        )
+
+    fronts = {k: {r: frontend(r) for r in scales} for k in kinds}
     conditioners = {r: FrameConditioner((mission.camera.frame_px,) * 2) for r in scales}
     truth_of: dict[tuple[int, int], gtsam.Pose2] = {}
     rows: dict[str, list] = {k: [] for k in kinds}

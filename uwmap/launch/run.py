@@ -12,7 +12,6 @@ when one fails, and on success evaluates the maps and writes the run folder.
 
 from __future__ import annotations
 
-import os
 import queue
 import secrets
 import sys
@@ -27,6 +26,7 @@ from uwmap.common.access import (
     AccessFolder,
     agent_user,
     prepare_access,
+    write_private,
 )
 from uwmap.common.connection import ConnectionOptions, free_tcp_port
 from uwmap.common.errors import UwmapError, WaitTimeout, WireError
@@ -89,9 +89,7 @@ def _with_team_key(mission: Mission, out_dir: Path) -> tuple[Mission, Path | Non
     folder = access_dir(out_dir)
     folder.mkdir(mode=0o700, parents=True, exist_ok=True)
     path = (folder / TEAM_KEY_FILE).resolve()
-    descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(descriptor, "wb") as key:
-        key.write(secrets.token_bytes(32))
+    write_private(path, secrets.token_hex(32))  # its 64 characters are the key's bytes
     link = mission.link.model_copy(update={"team_key_file": str(path)})
     return mission.model_copy(update={"link": link}), path
 

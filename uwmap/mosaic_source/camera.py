@@ -179,35 +179,29 @@ class Camera:
         patch = scene[y0:y1, x0:x1].astype(np.float32)
         if pose.scale > 1.0:  # higher than nominal: low-pass before sampling, against aliasing
             cv2.GaussianBlur(patch, (0, 0), 0.5 * math.sqrt(pose.scale**2 - 1), dst=patch)
-        # OpenCV quantises sample positions to 1/32 px: an unbiased error below 0.016 px
-        flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-        if tilted:
-            m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ m
-        else:
-            m[:, 2] -= (x0, y0)
-        if views == 1:
+        if not tilted:
+            m = np.vstack([m, [0.0, 0.0, 1.0]])
+        m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ m
+
+        def warp(matrix: np.ndarray) -> np.ndarray:
+            # OpenCV quantises sample positions to 1/32 px: an unbiased error below 0.016 px
+            flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
             if tilted:
                 return cv2.warpPerspective(
-                    patch, m, (n, n), flags=flags, borderMode=cv2.BORDER_REFLECT
+                    patch, matrix, (n, n), flags=flags, borderMode=cv2.BORDER_REFLECT
                 )
-            return cv2.warpAffine(patch, m, (n, n), flags=flags, borderMode=cv2.BORDER_REFLECT)
+            return cv2.warpAffine(
+                patch, matrix[:2], (n, n), flags=flags, borderMode=cv2.BORDER_REFLECT
+            )
+
+        if views == 1:
+            return warp(m)
         frame = np.zeros((n, n), np.float32)
         for k in range(views):  # midpoints of equal parts of the exposure
             t = (k + 0.5) / views - 0.5
-            shifted = np.array([[1.0, 0.0, t * smear[0]], [0.0, 1.0, t * smear[1]], [0, 0, 1]])
-            if tilted:
-                view = cv2.warpPerspective(
-                    patch, shifted @ m, (n, n), flags=flags, borderMode=cv2.BORDER_REFLECT
-                )
-            else:
-                view = cv2.warpAffine(
-                    patch,
-                    (shifted @ np.vstack([m, [0, 0, 1]]))[:2],
-                    (n, n),
-                    flags=flags,
-                    borderMode=cv2.BORDER_REFLECT,
-                )
-            frame += view
+            frame += warp(
+                np.array([[1.0, 0.0, t * smear[0]], [0.0, 1.0, t * smear[1]], [0, 0, 1]]) @ m
+            )
         frame *= np.float32(1 / views)
         return frame
 

@@ -102,10 +102,6 @@ class FrameConditioner:
         )
         self.counters = ConditionerCounters()
 
-    @property
-    def frames_learnt(self) -> int:
-        return self.counters.frames
-
     def mask(self, image: np.ndarray) -> np.ndarray:
         """The pixels that are not the floor: specks and saturation, grown by a margin."""
         tophat = cv2.morphologyEx(image, cv2.MORPH_TOPHAT, self._kernel).astype(np.float32)
@@ -167,7 +163,7 @@ class FrameConditioner:
         if float(self._count.min()) < 2:
             return median, None
         mean, var, noise = self._learnt()
-        floor = np.sqrt(np.maximum(var - noise, np.float32(MIN_FLOOR_SHARE) * var))
+        floor = np.sqrt(_floor_variance(var, noise))
         a = np.stack([mean[good], floor[good]], axis=1).astype(np.float64)
         try:
             (gain, shift), *_ = np.linalg.lstsq(a, f[good].astype(np.float64), rcond=None)
@@ -198,8 +194,13 @@ class FrameConditioner:
         var = w * learnt_var + (1 - w) * local_var
         local_noise *= np.float32(1 / HIGH_PASS_NOISE_GAIN)
         noise = w * learnt_noise + (1 - w) * local_noise
-        floor = np.maximum(var - noise, np.float32(MIN_FLOOR_SHARE) * var)
-        return mean, np.sqrt(np.maximum(floor, MIN_SPREAD**2))
+        return mean, np.sqrt(np.maximum(_floor_variance(var, noise), MIN_SPREAD**2))
+
+
+def _floor_variance(var: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """The floor's own variance: a pixel's less its noise's, at least ``MIN_FLOOR_SHARE``
+    of it (which caps the gain in the noisiest corners)."""
+    return np.maximum(var - noise, np.float32(MIN_FLOOR_SHARE) * var)
 
 
 def _fill(f: np.ndarray, good: np.ndarray) -> np.ndarray:

@@ -29,6 +29,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
+import gtsam
 import numpy as np
 
 from uwmap.common.vertex import VertexRef
@@ -197,10 +198,7 @@ class Frontend:
         guess = None if rotation_guess is None else (rotation_guess, s_mov / s_ref)
         prepared = self.prepared(reference), self.prepared(moving)
         gate = self.min_ncc if expected_motion is None else MOTION_CHECKED_MIN_NCC
-        if gate is None:
-            reg = self._register(*prepared, guess=guess)
-        else:
-            reg = self._register(*prepared, guess=guess, min_ncc=gate)
+        reg = self._register(*prepared, guess=guess, min_ncc=gate)  # None: the default
         self.counters.guided += guess is not None
         if not reg.trusted:
             self.counters.untrusted += 1
@@ -265,7 +263,10 @@ class Frontend:
         failures.append(proposal.reason)
         before = VertexRef(self.robot, vertex - 2)
         if before in self.frames:
-            twice = None if self._last_motion is None else _twice(self._last_motion)
+            twice = None
+            if self._last_motion is not None:
+                step = gtsam.Pose2(*self._last_motion)
+                twice = tuple(P.pose_array(step.compose(step)))
             proposal = self.register_pair(
                 before, ref, "skip", None if turn is None else 2 * turn, twice
             )
@@ -331,10 +332,3 @@ class Frontend:
             )
             for reference in references
         ]
-
-
-def _twice(motion: tuple[float, float, float]) -> tuple[float, float, float]:
-    """Two steps of a constant motion (a Pose2 composed with itself)."""
-    x, y, theta = motion
-    c, s = math.cos(theta), math.sin(theta)
-    return (x + c * x - s * y, y + s * x + c * y, 2 * theta)

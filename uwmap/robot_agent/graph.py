@@ -251,7 +251,7 @@ class PoseGraph:
             noise = gtsam.noiseModel.Diagonal.Sigmas(
                 np.array([HEADING_ONLY_PX, HEADING_ONLY_PX, sigma])
             )
-            pose = self._initial.get(ref) if ref in placed else self._pose_of(ref)
+            pose = self._pose_of(ref)
             factors.add(
                 gtsam.PriorFactorPose2(ref.key, gtsam.Pose2(pose.x(), pose.y(), theta), noise)
             )
