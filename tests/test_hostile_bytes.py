@@ -16,6 +16,7 @@ import pytest
 from uwmap.common.errors import WireError
 from uwmap.common.wire import (
     BacklogReport,
+    Bundle,
     CameraFrame,
     ChannelBacklog,
     ClockTick,
@@ -27,6 +28,7 @@ from uwmap.launch.run import mission_for_strategy
 from uwmap.mission.random_mission import random_mission
 from uwmap.mosaic_source.world import World
 from uwmap.robot_agent.build import build_agent
+from uwmap.robot_agent.resume import shaper_reply, source_reply
 
 FAST = int(os.environ.get("UWMAP_FUZZ_CASES", "3000"))  # per path in the default run
 SLOW = 100_000  # per path, the slow run
@@ -64,9 +66,30 @@ SAMPLES = {
         CameraFrame(2, 4, 4.0, np.full((8, 8), 9, np.uint8), 1.04, 0.3).encode(),
     ],
     "truth": [TruthPose(1, 3, 3, 10.0, 20.0, 0.5, 1.0).encode()],
-    "done": [DoneReport(2, 7, 40).encode()],
+    "done": [DoneReport(2, 7, 40).encode(), DoneReport(1, 3, 2, 0x5EED).encode()],
     "backlog": [BacklogReport(1, 4, 3, (ChannelBacklog(2, 100, 600.0),)).encode()],
     "envelope": [Envelope(1, 2, 17, 0, b"\x10\x00\x00\x00\x01hello").encode()],
+    # a restarted agent's catch-up: the source's kept frames, the shaper's kept deliveries
+    "missed_frames": [
+        Bundle(
+            (
+                ClockTick(5, 5.0).encode(),
+                CameraFrame(1, 4, 4.0, np.full((8, 8), 9, np.uint8)).encode(),
+            )
+        ).encode()
+    ],
+    "missed_deliveries": [
+        Bundle(
+            (
+                Bundle(
+                    (
+                        BacklogReport(1, 4, 1, ()).encode(),
+                        Envelope(2, 1, 3, 0, b"payload").encode(),
+                    )
+                ).encode(),
+            )
+        ).encode()
+    ],
 }
 DECODERS = {
     "clock": ClockTick.decode,
@@ -75,6 +98,8 @@ DECODERS = {
     "done": DoneReport.decode,
     "backlog": BacklogReport.decode,
     "envelope": Envelope.decode,
+    "missed_frames": lambda data: source_reply(data, 1),
+    "missed_deliveries": lambda data: shaper_reply(data, 1),
 }
 
 

@@ -130,11 +130,28 @@ def test_gate_gives_up_on_a_dead_agent_and_takes_it_back() -> None:
     gate.on_done(2, 2, 5)  # back, and counted again
     gate.on_done(1, 2, 0)
     assert gate.missing(3) == []
-    gate.on_done(2, 3, 1)  # restarted: counts from 0 again
+    gate.on_envelope(2)  # a restarted agent's first envelope, ahead of its report
+    gate.on_done(2, 3, 1, boot_id=7)  # a new boot id: it counts from 0 again
     gate.on_done(1, 3, 0)
-    assert [m.robot for m in gate.missing(4)] == [2]
-    gate.on_envelope(2)
     assert gate.missing(4) == []
+    gate.on_done(2, 4, 3, boot_id=7)  # two more announced
+    gate.on_done(1, 4, 0)
+    gate.on_envelope(2)
+    assert [m.robot for m in gate.missing(5)] == [2]
+    gate.on_envelope(2)
+    assert gate.missing(5) == []
+
+
+def test_a_lower_count_without_a_new_boot_id_is_no_restart() -> None:
+    gate = StepGate((1,))
+    gate.processed(0)
+    for _ in range(3):
+        gate.on_envelope(1)
+    gate.on_done(1, 0, 3, boot_id=5)
+    gate.on_done(1, 1, 2, boot_id=5)  # the same process: no new base, nothing owed
+    assert gate.missing(2) == []
+    gate.on_done(1, 2, 4, boot_id=5)
+    assert [m.robot for m in gate.missing(3)] == [1]
 
 
 def test_gate_forgives_envelopes_that_never_came_and_waits_for_the_next_step_again() -> None:

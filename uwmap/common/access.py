@@ -41,6 +41,9 @@ MESSAGE_TYPES = {
     "token": "liveliness_token",
     "watch": "declare_liveliness_subscriber",
     "ask": "liveliness_query",
+    "serve": "declare_queryable",
+    "answer": "reply",
+    "query": "query",
 }
 ALL_MESSAGE_TYPES = (
     "put",
@@ -72,13 +75,18 @@ def users(robot_ids: Iterable[int]) -> list[str]:
 class Grant:
     """What one user may do, as the key expressions of each kind of message: ``put``,
     ``subscribe``, declare liveliness ``token``s, ``watch`` tokens (a liveliness
-    subscriber), ``ask`` which tokens are up (a liveliness query)."""
+    subscriber), ``ask`` which tokens are up (a liveliness query), ``serve`` a queryable
+    and ``answer`` its queries, ``query`` a queryable (a restarted agent asks the source
+    and the shaper for the steps it missed)."""
 
     put: tuple[str, ...] = ()
     subscribe: tuple[str, ...] = ()
     token: tuple[str, ...] = ()
     watch: tuple[str, ...] = ()
     ask: tuple[str, ...] = ()
+    serve: tuple[str, ...] = ()
+    answer: tuple[str, ...] = ()
+    query: tuple[str, ...] = ()
 
     def by_message(self) -> dict[str, tuple[str, ...]]:
         """Zenoh's message type -> key expressions, the empty ones left out."""
@@ -105,6 +113,8 @@ def grants(keys: MissionKeys, robot_ids: Iterable[int]) -> dict[str, Grant]:
             token=(keys.alive(SOURCE),),
             watch=everyone_watches,
             ask=everyone_watches,
+            serve=tuple(keys.camera_missed(robot) for robot in robots),
+            answer=tuple(keys.camera_missed(robot) for robot in robots),
         ),
         SHAPER_USER: Grant(
             put=(
@@ -121,6 +131,8 @@ def grants(keys: MissionKeys, robot_ids: Iterable[int]) -> dict[str, Grant]:
             token=(keys.alive(SHAPER),),
             watch=everyone_watches,
             ask=everyone_watches,
+            serve=tuple(keys.modem_missed(robot) for robot in robots),
+            answer=tuple(keys.modem_missed(robot) for robot in robots),
         ),
     }
     for robot in robots:
@@ -135,6 +147,7 @@ def grants(keys: MissionKeys, robot_ids: Iterable[int]) -> dict[str, Grant]:
             token=(keys.alive(agent_process(robot)), keys.claim(robot)),
             watch=everyone_watches,
             ask=(keys.alive_all, keys.claim_all),  # --robot auto looks before it claims
+            query=(keys.camera_missed(robot), keys.modem_missed(robot)),
         )
     return result
 

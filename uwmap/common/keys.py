@@ -44,6 +44,10 @@ class MissionKeys:
     def camera(self, robot: int) -> str:
         return self._key("camera", robot)
 
+    def camera_missed(self, robot: int) -> str:
+        """The source's queryable of ``robot``'s recent frames, for its restarted agent."""
+        return self._key("camera", robot, "missed")
+
     def truth(self, robot: int) -> str:
         return self._key("truth", robot)
 
@@ -54,6 +58,11 @@ class MissionKeys:
     def modem_rx(self, robot: int) -> str:
         """What the link shaper delivers to ``robot``."""
         return self._key("modem", robot, "rx")
+
+    def modem_missed(self, robot: int) -> str:
+        """The shaper's queryable of what it recently delivered to ``robot`` (backlog
+        reports and envelopes per step), for its restarted agent."""
+        return self._key("modem", robot, "missed")
 
     @property
     def modem_tx_all(self) -> str:

@@ -54,6 +54,10 @@ class ProcessLink:
             subscriber = self.session.declare_subscriber(key, callback)
         self._declared.append(subscriber)
 
+    def queryable(self, key: str, answer: Callable[[zenoh.Query], None]) -> None:
+        """Call ``answer`` on Zenoh's thread for every query on ``key``."""
+        self._declared.append(self.session.declare_queryable(key, answer))
+
     def publisher(self, key: str) -> zenoh.Publisher:
         """A lossless publisher on ``key`` (see ``declare_lossless_publisher``)."""
         publisher = declare_lossless_publisher(self.session, key)

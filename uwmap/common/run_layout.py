@@ -8,6 +8,8 @@ these names.
     <run>/truth/robot_<r>.tum, clock.json   the true trajectories, the clock's summary (source)
     <run>/link_stats.jsonl, link_totals.json   the shaper's accounting
     <run>/robot_<r>/graph.g2o, trajectory_robot_<o>.tum, counters.json, mosaic.png
+    <run>/robot_<r>/input.log              what the agent acted on, step by step (it resumes
+                                           from it after a crash; robot_agent/input_log.py)
     <run>/metrics.json, report.md, errors.png, bandwidth.png, mosaic.png
     <run>/<process>.rrd -> recording.rrd   the Rerun recording, merged after the run
     <run>/experiment.json, table.md        uwmap experiment (one sub-folder per strategy)
@@ -23,6 +25,7 @@ LINK_TOTALS_FILE = "link_totals.json"  # end-to-end totals and refusals by reaso
 CLOCK_FILE = "clock.json"  # the source's summary: steps run, mission and wall seconds
 RECORDING_FILE = "recording.rrd"
 COUNTERS_FILE = "counters.json"
+INPUT_LOG_FILE = "input.log"  # an agent's append-only log of each step's inputs
 GRAPH_FILE = "graph.g2o"
 METRICS_FILE = "metrics.json"
 REPORT_FILE = "report.md"
@@ -57,6 +60,11 @@ def report_file(run_dir: Path) -> Path:
 def robot_dir(out_dir: Path, robot: int) -> Path:
     """The folder of agent ``robot``'s outputs: graph, trajectories, counters, mosaic."""
     return Path(out_dir) / f"robot_{robot}"
+
+
+def input_log_file(robot_folder: Path) -> Path:
+    """The agent's input log in its robot folder (``robot_agent/input_log.py``)."""
+    return Path(robot_folder) / INPUT_LOG_FILE
 
 
 def trajectory_file(robot_folder: Path, owner: int) -> Path:

@@ -9,6 +9,7 @@ shaper charges as ``link.frame_overhead_bytes``.
 from __future__ import annotations
 
 import math
+import os
 import struct
 from dataclasses import dataclass
 
@@ -137,22 +138,30 @@ class TruthPose:
 @dataclass(frozen=True)
 class DoneReport:
     """An agent has finished ``step`` and has handed its modem ``tx_total`` envelopes since
-    it started; the shaper waits for that many before it advances past ``step``."""
+    its process started; the shaper waits for that many before it advances past ``step``.
+    ``boot_id`` is random per process start: a new one tells the shaper that the agent
+    restarted (its count starts from 0 again), whatever its count says."""
 
     robot: int
     step: int
     tx_total: int
+    boot_id: int = 0
 
-    _LAYOUT = struct.Struct("<HIQ")
+    _LAYOUT = struct.Struct("<HIQQ")
 
     def encode(self) -> bytes:
-        return self._LAYOUT.pack(self.robot, self.step, self.tx_total)
+        return self._LAYOUT.pack(self.robot, self.step, self.tx_total, self.boot_id)
 
     @classmethod
     def decode(cls, data: bytes) -> DoneReport:
         if len(data) != cls._LAYOUT.size:
             raise WireError("bad_length", f"done report of {len(data)} bytes")
         return cls(*cls._LAYOUT.unpack(data))
+
+
+def new_boot_id() -> int:
+    """A random, non-zero 64-bit id for one start of a process (``DoneReport.boot_id``)."""
+    return int.from_bytes(os.urandom(8), "little") | 1
 
 
 @dataclass(frozen=True)
@@ -231,3 +240,50 @@ class Envelope:
         if src == dst:
             raise WireError("bad_address", f"envelope from {src} to itself")
         return cls(src, dst, seq, priority, bytes(data[cls._LAYOUT.size :]))
+
+
+BUNDLE_MAX_ITEMS = 1 << 16
+# How many past steps the source (frames) and the shaper (deliveries) keep for a restarted
+# agent's catch-up: over a minute at the default 1 s step, twice the 30 s restart target.
+KEPT_STEPS = 64
+
+
+def since_parameter(query: object) -> int | None:
+    """The ``since=<step>`` of a query for missed steps (a ``zenoh.Query``); None if bad."""
+    text = query.parameters.get("since")  # type: ignore[attr-defined]
+    return int(text) if text is not None and text.isdigit() else None
+
+
+@dataclass(frozen=True)
+class Bundle:
+    """Byte strings in one message (a reply to a restarted agent's query for the steps it
+    missed): ``u32 count``, then each as ``u32 length`` + its bytes."""
+
+    items: tuple[bytes, ...]
+
+    _COUNT = struct.Struct("<I")
+
+    def encode(self) -> bytes:
+        parts = [self._COUNT.pack(len(self.items))]
+        for item in self.items:
+            parts += [self._COUNT.pack(len(item)), item]
+        return b"".join(parts)
+
+    @classmethod
+    def decode(cls, data: bytes) -> Bundle:
+        (count,) = _unpack(cls._COUNT, data, "bundle")
+        if count > BUNDLE_MAX_ITEMS or count * cls._COUNT.size > len(data):
+            raise WireError("bad_count", f"bundle of {count} items in {len(data)} bytes")
+        items, offset = [], cls._COUNT.size
+        for _ in range(count):
+            if offset + cls._COUNT.size > len(data):
+                raise WireError("truncated", f"bundle item at byte {offset}")
+            (length,) = cls._COUNT.unpack_from(data, offset)
+            offset += cls._COUNT.size
+            if offset + length > len(data):
+                raise WireError("truncated", f"bundle item of {length} bytes at byte {offset}")
+            items.append(bytes(data[offset : offset + length]))
+            offset += length
+        if offset != len(data):
+            raise WireError("bad_length", f"bundle with {len(data) - offset} bytes left over")
+        return cls(tuple(items))

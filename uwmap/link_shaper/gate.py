@@ -3,8 +3,8 @@
 
 Pure bookkeeping; the process supplies wall-clock time. A robot that has not reported
 within the timeout is marked absent and is not waited for again until it reports (its
-agent died); when an agent restarts its ``tx_total`` starts from 0 again, which the
-gate recognises and counts from there.
+agent died); a restarted agent reports a new ``boot_id`` and counts its envelopes from 0
+again: what arrived from it before is then its earlier processes' (``base``).
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ class _Robot:
     done_step: int | None = None
     tx_total: int = 0
     absent: bool = False
+    boot_id: int | None = None
 
 
 @dataclass(frozen=True)
@@ -53,14 +54,15 @@ class StepGate:
         if robot in self._robots:
             self._robots[robot].received += 1
 
-    def on_done(self, robot: int, step: int, tx_total: int) -> None:
+    def on_done(self, robot: int, step: int, tx_total: int, boot_id: int = 0) -> None:
         state = self._robots.get(robot)
         if state is None:
             return
-        if state.done_step is not None and tx_total < state.tx_total:
-            # A new incarnation counts from 0: what the old one announced is its base.
-            # (Envelopes the old one sent after its last report make the gate early, once.)
-            state.base += state.tx_total
+        if state.boot_id is not None and boot_id != state.boot_id:
+            # A new process counts from 0; its envelopes went out before its report (one
+            # session, in order), so all that arrived before them is the old ones'.
+            state.base = state.received - tx_total
+        state.boot_id = boot_id
         state.done_step = step
         state.tx_total = tx_total
         state.absent = False
