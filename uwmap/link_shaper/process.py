@@ -13,14 +13,24 @@ import logging
 import threading
 import time
 from collections import deque
+from functools import partial
 from pathlib import Path
+
+import zenoh
 
 from uwmap.common.connection import ConnectionOptions
 from uwmap.common.errors import EXIT_OK, WireError
 from uwmap.common.keys import SHAPER, agent_process
 from uwmap.common.liveliness import SourceWatch
 from uwmap.common.process import ProcessLink, process_link
-from uwmap.common.wire import ClockTick, DoneReport, TruthPose
+from uwmap.common.wire import (
+    KEPT_STEPS,
+    Bundle,
+    ClockTick,
+    DoneReport,
+    TruthPose,
+    since_parameter,
+)
 from uwmap.link_shaper.accounting import KIND_PAIR
 from uwmap.link_shaper.factory import shaper_from_link_config
 from uwmap.link_shaper.gate import StepGate
@@ -80,6 +90,20 @@ class _Loop:
         self.rx = {r: publish(self.keys.modem_rx(r)) for r in robots}
         self.backlog = {r: publish(self.keys.modem_backlog(r)) for r in robots}
         self.stats = publish(self.keys.modem_stats)
+        # each robot's last deliveries, for its agent if it restarts (``answer_missed``)
+        self.kept = {r: deque(maxlen=KEPT_STEPS) for r in robots}
+        self.kept_lock = threading.Lock()
+
+    def answer_missed(self, robot: int, query: zenoh.Query) -> None:
+        """On Zenoh's thread: the steps from ``since`` that the shaper still keeps of what
+        it delivered to ``robot``, each as Bundle(backlog report, envelopes...)."""
+        since = since_parameter(query)
+        if since is None:
+            query.reply_err(b"expected ?since=<step>")
+            return
+        with self.kept_lock:
+            steps = [Bundle(items).encode() for step, items in self.kept[robot] if step >= since]
+        query.reply(query.key_expr, Bundle(tuple(steps)).encode())
 
     def handle(self, kind: str, key: str, data: bytes) -> None:
         """One sample from a subscriber."""
@@ -90,7 +114,7 @@ class _Loop:
                 self.shaper.offer(robot, data)
             elif kind == "done":
                 report = DoneReport.decode(data)
-                self.gate.on_done(report.robot, report.step, report.tx_total)
+                self.gate.on_done(report.robot, report.step, report.tx_total, report.boot_id)
             elif kind == "clock":
                 self.pending.append((ClockTick.decode(data), time.monotonic()))
             elif kind == "truth":
@@ -136,10 +160,16 @@ class _Loop:
             self.finished = True
             return
         output = self.shaper.advance(tick.step, tick.mission_time_s)
+        delivered: dict[int, list[bytes]] = {}
         for dst, envelope in output.deliveries:
             self.rx[dst].put(envelope)
+            delivered.setdefault(dst, []).append(bytes(envelope))
         for report in output.backlogs:
-            self.backlog[report.robot].put(report.encode())
+            encoded = report.encode()
+            self.backlog[report.robot].put(encoded)
+            with self.kept_lock:
+                items = (encoded, *delivered.get(report.robot, ()))
+                self.kept[report.robot].append((tick.step, items))
         assert output.stats is not None
         self.stats.put(output.stats.encode())
         self.reports.append(output.stats)
@@ -173,6 +203,8 @@ def main(
         link.subscribe(keys.clock, "clock")
         link.subscribe(keys.modem_tx_all, "tx")
         link.subscribe(keys.agent_done_all, "done")
+        for robot in shaper.topology.robots:
+            link.queryable(keys.modem_missed(robot), partial(loop.answer_missed, robot))
         if mission.link.propagation_delay:
             for robot in mission.robot_ids:
                 link.subscribe(keys.truth(robot), "truth")

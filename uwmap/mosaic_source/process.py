@@ -14,7 +14,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Sequence
+from functools import partial
 from pathlib import Path
 
 import zenoh
@@ -23,7 +25,7 @@ from uwmap.common.connection import ConnectionOptions
 from uwmap.common.errors import WaitTimeout, WireError
 from uwmap.common.keys import SHAPER, SOURCE, agent_process, waited_processes
 from uwmap.common.process import ProcessLink, process_link
-from uwmap.common.wire import ClockTick, DoneReport
+from uwmap.common.wire import KEPT_STEPS, Bundle, ClockTick, DoneReport, since_parameter
 from uwmap.mission.model import SOURCE_WAIT_FACTOR, Mission
 from uwmap.mission.paths import RobotPath
 from uwmap.mosaic_source.clock import DoneTracker, RealtimePacer
@@ -65,12 +67,33 @@ class MissionClock:
         self.presence = link.presence(participants)
         self.bad_reports: dict[str, int] = {}
         self.last_published = -1
+        self.gone_since: dict[int, float] = {}  # a member whose token dropped: since when
+        # each robot's last frames and the last tick, for a restarted agent's catch-up
+        self.kept: dict[int, deque[tuple[int, bytes]]] = {
+            p.robot: deque(maxlen=KEPT_STEPS) for p in world.paths
+        }
+        self.last_tick = ClockTick(0, 0.0).encode()
+        self.kept_lock = threading.Lock()
         keys = link.keys
+        for path in world.paths:
+            link.queryable(keys.camera_missed(path.robot), partial(self._answer_missed, path.robot))
         link.announce(SOURCE)
         link.on_sample(keys.agent_done_all, self._on_done)
         self.clock_pub = link.publisher(keys.clock)
         self.frame_pubs = {p.robot: link.publisher(keys.camera(p.robot)) for p in world.paths}
         self.truth_pubs = {p.robot: link.publisher(keys.truth(p.robot)) for p in world.paths}
+
+    def _answer_missed(self, robot: int, query: zenoh.Query) -> None:
+        """On Zenoh's thread: the last tick, then the frames of ``robot`` kept from step
+        ``since`` on (a restarted agent runs the steps it missed with them)."""
+        since = since_parameter(query)
+        if since is None:
+            query.reply_err(b"expected ?since=<step>")
+            return
+        with self.kept_lock:
+            frames = [data for step, data in self.kept[robot] if step >= since]
+            items = (self.last_tick, *frames)
+        query.reply(query.key_expr, Bundle(items).encode())
 
     def _on_done(self, sample: zenoh.Sample) -> None:
         try:
@@ -128,22 +151,57 @@ class MissionClock:
             self.truth_pubs[truth.robot].put(truth.encode())
             if self.truth_log is not None:
                 self.truth_log.add(truth)
-        self.clock_pub.put(ClockTick(step, time_s).encode())
+        tick = ClockTick(step, time_s).encode()
+        encoded = [(frame.robot, frame.encode()) for frame, _ in frames]
+        with self.kept_lock:
+            self.last_tick = tick
+            for robot, data in encoded:
+                self.kept[robot].append((step, data))
+        self.clock_pub.put(tick)
         self.last_published = step
-        for frame, _ in frames:
-            self.frame_pubs[frame.robot].put(frame.encode())
+        for robot, data in encoded:
+            self.frame_pubs[robot].put(data)
         # while the agents work on this step (lockstep waits for them next)
         if step == 0:
             self.viewer.log_scene(self.world.scene, downsample=SCENE_DOWNSAMPLE)
         if step % TRUTH_EVERY == 0 or step == self.world.steps - 1:
             log_truth(self.viewer, self.world.paths, step, time_s)
 
+    def _note_gone(self, step: int, waited_s: float) -> None:
+        """Say once when a member's token drops (its agent died: it may be restarted, and
+        is waited for as long as a silent one) and when it is back."""
+        for robot in sorted(self.members):
+            alive = self.presence.alive(agent_process(robot))
+            if not alive and robot not in self.gone_since:
+                self.gone_since[robot] = time.monotonic()
+                log.warning(
+                    "agent %d is gone at step %d; waiting up to %g s for it to come back",
+                    robot,
+                    step,
+                    waited_s,
+                )
+            elif alive and robot in self.gone_since:
+                del self.gone_since[robot]
+                log.info("agent %d is back at step %d", robot, step)
+
+    def _wait_reports(
+        self, step: int, waited_s: float, robots: set[int] | None = None
+    ) -> list[int]:
+        """``DoneTracker.wait`` in slices, saying meanwhile who has gone and come back."""
+        deadline = time.monotonic() + waited_s
+        while True:
+            self._note_gone(step, waited_s)
+            left = deadline - time.monotonic()
+            missing = self.tracker.wait(step, min(max(left, 0.0), 1.0), self.link.stop, robots)
+            if not missing or left <= 1.0 or self.link.stop.is_set():
+                return missing
+
     def _wait_for_agents(self, step: int) -> None:
         waited_s = SOURCE_WAIT_FACTOR * self.config.done_timeout_s
         if self.open_team:
             self._wait_for_open_team(step)
             return
-        missing = self.tracker.wait(step, waited_s, self.link.stop)
+        missing = self._wait_reports(step, waited_s)
         if missing and not self.link.stop.is_set():
             names = ", ".join(f"agent {robot}" for robot in missing)
             raise SourceError(
@@ -152,22 +210,19 @@ class MissionClock:
             )
 
     def _wait_for_open_team(self, step: int) -> None:
-        """Wait for the agents that are up and take part: members, and any that reported
-        since it was last left out (a newcomer, or one back from a stall); one silent for
-        as long as a fixed team would be waited for is left out until it reports again."""
+        """Wait for the agents that take part: members, and any that reported since it
+        was last left out (a newcomer, or one back from a stall or a restart); one silent
+        for as long as a fixed team would be waited for (gone or not: a gone one may be
+        restarting) is left out until it reports again."""
         for robot in self.mission.robot_ids:
             if robot not in self.members and self.tracker.last_step(robot) > self.left_at.get(
                 robot, -1
             ):
                 log.info("agent %d takes part from step %d", robot, step)
                 self.members.add(robot)
-        waited = {r for r in self.members if self.presence.alive(agent_process(r))}
-        for robot in self.members - waited:
-            log.warning("agent %d is gone at step %d; going on without it", robot, step)
-            self.left_at[robot] = self.tracker.last_step(robot)
-        self.members = waited
         waited_s = SOURCE_WAIT_FACTOR * self.config.done_timeout_s
-        for robot in self.tracker.wait(step, waited_s, self.link.stop, waited):
+        waited = set(self.members)
+        for robot in self._wait_reports(step, waited_s, waited):
             log.warning(
                 "agent %d did not report step %d within %g s; going on without it",
                 robot,
@@ -183,7 +238,10 @@ class MissionClock:
         step_s = self.config.step_s
         if 0 < final_step < self.world.steps:  # stopped early: the truth up to where it got
             log_truth(self.viewer, self.world.paths, final_step - 1, (final_step - 1) * step_s)
-        self.clock_pub.put(ClockTick(final_step, final_step * step_s, final=True).encode())
+        final = ClockTick(final_step, final_step * step_s, final=True).encode()
+        with self.kept_lock:
+            self.last_tick = final
+        self.clock_pub.put(final)
         if self.truth_log is not None:
             wall_s = time.monotonic() - (self.started_wall_s or time.monotonic())
             # the summary says the run folder is complete: the others write theirs first

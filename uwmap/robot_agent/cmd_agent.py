@@ -49,6 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="run folder; the agent writes into DIR/robot_N/ (default: .)",
     )
+    parser.add_argument(
+        "--fresh",
+        action="store_true",
+        help="start from nothing: set the robot's input log aside (DIR/robot_N/input.log) "
+        "instead of resuming from it, as the same command does after a crash",
+    )
     add_connection_args(parser)
     add_viewer_args(parser)
 
@@ -80,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
         return made[-1]
 
     try:
-        return main(mission, robot, args.out, connection_from_args(args), viewer=viewer_for)
+        connection = connection_from_args(args)
+        return main(mission, robot, args.out, connection, viewer=viewer_for, fresh=args.fresh)
     finally:
         for viewer in made:
             viewer.close()  # the .rrd gets its footer even if the agent fails

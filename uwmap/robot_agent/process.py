@@ -28,14 +28,40 @@ from uwmap.common.connection import ConnectionOptions
 from uwmap.common.errors import EXIT_INTERRUPTED, EXIT_OK, WireError
 from uwmap.common.keys import SHAPER, agent_process
 from uwmap.common.liveliness import SourceWatch, TokenWatch
+from uwmap.common.presence import Presence
 from uwmap.common.process import ProcessLink, process_link
-from uwmap.common.run_layout import robot_dir
-from uwmap.common.wire import BacklogReport, CameraFrame, ClockTick, DoneReport, Envelope
+from uwmap.common.run_layout import input_log_file, robot_dir
+from uwmap.common.wire import (
+    BacklogReport,
+    CameraFrame,
+    ClockTick,
+    DoneReport,
+    Envelope,
+    new_boot_id,
+)
 from uwmap.mission.model import AGENT_WAIT_FACTOR, Mission
 from uwmap.mission.paths import mission_paths
 from uwmap.robot_agent.agent import RobotAgent
 from uwmap.robot_agent.build import build_agent, frame_vertex
+from uwmap.robot_agent.input_log import (
+    Frame,
+    InputLog,
+    LogContents,
+    StepInputs,
+    log_length,
+    mission_digest,
+    read_log,
+    set_aside,
+)
 from uwmap.robot_agent.outputs import write_outputs
+from uwmap.robot_agent.resume import (
+    Replayed,
+    envelope_id,
+    missed_steps,
+    replay,
+    shaper_reply,
+    source_reply,
+)
 from uwmap.robot_agent.view import AgentView
 from uwmap.viewer import NullViewer, Viewer
 
@@ -43,6 +69,7 @@ log = logging.getLogger("uwmap.agent")
 
 POLL_S = 0.05
 LATE_REPORT_STEPS = 16  # how many steps back a late backlog report is still matched
+MISSED_QUERY_S = 10.0  # how long a restarted agent waits for the source's and shaper's word
 
 
 @dataclass
@@ -70,6 +97,11 @@ class StepLoop:
     # out): they are read with the next step's, not left to shift every later step
     late: int = 0
     read_unreported: dict[int, int] = field(default_factory=dict)  # step -> read, no report
+    boot_id: int = 0  # this process's start (DoneReport.boot_id)
+    sent: int = 0  # envelopes published by this process (DoneReport.tx_total)
+    journal: InputLog | None = None  # every step's inputs, before it runs
+    # envelopes a restarted agent got from the shaper's memory: not to be read twice
+    skip_rx: set[tuple[int, int]] = field(default_factory=set)
 
     def bad(self, reason: str) -> None:
         self.agent.state.counters.bad_messages[reason] += 1
@@ -106,6 +138,9 @@ class StepLoop:
             self.late += max(0, report.delivered - self.read_unreported.pop(report.step))
 
     def on_rx(self, data: bytes) -> None:
+        if self.skip_rx and envelope_id(data) in self.skip_rx:
+            self.skip_rx.discard(envelope_id(data))
+            return
         self.rx.append(data)
 
     def poll(self) -> None:
@@ -155,14 +190,36 @@ class StepLoop:
                     del self.read_unreported[old]
         self.late = 0
         received = [self.rx.popleft() for _ in range(min(count, len(self.rx)))]
-        sent = self.agent.step(k, frame=frame, received=received, backlog=backlog)
-        for envelope in sent:
-            self.publish_tx(envelope)
-        self.publish_done(DoneReport(self.agent.state.robot, k, self.agent.state.outbox.tx_total))
-        if self.on_step is not None:
-            self.on_step(k, self.tick.mission_time_s)
-        self.done_step = k
+        self.run_step(k, self.tick.mission_time_s, frame, received, backlog)
         self.frame = None
+
+    def run_step(
+        self,
+        k: int,
+        time_s: float,
+        frame: Frame | None,
+        received: list[bytes],
+        backlog: BacklogReport | None,
+    ) -> None:
+        """Log step ``k``'s inputs, run it, send what it made and report it done."""
+        if self.journal is not None:
+            encoded = backlog.encode() if backlog is not None else None
+            self.journal.inputs(StepInputs(k, frame, received, encoded))
+        sent = self.agent.step(k, frame=frame, received=received, backlog=backlog)
+        self.send(k, sent)
+        if self.on_step is not None:
+            self.on_step(k, time_s)
+        self.done_step = max(self.done_step, k)
+
+    def send(self, k: int, envelopes: list[Envelope]) -> None:
+        """Hand the modem step ``k``'s envelopes, then report the step done."""
+        for envelope in envelopes:
+            self.publish_tx(envelope)
+        self.sent += len(envelopes)
+        robot = self.agent.state.robot
+        self.publish_done(DoneReport(robot, k, self.sent, self.boot_id))
+        if self.journal is not None:
+            self.journal.done(k)
 
 
 def main(
@@ -173,12 +230,14 @@ def main(
     *,
     stop: threading.Event | None = None,
     viewer: Viewer | Callable[[int], Viewer] | None = None,
+    fresh: bool = False,
 ) -> int:
     """Run agent ``robot`` until the mission's final tick (returns 0), a signal (130) or
     the source going away without a final tick (its liveliness token dropped: 3); the
     outputs are written in every case, and the live map goes to ``viewer`` (or to the
     viewer it makes for the robot). ``robot`` None: the first robot no other agent has
-    (``claim``)."""
+    (``claim``). If the robot's input log of this mission is in ``out_dir`` (an agent of
+    it was killed) it resumes from there, unless ``fresh`` (the log is set aside)."""
     start_steps = {r.id: r.path.start_step for r in mission.robots}
     with process_link(connection, mission.name, stop=stop) as link:
         claimed = robot is None
@@ -192,6 +251,7 @@ def main(
         if claimed:
             log.info("took robot %d of mission %s (--robot auto)", robot, mission.name)
         view = AgentView(viewer if viewer is not None else NullViewer(), agent)
+        contents, journal = _open_log(mission, robot, out_dir, fresh)
         keys = link.keys
         tx = link.publisher(keys.modem_tx(robot))
         done = link.publisher(keys.agent_done(robot))
@@ -203,18 +263,37 @@ def main(
             publish_tx=lambda e: tx.put(e.encode()),
             publish_done=lambda d: done.put(d.encode()),
             on_step=view.after_step,
+            boot_id=new_boot_id(),
         )
         link.subscribe(keys.clock, "clock")
         link.subscribe(keys.camera(robot), "camera")
         link.subscribe(keys.modem_rx(robot), "rx")
         link.subscribe(keys.modem_backlog(robot), "backlog")
         _wait_for_shaper(link, AGENT_WAIT_FACTOR * mission.clock.done_timeout_s)
+        replayed = None
+        if contents.steps:  # before the token: the others see it back once it is where it was
+            replayed = replay(agent, contents.steps)
+            loop.done_step = replayed.last_step
+            log.info(
+                "replayed %d steps in %.1f s from %s (to step %d)",
+                replayed.steps,
+                replayed.wall_s,
+                journal.path,
+                replayed.last_step,
+            )
+        loop.journal = journal
         link.announce(agent_process(robot))
         source = link.watch_source()
+        if replayed is not None:
+            _rejoin(link, loop, replayed, mission.clock.step_s)
         view.start()
-        source_gone = _run(link, loop, source)
+        peers = link.presence([agent_process(peer) for peer in agent.state.peers])
+        source_gone = _run(link, loop, source, peers)
         # stopped by a signal: the outputs so far are still worth keeping
         write_outputs(out_dir, agent, start_steps=start_steps, step_s=mission.clock.step_s)
+        if loop.finished:
+            journal.end()  # a later start of this command begins afresh
+        journal.close()
     if source_gone:
         step = loop.tick.step if loop.tick is not None else None
         code = source.report(step, robot_dir(out_dir, robot))
@@ -241,8 +320,101 @@ def _wait_for_shaper(link: ProcessLink, timeout_s: float) -> None:
         shaper.undeclare()
 
 
-def _run(link: ProcessLink, loop: StepLoop, source: SourceWatch) -> bool:
+def _open_log(
+    mission: Mission, robot: int, out_dir: Path, fresh: bool
+) -> tuple[LogContents, InputLog]:
+    """What the robot's input log holds to resume from (nothing if fresh, absent, or of a
+    mission that ended), and the log opened to go on writing."""
+    path = input_log_file(robot_dir(out_dir, robot))
+    digest = mission_digest(mission.model_dump_json(exclude={"output"}))
+    contents, keep = LogContents(), None
+    if path.exists() and not fresh:
+        contents = read_log(path, robot=robot, digest=digest)  # refuses another's log
+        if contents.torn_bytes:
+            log.warning("input log: cut off a torn last record (%d bytes)", contents.torn_bytes)
+        if contents.ended:
+            log.info("input log %s is of a mission that ended; starting afresh", path)
+            set_aside(path)
+            contents = LogContents()
+        else:
+            keep = log_length(path, contents)
+    elif path.exists():
+        log.info("--fresh: set the input log aside as %s", set_aside(path))
+    return contents, InputLog(path, robot=robot, digest=digest, keep_bytes=keep)
+
+
+def _ask(link: ProcessLink, key: str, since: int) -> bytes | None:
+    """The first good answer of the queryable on ``key`` for the steps from ``since``."""
+    for reply in link.session.get(f"{key}?since={since}", timeout=MISSED_QUERY_S):
+        if reply.ok is not None:
+            return reply.ok.payload.to_bytes()
+    return None
+
+
+def _rejoin(link: ProcessLink, loop: StepLoop, replayed: Replayed, step_s: float) -> None:
+    """After the replay: the logged step that did not finish goes out, then the steps
+    missed while down run as catch-up steps, with the frames the source kept and the
+    deliveries the shaper kept (asked before anything is sent, so that the mission
+    cannot move on meanwhile); the step the clock is on, if its deliveries are still to
+    come, is left to the live loop."""
+    robot, keys = loop.agent.state.robot, link.keys
+    since = loop.done_step + 1
+    tick, frames, deliveries = None, {}, {}
+    try:
+        answer = _ask(link, keys.camera_missed(robot), since)
+        if answer is not None:
+            tick, frames = source_reply(answer, robot)
+        answer = _ask(link, keys.modem_missed(robot), since)
+        if answer is not None:
+            deliveries = shaper_reply(answer, robot)
+    except WireError as exc:
+        loop.bad(f"missed:{exc.reason}")
+    loop.skip_rx = {envelope_id(e) for _, got in deliveries.values() for e in got}
+    if replayed.unfinished is not None:
+        log.info("step %d did not finish before the restart: sending its outputs", since - 1)
+        loop.send(replayed.unfinished, replayed.unsent)
+    if tick is None:
+        log.warning("no word from the source on the steps missed; going on live")
+        return
+    caught = 0
+    for missed in missed_steps(loop.done_step, tick, step_s, frames, deliveries):
+        if missed.step == tick.step and missed.received is None:
+            # the current step: its deliveries are yet to come, the live loop waits
+            loop.tick = ClockTick(missed.step, missed.mission_time_s)
+            loop.tick_wall = time.monotonic()
+            loop.frame = missed.frame
+            break
+        vertex = loop.vertex_at(missed.step)
+        frame = missed.frame_tuple(vertex)
+        loop.run_step(
+            missed.step, missed.mission_time_s, frame, missed.received or [], missed.backlog
+        )
+        caught += 1
+        if vertex is not None and frame is None:
+            log.warning("step %d: its frame was not kept by the source", missed.step)
+    if caught:
+        with_rx = sum(1 for m in deliveries if m > replayed.last_step)
+        log.info("caught up %d missed steps (%d with their deliveries)", caught, with_rx)
+    if tick.final:
+        loop.finished = True
+
+
+def _follow_peers(peers: Presence, was: dict[str, bool], step: int) -> None:
+    """Log a peer's agent going away and coming back (its liveliness token), once seen."""
+    for name in peers.expected:
+        alive = peers.alive(name)
+        if name in was and was[name] != alive:
+            what = "is back" if alive else "is gone (its token dropped); mapping on without it"
+            log.info("%s at step %d %s", name.replace("/", " "), step, what)
+        if alive or name in was:
+            was[name] = alive
+
+
+def _run(
+    link: ProcessLink, loop: StepLoop, source: SourceWatch, peers: Presence | None = None
+) -> bool:
     """Feed the step loop until the mission ends or a stop; True if the source went away."""
+    seen: dict[str, bool] = {}
     handlers = {
         "clock": loop.on_clock,
         "camera": loop.on_frame,
@@ -262,4 +434,6 @@ def _run(link: ProcessLink, loop: StepLoop, source: SourceWatch) -> bool:
             loop.finish()
             return True
         loop.poll()
+        if peers is not None:
+            _follow_peers(peers, seen, loop.done_step)
     return False
