@@ -30,6 +30,7 @@ class Child:
     process: subprocess.Popen
     stopped: bool = False  # we signalled it: its exit code is ours, not a failure
     excused: bool = False  # its failure was reported and the others go on without it
+    restarts: int = 0  # how many times it was started again after dying
 
     @property
     def returncode(self) -> int | None:
@@ -73,12 +74,13 @@ class ProcessGroup:
     def __init__(self, log_dir: Path) -> None:
         self.log_dir = log_dir
         self.children: list[Child] = []
+        self.restart_delay_s = 1.0  # before a dead agent is started again (launch/run.py)
 
-    def start(self, name: str, argv: list[str]) -> Child:
+    def start(self, name: str, argv: list[str], *, append: bool = False) -> Child:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.log_dir / f"{name}.log"
         env = {**os.environ, **_SINGLE_THREADED}
-        with log_path.open("wb") as log:
+        with log_path.open("ab" if append else "wb") as log:
             process = subprocess.Popen(
                 argv,
                 stdout=log,
@@ -90,6 +92,16 @@ class ProcessGroup:
         child = Child(name, argv, log_path, process)
         self.children.append(child)
         return child
+
+    def restart(self, child: Child) -> Child:
+        """Start ``child`` again with the same command, its log going on in the same file;
+        the new child takes its place."""
+        with child.log_path.open("ab") as log:
+            log.write(f"--- restarted after exit code {child.returncode} ---\n".encode())
+        self.children.remove(child)
+        again = self.start(child.name, child.argv, append=True)
+        again.restarts = child.restarts + 1
+        return again
 
     def failed(self) -> Child | None:
         """The first child that exited with an error, if any (one we stopped did not:

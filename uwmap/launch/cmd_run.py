@@ -41,6 +41,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="let every child say anything (peers, no credentials): by default each "
         "authenticates and may publish only its own keys (docs/deployment.md)",
     )
+    parser.add_argument(
+        "--agent-restart-delay",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="wall seconds before a dead agent is started again with the same command "
+        "(it resumes from its input log; at most 3 times per agent; default: 1)",
+    )
     add_viewer_args(parser)
     parser.add_argument(
         "--no-recording",
@@ -71,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
         recording_dir=out_dir if record else None,
         show_progress=not args.quiet,
         access_control=not args.no_access_control,
+        restart_delay_s=args.agent_restart_delay,
     )
     recording = None
     if record:

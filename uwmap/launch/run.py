@@ -31,7 +31,7 @@ from uwmap.common.access import (
 from uwmap.common.connection import ConnectionOptions, free_tcp_port
 from uwmap.common.errors import UwmapError, WaitTimeout, WireError
 from uwmap.common.keys import MissionKeys, waited_processes
-from uwmap.common.run_layout import access_dir, logs_dir, mission_file
+from uwmap.common.run_layout import access_dir, input_log_file, logs_dir, mission_file, robot_dir
 from uwmap.common.session import open_session
 from uwmap.common.wire import ClockTick
 from uwmap.launch.children import ProcessGroup, uwmap_argv
@@ -40,9 +40,12 @@ from uwmap.link_shaper.stats_wire import StatsReport
 from uwmap.mission.loading import mission_to_toml
 from uwmap.mission.model import Mission
 from uwmap.mission.paths import clock_steps, mission_paths
+from uwmap.robot_agent.input_log import set_aside
 
 STARTUP_TIMEOUT_S = 60.0
 SHUTDOWN_TIMEOUT_S = 120.0
+AGENT_RESTARTS = 3  # a dead agent is started again this often, then the team goes on or stops
+RESTART_DELAY_S = 1.0  # before starting it again (the lockstep clock waits for it meanwhile)
 
 
 def mission_for_strategy(mission: Mission, strategy: str | None) -> Mission:
@@ -102,6 +105,7 @@ def run_processes(
     recording_dir: Path | None = None,
     show_progress: bool = True,
     access_control: bool = True,
+    restart_delay_s: float = RESTART_DELAY_S,
 ) -> None:
     """Start source, shaper and one agent per robot, each writing into ``out_dir``, and
     wait for the mission to end. A failing child stops the others and raises UwmapError
@@ -109,6 +113,8 @@ def run_processes(
     ``recording_dir``, writes its part of the Rerun recording to ``<dir>/<child>.rrd``.
     With ``access_control`` each child may say only what its part needs (see the module)."""
     out_dir.mkdir(parents=True, exist_ok=True)
+    for robot in mission.robot_ids:  # an earlier run's: this run's agents start afresh
+        set_aside(input_log_file(robot_dir(out_dir, robot)))
     mission, team_key = _with_team_key(mission, out_dir)
     mission_path = mission_file(out_dir)
     mission_path.write_text(mission_to_toml(mission), encoding="utf-8")
@@ -118,8 +124,10 @@ def run_processes(
     if access_control:
         access = prepare_access(access_dir(out_dir), keys, mission.robot_ids)
     hub = launcher_connection(endpoint, access)
+    group = ProcessGroup(logs_dir(out_dir))
+    group.restart_delay_s = restart_delay_s
     children = _Children(
-        ProcessGroup(logs_dir(out_dir)),
+        group,
         common=["--mission", str(mission_path), *(viewer_args or [])],
         recording_dir=recording_dir,
         endpoint=endpoint,
@@ -316,12 +324,25 @@ class MissionRecord:
 
 
 def _check_children(group: ProcessGroup, *, open_team: bool = False) -> None:
-    """Raise (stopping every child) if one failed; in an open team an agent's failure is
-    reported and the others go on without it, as the source does (``clock.team``)."""
+    """Raise (stopping every child) if one failed. A dead agent is started again with the
+    same command (it resumes from its input log; the lockstep clock waits for it), up to
+    ``AGENT_RESTARTS`` times; after that, in an open team its failure is reported and the
+    others go on without it, as the source does (``clock.team``)."""
     while (failed := group.failed()) is not None:
         tail = ProcessGroup.tail(failed)
         print(f"\n--- last lines of {failed.name} ({failed.log_path}) ---\n{tail}", file=sys.stderr)
-        if not (open_team and failed.name.startswith(AGENT_CHILD_PREFIX)):
+        is_agent = failed.name.startswith(AGENT_CHILD_PREFIX)
+        if is_agent and failed.restarts < AGENT_RESTARTS:
+            print(
+                f"uwmap run: {failed.name} exited with code {failed.returncode}; restarting "
+                f"it in {group.restart_delay_s:g} s with the same command "
+                f"({failed.restarts + 1} of {AGENT_RESTARTS})",
+                file=sys.stderr,
+            )
+            time.sleep(group.restart_delay_s)
+            group.restart(failed)
+            continue
+        if not (open_team and is_agent):
             group.stop()
             raise UwmapError(f"{failed.name} failed with exit code {failed.returncode}")
         failed.excused = True

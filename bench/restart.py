@@ -1,0 +1,150 @@
+"""Restart without loss: the default mission run twice with ``uwmap run``, once without a
+fault and once with one agent SIGKILLed at a random step >= 50 and started again by
+``uwmap run`` (after a random delay of up to 30 s); the figures of both, side by side.
+
+    python bench/restart.py [--seed 1] [--max-steps N] [--out DIR]
+
+Prints and saves ``DIR/restart.json``: error per robot both ways, edge counts, the kill
+step, the delay, the replay time the restarted agent logged, and the time its input log
+spent in fsync.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from uwmap.common.run_layout import COUNTERS_FILE, METRICS_FILE, input_log_file, logs_dir, robot_dir
+from uwmap.mission.loading import load_mission
+from uwmap.mission.paths import clock_steps, mission_paths
+from uwmap.robot_agent.input_log import last_logged_step
+
+UWMAP = [sys.executable, "-m", "uwmap.cli"]
+ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+REPLAYED = re.compile(r"replayed (\d+) steps in ([\d.]+) s")
+
+
+def agent_pid(launcher: int, robot: int) -> int | None:
+    """The pid of robot ``robot``'s agent among the launcher's children."""
+    for task in Path(f"/proc/{launcher}/task").iterdir():
+        for kid in (task / "children").read_text().split():
+            try:
+                argv = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
+            except FileNotFoundError:
+                continue
+            if b"agent" in argv and argv[argv.index(b"--robot") + 1] == str(robot).encode():
+                return int(kid)
+    return None
+
+
+def run(out_dir: Path, overrides: list[str], *, kill: tuple[int, int, float] | None) -> dict:
+    """``uwmap run`` into ``out_dir``; with ``kill`` = (robot, step, delay), SIGKILL that
+    robot's agent once its input log reaches the step. The run's metrics and wall time."""
+    argv = [*UWMAP, "run", "--out", str(out_dir), "--quiet", *overrides]
+    if kill is not None:
+        argv += ["--agent-restart-delay", f"{kill[2]:g}"]
+    t0 = time.monotonic()
+    launcher = subprocess.Popen(argv, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    killed_at = None
+    try:
+        if kill is not None:
+            robot, step, _ = kill
+            log = input_log_file(robot_dir(out_dir, robot))
+            while launcher.poll() is None:
+                logged = last_logged_step(log)
+                if logged is not None and logged >= step:
+                    pid = agent_pid(launcher.pid, robot)
+                    if pid is not None:
+                        os.kill(pid, signal.SIGKILL)
+                        killed_at = logged
+                        break
+                time.sleep(0.005)
+        output, _ = launcher.communicate(timeout=3600)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    text = output.decode(errors="replace")
+    if launcher.returncode != 0:
+        raise SystemExit(f"uwmap run failed ({launcher.returncode}):\n{text[-3000:]}")
+    metrics = json.loads((out_dir / METRICS_FILE).read_text())
+    result = {"wall_s": round(time.monotonic() - t0, 1), "metrics": metrics, "killed_at": killed_at}
+    if kill is not None:
+        agent_log = (logs_dir(out_dir) / f"agent_{kill[0]}.log").read_text(errors="replace")
+        found = REPLAYED.search(agent_log)
+        result["replayed_steps"] = int(found.group(1)) if found else None
+        result["replay_s"] = float(found.group(2)) if found else None
+        result["restart_lines"] = [line for line in text.splitlines() if "restarting" in line]
+    return result
+
+
+def figures(out_dir: Path, result: dict) -> dict:
+    m = result["metrics"]
+    counters = {
+        r: json.loads((robot_dir(out_dir, int(r)) / COUNTERS_FILE).read_text())
+        for r in m["per_robot"]
+    }
+    return {
+        "error_mean_px": m["position_error_px"]["mean"],
+        "error_px_per_robot": {r: v["position_mean_px"] for r, v in m["per_robot"].items()},
+        "inter_robot_edges": m["inter_robot_edges"],
+        "edges_per_robot": {r: sum(c["edges_by_kind"].values()) for r, c in counters.items()},
+        "wall_s": result["wall_s"],
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--mission", default="paper")
+    parser.add_argument("--max-steps", type=int, help="a shorter mission (clock.max_steps)")
+    parser.add_argument("--out", type=Path, help="default: a temporary folder")
+    args = parser.parse_args()
+    out = args.out or Path(tempfile.mkdtemp(prefix="restart-bench-"))
+    overrides = ["--mission", args.mission]
+    if args.max_steps:
+        overrides += ["--set", f"clock.max_steps={args.max_steps}"]
+    mission = load_mission(args.mission, overrides[3:])
+    steps = clock_steps(mission, list(mission_paths(mission).values()))
+    rng = np.random.default_rng(args.seed)
+    robot = int(rng.choice(mission.robot_ids))
+    step = int(rng.integers(50, max(51, steps - 10)))
+    delay = float(np.round(rng.uniform(1.0, 30.0), 1))
+    print(f"kill agent {robot} at step {step} of {steps}, restart after {delay} s", flush=True)
+    plain = run(out / "uninterrupted", overrides, kill=None)
+    restarted = run(out / "restarted", overrides, kill=(robot, step, delay))
+    a = figures(out / "uninterrupted", plain)
+    b = figures(out / "restarted", restarted)
+    worst = max(abs(b["error_px_per_robot"][r] - e) / e for r, e in a["error_px_per_robot"].items())
+    summary = {
+        "seed": args.seed,
+        "mission": args.mission,
+        "steps": steps,
+        "killed_robot": robot,
+        "kill_step": restarted["killed_at"],
+        "restart_delay_s": delay,
+        "replayed_steps": restarted.get("replayed_steps"),
+        "replay_s": restarted.get("replay_s"),
+        "uninterrupted": a,
+        "restarted": b,
+        "worst_robot_error_change": round(worst, 6),
+        "same_inter_robot_edges": a["inter_robot_edges"] == b["inter_robot_edges"],
+        "same_edges_per_robot": a["edges_per_robot"] == b["edges_per_robot"],
+        "restart_lines": restarted.get("restart_lines"),
+    }
+    (out / "restart.json").write_text(json.dumps(summary, indent=2))
+    print(json.dumps(summary, indent=2))
+    print(f"saved {out / 'restart.json'}")
+
+
+if __name__ == "__main__":
+    main()
