@@ -207,9 +207,10 @@ def test_an_agent_announces_itself_only_once_it_hears_the_shaper(tmp_path):
 
 
 @pytest.mark.slow
-def test_in_an_open_team_uwmap_run_goes_on_when_an_agent_dies(tmp_path):
-    """SIGKILL robot 2's agent mid-mission: the run goes on and ends (exit 0), says so,
-    and evaluates robot 1's map, naming robot 2 as without outputs."""
+def test_in_an_open_realtime_team_uwmap_run_restarts_an_agent_that_dies(tmp_path):
+    """SIGKILL robot 2's agent mid-mission: the others map on, uwmap run starts it again
+    with the same command, it resumes from its input log and catches up the frames it
+    missed (the source kept them), and the run ends (exit 0) with both robots' maps."""
     mission = tmp_path / "m.toml"
     clock = 'mode = "realtime"\nrealtime_speedup = 10.0\nteam = "open"\ndone_timeout_s = 5.0'
     mission.write_text(
@@ -243,8 +244,11 @@ def test_in_an_open_team_uwmap_run_goes_on_when_an_agent_dies(tmp_path):
         if run.poll() is None:
             run.kill()
     assert run.returncode == 0, output
-    assert "agent_2 exited with code -9" in output and "goes on without it" in output
+    assert "agent_2 exited with code -9; restarting it" in output
+    agent_log = (run_dir / "logs" / "agent_2.log").read_text()
+    assert "replayed" in agent_log and "caught up" in agent_log, agent_log[-2000:]
+    assert "agent 2 at step" in (run_dir / "logs" / "agent_1.log").read_text()
     metrics = json.loads((run_dir / "metrics.json").read_text())
-    assert metrics["robots_without_outputs"] == [2]
-    assert set(metrics["per_robot"]) == {"1"} and metrics["per_robot"]["1"]["vertices"] > 0
-    assert "left no outputs" in (run_dir / "report.md").read_text()
+    assert metrics["robots_without_outputs"] == []
+    assert set(metrics["per_robot"]) == {"1", "2"}
+    assert all(robot["vertices"] > 0 for robot in metrics["per_robot"].values())

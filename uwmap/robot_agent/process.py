@@ -294,6 +294,12 @@ def main(
         if loop.finished:
             journal.end()  # a later start of this command begins afresh
         journal.close()
+        log.info(
+            "input log: %d fsyncs, %.0f ms in all (%s)",
+            journal.fsyncs,
+            journal.fsync_s * 1e3,
+            journal.path,
+        )
     if source_gone:
         step = loop.tick.step if loop.tick is not None else None
         code = source.report(step, robot_dir(out_dir, robot))

@@ -1,0 +1,88 @@
+"""Restart without loss, end to end: ``uwmap run`` of the default mission (cut to 90 steps)
+once as it is and once with robot 3's agent SIGKILLed at step >= 50, which ``uwmap run``
+starts again with the same command; the restarted run ends with exit 0, the same edges and
+every robot's error within 5% of the uninterrupted run (in lockstep: the same figures)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+from helpers import UWMAP, child_env, wait_until
+
+from uwmap.common.run_layout import COUNTERS_FILE, METRICS_FILE, input_log_file, robot_dir
+from uwmap.robot_agent.input_log import last_logged_step
+
+pytestmark = pytest.mark.slow
+
+SHORT = ["--set", "clock.max_steps=90", "--quiet"]
+ROBOT, KILL_STEP = 3, 55
+
+
+def _agent_pid(launcher: int, robot: int) -> int | None:
+    for task in Path(f"/proc/{launcher}/task").iterdir():
+        for kid in (task / "children").read_text().split():
+            try:
+                argv = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
+            except FileNotFoundError:
+                continue
+            if b"agent" in argv and argv[argv.index(b"--robot") + 1] == str(robot).encode():
+                return int(kid)
+    return None
+
+
+def _run(out_dir: Path, *, kill: bool) -> tuple[dict, dict, str]:
+    run = subprocess.Popen(
+        [*UWMAP, "run", "--out", str(out_dir), *SHORT],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=child_env(),
+    )
+    try:
+        if kill:
+            log = input_log_file(robot_dir(out_dir, ROBOT))
+            reached = wait_until(
+                lambda: (last_logged_step(log) or -1) >= KILL_STEP,
+                300,
+                give_up=lambda: run.poll() is not None,
+            )
+            assert reached, "robot 3's agent never reached the step"
+            pid = _agent_pid(run.pid, ROBOT)
+            assert pid is not None
+            os.kill(pid, signal.SIGKILL)
+            killed_at = last_logged_step(log)
+            assert killed_at is not None and killed_at >= 50
+        output, _ = run.communicate(timeout=900)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    assert run.returncode == 0, output[-3000:]
+    assert "report:" in output
+    metrics = json.loads((out_dir / METRICS_FILE).read_text())
+    edges = {
+        r: json.loads((robot_dir(out_dir, int(r)) / COUNTERS_FILE).read_text())["edges_by_kind"]
+        for r in metrics["per_robot"]
+    }
+    return metrics, edges, output
+
+
+def test_an_agent_killed_mid_mission_is_restarted_and_ends_with_the_same_map(tmp_path):
+    plain, plain_edges, _ = _run(tmp_path / "plain", kill=False)
+    time.sleep(0.5)
+    again, again_edges, output = _run(tmp_path / "killed", kill=True)
+    assert f"agent_{ROBOT} exited with code -9; restarting it" in output
+    agent_log = (tmp_path / "killed" / "logs" / f"agent_{ROBOT}.log").read_text()
+    assert "replayed" in agent_log, agent_log[-2000:]
+    assert again["robots_without_outputs"] == []
+    assert again["inter_robot_edges"] == plain["inter_robot_edges"]
+    assert again_edges == plain_edges
+    for robot, figures in plain["per_robot"].items():
+        error = again["per_robot"][robot]["position_mean_px"]
+        assert abs(error - figures["position_mean_px"]) <= 0.05 * figures["position_mean_px"]
