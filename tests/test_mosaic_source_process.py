@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import threading
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 from helpers import PrivateZenoh, UwmapProcesses, subscriptions, wait_until
 
-from uwmap.common.errors import EXIT_TIMEOUT
 from uwmap.common.keys import MissionKeys
 from uwmap.common.wire import CameraFrame, ClockTick, DoneReport, TruthPose
 
@@ -34,8 +34,15 @@ start_step = 5
 """
 
 
-def run_source(tmp_path: Path, *, answer: tuple[int, ...], timeout_s: float) -> dict:
-    """Start the source, play the agents of ``answer`` and collect what it publishes."""
+def run_source(
+    tmp_path: Path,
+    *,
+    answer: tuple[int, ...],
+    timeout_s: float,
+    reports: Callable[[int, int], bool] = lambda robot, step: True,
+) -> dict:
+    """Start the source, play the agents of ``answer`` (robot r reports step k done when
+    ``reports(r, k)``) and collect what it publishes."""
     name = f"t{uuid.uuid4().hex[:10]}"  # a mission of its own: other tests cannot interfere
     mission = tmp_path / "mission.toml"
     mission.write_text(MISSION.format(name=name, cache=tmp_path / "cache", timeout=timeout_s))
@@ -53,7 +60,8 @@ def run_source(tmp_path: Path, *, answer: tuple[int, ...], timeout_s: float) -> 
                 final.set()
                 return
             for robot, pub in done_pubs.items():
-                pub.put(DoneReport(robot, tick.step, 0).encode())
+                if reports(robot, tick.step):
+                    pub.put(DoneReport(robot, tick.step, 0).encode())
 
         handlers = {
             keys.clock: on_tick,
@@ -108,10 +116,22 @@ def test_twenty_lockstep_steps_on_loopback(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_an_agent_that_never_reports_is_named(tmp_path: Path) -> None:
-    got = run_source(tmp_path, answer=(1,), timeout_s=1.5)
-    assert got["returncode"] == EXIT_TIMEOUT, got["log"]
-    lines = got["log"].strip().splitlines()
-    assert lines[-1].startswith("uwmap source: error: lockstep: no done report"), lines
-    assert "no done report for step 0 from agent 2" in lines[-1]
-    assert [t.step for t in got["ticks"] if t.final] == [1], "the final tick, once the clock ran"
+def test_a_silent_agent_is_left_out_and_waited_for_again_once_it_reports(tmp_path: Path) -> None:
+    """A fixed team: agent 2 is silent for steps 0-7, reports 8-13, then is silent again.
+    The clock waits 3 x done_timeout_s for it, goes on without it and says so, takes it
+    back once it reports, waits for it again, and the mission ends normally."""
+    got = run_source(
+        tmp_path,
+        answer=(1, 2),
+        timeout_s=0.5,
+        reports=lambda robot, step: robot == 1 or 8 <= step <= 13,
+    )
+    assert got["returncode"] == 0, got["log"]
+    log = got["log"]
+    assert "agent 2 did not report step 0 within 1.5 s" in log and "going on without it" in log
+    assert "agent 2 takes part from step" in log, log
+    assert "agent 2 did not report step 14 within 1.5 s" in log, "waited for again once back"
+    assert "agent 1 did not report" not in log
+    assert "went on without agent 2 (last report: step 13)" in log
+    assert [t.step for t in got["ticks"] if not t.final] == list(range(20))
+    assert [t.step for t in got["ticks"] if t.final] == [20]

@@ -75,6 +75,7 @@ class ProcessGroup:
         self.log_dir = log_dir
         self.children: list[Child] = []
         self.restart_delay_s = 1.0  # before a dead agent is started again (launch/run.py)
+        self.agent_restarts = 3  # how often a dead agent is started again
 
     def start(self, name: str, argv: list[str], *, append: bool = False) -> Child:
         self.log_dir.mkdir(parents=True, exist_ok=True)

@@ -47,7 +47,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=1.0,
         metavar="S",
         help="wall seconds before a dead agent is started again with the same command "
-        "(it resumes from its input log; at most 3 times per agent; default: 1)",
+        "(it resumes from its input log; default: 1)",
+    )
+    parser.add_argument(
+        "--agent-restarts",
+        type=int,
+        default=3,
+        metavar="N",
+        help="how often a dead agent is started again (default: 3; 0: never); after that "
+        "the mission goes on without it and the report names its robot",
     )
     add_viewer_args(parser)
     parser.add_argument(
@@ -80,6 +88,7 @@ def run(args: argparse.Namespace) -> int:
         show_progress=not args.quiet,
         access_control=not args.no_access_control,
         restart_delay_s=args.agent_restart_delay,
+        agent_restarts=max(args.agent_restarts, 0),
     )
     recording = None
     if record:
@@ -90,6 +99,9 @@ def run(args: argparse.Namespace) -> int:
             shutil.copyfile(recording, args.viewer_save)
     metrics = evaluate_run(mission, out_dir)
     print(summary_line(metrics))
+    if metrics["robots_without_outputs"]:
+        robots = ", ".join(str(r) for r in metrics["robots_without_outputs"])
+        print(f"without robot {robots}: its agent exited early and left no outputs")
     print(f"report: {report_file(out_dir)}")
     if recording is not None:
         print(f"recording: {recording} (uwmap view {out_dir})")

@@ -87,7 +87,7 @@ def evaluate_run(mission: Mission, out_dir: Path) -> dict:
     """Evaluate every robot's final map in the run folder ``out_dir`` against the truth
     the source wrote there, and write the run's metrics, report and pictures. The same
     for a ``uwmap run`` and for processes started by hand (``uwmap report DIR``). A robot
-    whose agent left no outputs (it died in an open team) is named in
+    whose agent left no outputs (it died for good, in either team) is named in
     ``robots_without_outputs`` and left out of the figures; none at all is an error."""
     out_dir = Path(out_dir)
     clock = read_clock(out_dir)

@@ -6,8 +6,10 @@ access control (the default) that session is a router holding the run's ACL and 
 dictionary, and each child joins it as a client with credentials of its own (a file in
 ``<run>/access/``, mode 0600, deleted at the end; ``common/access.py``); without, all are
 peers.
-It follows the clock and the link's statistics to show progress, stops every child
-when one fails, and on success evaluates the maps and writes the run folder.
+It follows the clock and the link's statistics to show progress, starts a dead agent
+again, goes on without one that dies for good (the clock does too), stops every child
+when the source, the shaper or (before the start) an agent fails, and on success
+evaluates the maps and writes the run folder.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ from uwmap.robot_agent.input_log import set_aside
 
 STARTUP_TIMEOUT_S = 60.0
 SHUTDOWN_TIMEOUT_S = 120.0
-AGENT_RESTARTS = 3  # a dead agent is started again this often, then the team goes on or stops
+AGENT_RESTARTS = 3  # a dead agent is started again this often, then the team goes on
 RESTART_DELAY_S = 1.0  # before starting it again (the lockstep clock waits for it meanwhile)
 
 
@@ -106,12 +108,15 @@ def run_processes(
     show_progress: bool = True,
     access_control: bool = True,
     restart_delay_s: float = RESTART_DELAY_S,
+    agent_restarts: int = AGENT_RESTARTS,
 ) -> None:
     """Start source, shaper and one agent per robot, each writing into ``out_dir``, and
-    wait for the mission to end. A failing child stops the others and raises UwmapError
-    after printing its last log lines. Every child gets ``viewer_args`` and, with a
-    ``recording_dir``, writes its part of the Rerun recording to ``<dir>/<child>.rrd``.
-    With ``access_control`` each child may say only what its part needs (see the module)."""
+    wait for the mission to end. A failing source or shaper (or an agent before the
+    start) stops the others and raises UwmapError after printing its last log lines; an
+    agent that dies during the mission is started again, then left out. Every child gets
+    ``viewer_args`` and, with a ``recording_dir``, writes its part of the Rerun recording
+    to ``<dir>/<child>.rrd``. With ``access_control`` each child may say only what its
+    part needs (see the module)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     for robot in mission.robot_ids:  # an earlier run's: this run's agents start afresh
         set_aside(input_log_file(robot_dir(out_dir, robot)))
@@ -126,6 +131,7 @@ def run_processes(
     hub = launcher_connection(endpoint, access)
     group = ProcessGroup(logs_dir(out_dir))
     group.restart_delay_s = restart_delay_s
+    group.agent_restarts = agent_restarts
     children = _Children(
         group,
         common=["--mission", str(mission_path), *(viewer_args or [])],
@@ -143,10 +149,9 @@ def run_processes(
                 children.start_shaper_and_agents(mission, out_dir)
                 _wait_for_startup(children.group, record, mission.robot_ids)
                 children.start("source", "source", "--out", str(out_dir), user=SOURCE_USER)
-                open_team = mission.clock.team == "open"
                 line = progress if show_progress else None
-                _follow_mission(children.group, record, line, open_team=open_team)
-                _wait_for_exit(children.group, open_team=open_team)
+                _follow_mission(children.group, record, line)
+                _wait_for_exit(children.group)
                 record.drain(timeout_s=0.0)
             except BaseException:
                 children.group.stop()
@@ -238,14 +243,12 @@ def _follow_mission(
     group: ProcessGroup,
     record: MissionRecord,
     progress: ProgressLine | None,
-    *,
-    open_team: bool = False,
 ) -> ClockTick | None:
     """Until the final tick (or the source ended without one); the last tick heard."""
     last_tick: ClockTick | None = None
     source = next(child for child in group.children if child.name == "source")
     while True:
-        _check_children(group, open_team=open_team)
+        _check_children(group, started=True)
         for tick in record.drain(timeout_s=0.1):
             last_tick = tick
             if progress is not None:
@@ -256,12 +259,12 @@ def _follow_mission(
             return next(reversed(record.drain(timeout_s=1.0)), last_tick)
 
 
-def _wait_for_exit(group: ProcessGroup, *, open_team: bool = False) -> None:
+def _wait_for_exit(group: ProcessGroup) -> None:
     """Until every child has exited after the mission's end."""
     names = {child.name for child in group.children}
     deadline = time.monotonic() + SHUTDOWN_TIMEOUT_S
     while not group.wait(names, max(deadline - time.monotonic(), 0.0)):
-        _check_children(group, open_team=open_team)  # a failure raises, or is excused
+        _check_children(group, started=True)  # a failure raises, or is excused
         if time.monotonic() < deadline:
             continue
         stuck = ", ".join(child.name for child in group.running())
@@ -323,31 +326,32 @@ class MissionRecord:
                 return ticks
 
 
-def _check_children(group: ProcessGroup, *, open_team: bool = False) -> None:
+def _check_children(group: ProcessGroup, *, started: bool = False) -> None:
     """Raise (stopping every child) if one failed. A dead agent is started again with the
     same command (it resumes from its input log; the lockstep clock waits for it), up to
-    ``AGENT_RESTARTS`` times; after that, in an open team its failure is reported and the
-    others go on without it, as the source does (``clock.team``)."""
+    ``group.agent_restarts`` times; after that, once the mission has ``started``, its
+    failure is reported and the others go on without it, as the source does (in either
+    ``clock.team``); the evaluation names its robot if it left no outputs."""
     while (failed := group.failed()) is not None:
         tail = ProcessGroup.tail(failed)
         print(f"\n--- last lines of {failed.name} ({failed.log_path}) ---\n{tail}", file=sys.stderr)
         is_agent = failed.name.startswith(AGENT_CHILD_PREFIX)
-        if is_agent and failed.restarts < AGENT_RESTARTS:
+        if is_agent and failed.restarts < group.agent_restarts:
             print(
                 f"uwmap run: {failed.name} exited with code {failed.returncode}; restarting "
                 f"it in {group.restart_delay_s:g} s with the same command "
-                f"({failed.restarts + 1} of {AGENT_RESTARTS})",
+                f"({failed.restarts + 1} of {group.agent_restarts})",
                 file=sys.stderr,
             )
             time.sleep(group.restart_delay_s)
             group.restart(failed)
             continue
-        if not (open_team and is_agent):
+        if not (started and is_agent):
             group.stop()
             raise UwmapError(f"{failed.name} failed with exit code {failed.returncode}")
         failed.excused = True
         print(
-            f"uwmap run: {failed.name} exited with code {failed.returncode}; the team is "
-            "open (clock.team), so the mission goes on without it",
+            f"uwmap run: {failed.name} exited with code {failed.returncode} and was "
+            f"restarted {failed.restarts} times; the mission goes on without it",
             file=sys.stderr,
         )

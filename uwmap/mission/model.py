@@ -414,11 +414,11 @@ class ClockConfig(_Section):
     mode: Literal["lockstep", "realtime"] = "lockstep"
     team: Literal["fixed", "open"] = Field(
         "fixed",
-        description="fixed: the clock starts when every agent is up and (lockstep) waits for "
-        "each at every step, a silent one ending the mission; open: it starts with the "
-        "agents up within done_timeout_s, waits each step only for agents alive and "
-        "reporting, goes on without one silent for done_timeout_s, and takes in agents "
-        "that join later",
+        description="fixed: the clock starts when every agent is up; open: it starts with "
+        "the agents up within done_timeout_s and takes in agents that join later. Either "
+        "way, in lockstep it waits each step for the agents taking part, goes on without "
+        "one silent (or gone) for 3 x done_timeout_s, saying so, and waits for it again "
+        "once it reports",
     )
     step_s: float = Field(1.0, gt=0, description="mission seconds per step")
     realtime_speedup: float = Field(

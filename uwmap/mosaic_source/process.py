@@ -5,8 +5,9 @@ Before step 0 it waits for the mission's other processes (their liveliness token
 ``alive/agent/<robot>`` and ``alive/shaper``) so nobody misses the first tick. Then, each
 step k: every flying robot's ``TruthPose`` on ``truth/<robot>``, ``ClockTick(k)`` on
 ``clock``, and every flying robot's ``CameraFrame`` on ``camera/<robot>``; in lockstep it
-waits for every agent's ``DoneReport(robot, k)``, in realtime for the wall-clock slot of
-step k+1. After the last step (or when stopped), ``ClockTick(K, final=True)``.
+waits for every member's ``DoneReport(robot, k)`` (one silent for a bounded time is left
+out until it reports again), in realtime for the wall-clock slot of step k+1. After the
+last step (or when stopped), ``ClockTick(K, final=True)``.
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ class MissionClock:
         self.started_wall_s: float | None = None
         self.open_team = mission.clock.team == "open"
         self.members = set(mission.robot_ids)  # the agents the lockstep clock waits for
-        self.left_at: dict[int, int] = {}  # open team: an agent's last report when left out
+        self.left_at: dict[int, int] = {}  # an agent's last report when it was left out
         self.config = mission.clock
         self.tracker = DoneTracker(mission.robot_ids)
         self.presence = link.presence(participants)
@@ -197,23 +198,11 @@ class MissionClock:
                 return missing
 
     def _wait_for_agents(self, step: int) -> None:
-        waited_s = SOURCE_WAIT_FACTOR * self.config.done_timeout_s
-        if self.open_team:
-            self._wait_for_open_team(step)
-            return
-        missing = self._wait_reports(step, waited_s)
-        if missing and not self.link.stop.is_set():
-            names = ", ".join(f"agent {robot}" for robot in missing)
-            raise SourceError(
-                f"lockstep: no done report for step {step} from {names} within "
-                f"{waited_s:g} s ({SOURCE_WAIT_FACTOR:g} x clock.done_timeout_s)"
-            )
-
-    def _wait_for_open_team(self, step: int) -> None:
         """Wait for the agents that take part: members, and any that reported since it
         was last left out (a newcomer, or one back from a stall or a restart); one silent
-        for as long as a fixed team would be waited for (gone or not: a gone one may be
-        restarting) is left out until it reports again."""
+        for ``SOURCE_WAIT_FACTOR x done_timeout_s`` (gone or not: a gone one may be
+        restarting) is left out until it reports again, fixed team or open: the mission
+        goes on without it rather than ending for all."""
         for robot in self.mission.robot_ids:
             if robot not in self.members and self.tracker.last_step(robot) > self.left_at.get(
                 robot, -1
@@ -224,10 +213,12 @@ class MissionClock:
         waited = set(self.members)
         for robot in self._wait_reports(step, waited_s, waited):
             log.warning(
-                "agent %d did not report step %d within %g s; going on without it",
+                "agent %d did not report step %d within %g s (%g x clock.done_timeout_s); "
+                "going on without it",
                 robot,
                 step,
                 waited_s,
+                SOURCE_WAIT_FACTOR,
             )
             self.members.discard(robot)
             self.left_at[robot] = self.tracker.last_step(robot)
@@ -252,6 +243,10 @@ class MissionClock:
             self.truth_log.close(
                 steps=final_step, wall_s=wall_s, ended=ended, still_running=still_up
             )
+        left_out = sorted(set(self.left_at) - self.members)
+        if left_out:
+            names = ", ".join(f"agent {r} (last report: step {self.left_at[r]})" for r in left_out)
+            log.warning("the mission went on without %s", names)
         if self.bad_reports:
             log.warning("malformed done reports by reason: %s", self.bad_reports)
         log.info("closed at step %d", final_step)
