@@ -1,17 +1,30 @@
 """The current pose estimates of the graph's placed vertices, kept in arrays.
 
-The graph asks iSAM2 for the whole estimate after every update; copying it into a dict of
-``VertexRef`` costs more than the update itself once there are a thousand vertices. Here the
-poses stay one (n, 3) array, written in one assignment from gtsam's key-sorted order, and
-per-robot queries are array masks.
+Poses stay one (n, 3) array, per-robot queries are array masks. After an iSAM2 update the
+table is only marked stale: a row is re-read from the solver when it is asked for (one
+key at a time while few are asked for, all at once from gtsam's key-sorted order once a
+quarter of them are). An agent reads a few poses between its updates and the whole map
+once a step, and copying the whole estimate after every update cost more than the update
+itself once there were a few thousand vertices. A row read later holds exactly what the
+whole estimate would have held: both read the solver's current linearization point and
+delta.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import gtsam
 import numpy as np
 
 from uwmap.common.vertex import VertexRef
+
+# Past this share of the rows read one by one since the last update, the rest are read
+# at once (one key costs about three times its share of a whole read).
+READ_ALL_SHARE = 0.25
+
+ReadOne = Callable[[int], tuple[float, float, float]]  # gtsam key -> (x_px, y_px, theta_rad)
+ReadAll = Callable[[], gtsam.Values]
 
 
 class EstimateTable:
@@ -23,7 +36,10 @@ class EstimateTable:
         self._vertices = np.zeros(0, dtype=np.int64)
         self._keys = np.zeros(0, dtype=np.uint64)
         self._poses = np.zeros((0, 3))
+        self._fresh = np.zeros(0, dtype=bool)  # rows that hold the solver's current pose
+        self._read_since = 0  # rows read one by one since the table went stale
         self._sorted_rows = np.zeros(0, dtype=np.int64)  # rows in gtsam's key order
+        self._source: tuple[ReadOne, ReadAll] | None = None
 
     def __contains__(self, ref: object) -> bool:
         return ref in self._row
@@ -33,20 +49,32 @@ class EstimateTable:
 
     def get(self, ref: VertexRef) -> np.ndarray | None:
         row = self._row.get(ref)
-        return None if row is None else self._poses[row].copy()
+        if row is None:
+            return None
+        if not self._fresh[row]:
+            self._read_rows(np.array([row]))
+        return self._poses[row].copy()
 
-    def add(self, refs: list[VertexRef]) -> None:
-        """New vertices (their poses come with the next ``set_from_values``)."""
-        refs = [r for r in refs if r not in self._row]
-        if not refs:
+    def add(self, refs: list[VertexRef], poses: list[tuple[float, float, float]]) -> None:
+        """New vertices with a first guess of their poses (held until they are read)."""
+        new = [(r, p) for r, p in zip(refs, poses, strict=True) if r not in self._row]
+        if not new:
             return
-        for ref in refs:
+        for ref, _ in new:
             self._row[ref] = len(self._row)
-        self._robots = np.concatenate([self._robots, [r.robot for r in refs]])
-        self._vertices = np.concatenate([self._vertices, [r.vertex for r in refs]])
-        self._keys = np.concatenate([self._keys, np.array([r.key for r in refs], dtype=np.uint64)])
-        self._poses = np.vstack([self._poses, np.zeros((len(refs), 3))])
+        self._robots = np.concatenate([self._robots, [r.robot for r, _ in new]])
+        self._vertices = np.concatenate([self._vertices, [r.vertex for r, _ in new]])
+        keys = np.array([r.key for r, _ in new], dtype=np.uint64)
+        self._keys = np.concatenate([self._keys, keys])
+        self._poses = np.vstack([self._poses, np.array([p for _, p in new], dtype=float)])
+        self._fresh = np.concatenate([self._fresh, np.zeros(len(new), dtype=bool)])
         self._sorted_rows = np.argsort(self._keys, kind="stable")
+
+    def stale(self, read_one: ReadOne, read_all: ReadAll) -> None:
+        """The solver changed: every row is re-read from it when next asked for."""
+        self._source = (read_one, read_all)
+        self._fresh[:] = False
+        self._read_since = 0
 
     def set_from_values(self, values: gtsam.Values) -> None:
         """Every pose from a gtsam solution holding exactly these vertices."""
@@ -54,6 +82,26 @@ class EstimateTable:
         if len(poses) != len(self._row):
             raise ValueError(f"{len(poses)} poses for {len(self._row)} vertices")
         self._poses[self._sorted_rows] = poses
+        self._fresh[:] = True
+
+    def _read_rows(self, rows: np.ndarray) -> None:
+        stale_rows = rows[~self._fresh[rows]]
+        if not stale_rows.size:
+            return
+        assert self._source is not None, "a stale row without a solver to read it from"
+        read_one, read_all = self._source
+        if self._read_since + stale_rows.size > READ_ALL_SHARE * len(self._row):
+            self.set_from_values(read_all())
+            return
+        for row in stale_rows.tolist():
+            self._poses[row] = read_one(int(self._keys[row]))
+        self._fresh[stale_rows] = True
+        self._read_since += stale_rows.size
+
+    def held(self) -> dict[VertexRef, np.ndarray]:
+        """Every row as it is held now, without reading the solver (stale rows hold the
+        pose last read, or the first guess): a start for a re-solve after a failure."""
+        return {ref: self._poses[row].copy() for ref, row in self._row.items()}
 
     def refs(self) -> list[VertexRef]:
         return sorted(self._row)
@@ -62,7 +110,9 @@ class EstimateTable:
         """Indices (ascending) and (n, 2) positions of ``robot``'s vertices."""
         rows = np.flatnonzero(self._robots == robot)
         rows = rows[np.argsort(self._vertices[rows], kind="stable")]
+        self._read_rows(rows)
         return self._vertices[rows].tolist(), self._poses[rows, :2].copy()
 
     def as_dict(self) -> dict[VertexRef, np.ndarray]:
-        return {ref: self._poses[row].copy() for ref, row in self._row.items()}
+        self._read_rows(np.arange(len(self._row)))
+        return self.held()

@@ -311,15 +311,15 @@ class PoseGraph:
             self._factors.add(factors.at(i))
         try:
             self._isam.update(factors, values)
-            estimate = self._isam.calculateEstimate()
         except RuntimeError:
             try:
-                estimate = self._restart()
+                self._restart()
             except RuntimeError:
                 self._keep_factors(before)
                 return False
-        self._estimate.add(new_refs)
-        self._store(estimate)
+        self._estimate.add(new_refs, [self._initial_xyt(ref) for ref in new_refs])
+        # poses are read from iSAM2 when asked for, not all of them after every update
+        self._estimate.stale(self._read_pose, self._isam.calculateEstimate)
         for ref in new_refs:
             self._marginals[ref] = self._marginal(ref)
         return True
@@ -331,7 +331,8 @@ class PoseGraph:
             kept.add(self._factors.at(i))
         self._factors = kept
         self._isam = _robust_isam2()
-        self._isam.update(kept, self._estimate_values())
+        self._isam.update(kept, self._estimate_values(held=True))
+        self._estimate.stale(self._read_pose, self._isam.calculateEstimate)
 
     def _marginal(self, ref: VertexRef) -> np.ndarray:
         try:
@@ -339,22 +340,32 @@ class PoseGraph:
         except RuntimeError:
             return np.diag([1e6, 1e6, 10.0])  # unknown: accept anything the kernel can take
 
-    def _restart(self) -> gtsam.Values:
+    def _restart(self) -> None:
         """Batch solve of every factor so far, then a fresh iSAM2 from the solution."""
         self.counters.optimizer_restarts += 1
+        held = self._estimate.held()  # the failed iSAM2 cannot be read any more
         initial = gtsam.Values()
         for ref, pose in self._initial.items():
-            initial.insert(ref.key, self._pose_of(ref) if ref in self._estimate else pose)
+            initial.insert(ref.key, gtsam.Pose2(*held[ref]) if ref in held else pose)
         params = gtsam.LevenbergMarquardtParams()
         solution = gtsam.LevenbergMarquardtOptimizer(self._factors, initial, params).optimize()
         self._isam = _robust_isam2()
         self._isam.update(self._factors, solution)
-        return self._isam.calculateEstimate()
 
-    def _estimate_values(self) -> gtsam.Values:
-        """The current estimate as gtsam Values."""
+    def _initial_xyt(self, ref: VertexRef) -> tuple[float, float, float]:
+        pose = self._initial[ref]
+        return (pose.x(), pose.y(), pose.theta())
+
+    def _read_pose(self, key: int) -> tuple[float, float, float]:
+        pose = self._isam.calculateEstimatePose2(key)
+        return (pose.x(), pose.y(), pose.theta())
+
+    def _estimate_values(self, *, held: bool = False) -> gtsam.Values:
+        """The current estimate as gtsam Values (``held``: as the table holds it, without
+        reading iSAM2)."""
         values = gtsam.Values()
-        for ref, xyt in self._estimate.as_dict().items():
+        poses = self._estimate.held() if held else self._estimate.as_dict()
+        for ref, xyt in poses.items():
             values.insert(ref.key, gtsam.Pose2(*xyt))
         return values
 
