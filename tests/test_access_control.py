@@ -110,14 +110,21 @@ def test_credentials_files_are_private_and_kept_on_request(tmp_path: Path) -> No
 
 CHEAT = """
 import json, sys, time
+import zenoh
 from uwmap.common.connection import ConnectionOptions
 from uwmap.common.keys import MissionKeys
 from uwmap.common.session import open_session
 endpoint, credentials = sys.argv[1:3]
 keys = MissionKeys("acltest")
-heard = []
+heard, queried = [], []
 def hear(sample):
     heard.append([str(sample.key_expr), sample.payload.to_bytes().decode()])
+def answer(query):  # posing as the source or the shaper
+    queried.append(str(query.key_expr))
+    query.reply(query.key_expr, b"cheat")
+def ask(key):
+    replies = session.get(key, target=zenoh.QueryTarget.ALL, timeout=2.0)
+    return [r.ok.payload.to_bytes().decode() for r in replies if r.ok is not None]
 options = ConnectionOptions(
     mode="client", connect=(endpoint,), multicast_scouting=False, config_file=credentials
 )
@@ -130,18 +137,41 @@ with open_session(options) as session:
         session.liveliness().declare_token(keys.alive("agent/1")),
         session.liveliness().declare_token(keys.alive("agent/2")),
     ]
+    served = [
+        session.declare_queryable(key, answer)
+        for key in (keys.camera_missed(1), keys.modem_missed(1), keys.camera_missed(3),
+                    keys.modem_missed(3))
+    ]
     time.sleep(1.0)
     print("subscribed", flush=True)
-    sys.stdin.readline()  # the launcher has published
+    sys.stdin.readline()  # the launcher has published, robots 1 and 3 have asked
     for key in (
         keys.modem_tx(1), keys.modem_rx(1), keys.modem_rx(2), keys.modem_backlog(1),
         keys.clock, keys.truth(1), keys.camera(1), keys.agent_done(1), keys.modem_stats,
     ):
         session.put(key, b"cheat")
     session.put(keys.modem_tx(2), b"honest")
+    # its own robot's missed steps first: the source and the shaper answer through the ACL
+    replies = {key: ask(key) for key in (keys.camera_missed(2), keys.modem_missed(2))}
+    replies.update({key: ask(key) for key in (keys.camera_missed(1), keys.modem_missed(1))})
     time.sleep(1.0)
-    print(json.dumps(sorted(heard)), flush=True)
+    print(json.dumps({"heard": sorted(heard), "replies": replies, "queried": queried}), flush=True)
 """
+
+
+def _serve(session: zenoh.Session, keys: list[str], who: str) -> list:
+    """Queryables on ``keys`` answering ``<who> <key>``, as the source or the shaper does."""
+
+    def answer(query: zenoh.Query) -> None:
+        query.reply(query.key_expr, f"{who} {query.key_expr}".encode())
+
+    return [session.declare_queryable(key, answer) for key in keys]
+
+
+def _ask(session: zenoh.Session, key: str) -> list[str]:
+    """Every reply to a query on ``key`` (from all the queryables it reaches)."""
+    replies = session.get(key, target=zenoh.QueryTarget.ALL, timeout=2.0)
+    return [r.ok.payload.to_bytes().decode() for r in replies if r.ok is not None]
 
 
 class Heard:
@@ -167,12 +197,17 @@ def test_a_cheat_is_refused_and_its_own_key_works(tmp_path: Path) -> None:
     with (
         open_session(launcher_connection(endpoint, access)) as launcher,
         open_session(child_connection(endpoint, access, SHAPER_USER)) as shaper,
+        open_session(child_connection(endpoint, access, SOURCE_USER)) as source,
+        open_session(child_connection(endpoint, access, agent_user(1))) as robot_1,
+        open_session(child_connection(endpoint, access, agent_user(3))) as robot_3,
     ):
         # the launcher's own session is the router: it hears whatever got in
         keep = [
             launcher.declare_subscriber(KEYS.mission_all, everything),
             launcher.liveliness().declare_subscriber(KEYS.alive_all, tokens, history=True),
             shaper.declare_subscriber(KEYS.modem_tx_all, shaper_heard),
+            *_serve(source, [KEYS.camera_missed(r) for r in (1, 2)], "source"),
+            *_serve(shaper, [KEYS.modem_missed(r) for r in (1, 2)], "shaper"),
         ]
         cheat = subprocess.Popen(
             [sys.executable, "-c", CHEAT, endpoint, str(access.credentials(agent_user(2)))],
@@ -184,9 +219,13 @@ def test_a_cheat_is_refused_and_its_own_key_works(tmp_path: Path) -> None:
             assert cheat.stdout.readline().strip() == "subscribed"
             for key in (KEYS.truth(1), KEYS.camera(1), KEYS.modem_rx(1), KEYS.modem_rx(2)):
                 launcher.put(key, b"from the launcher")
+            # robots 1 and 3 ask for their missed steps where the cheat serves them too
+            missed_1 = {k: _ask(robot_1, k) for k in (KEYS.camera_missed(1), KEYS.modem_missed(1))}
+            missed_3 = {k: _ask(robot_3, k) for k in (KEYS.camera_missed(3), KEYS.modem_missed(3))}
             cheat.stdin.write("\n")
             cheat.stdin.flush()
-            cheat_heard = json.loads(cheat.stdout.readline())
+            told = json.loads(cheat.stdout.readline())
+            cheat_heard = told["heard"]
             assert cheat.wait(timeout=30) == 0
         finally:
             if cheat.poll() is None:
@@ -200,6 +239,20 @@ def test_a_cheat_is_refused_and_its_own_key_works(tmp_path: Path) -> None:
         # from the launcher it heard its own rx only: the other robot's rx, its camera and
         # the truth were refused (what it put itself, its own session hands it back locally)
         assert [key for key, payload in cheat_heard if payload != "cheat"] == [KEYS.modem_rx(2)]
+        # its own robot's missed steps are answered by the source and the shaper; asking
+        # for robot 1's reaches neither (only its own queryable answers it, locally)
+        replies = told["replies"]
+        assert replies[KEYS.camera_missed(2)] == [f"source {KEYS.camera_missed(2)}"]
+        assert replies[KEYS.modem_missed(2)] == [f"shaper {KEYS.modem_missed(2)}"]
+        assert replies[KEYS.camera_missed(1)] == ["cheat"] == replies[KEYS.modem_missed(1)]
+        # posing as the source and the shaper: no query reached its queryables, robot 1
+        # heard only the real ones and robot 3 (served by nobody else) nothing
+        assert told["queried"] == [KEYS.camera_missed(1), KEYS.modem_missed(1)]  # its own
+        assert missed_1 == {
+            KEYS.camera_missed(1): [f"source {KEYS.camera_missed(1)}"],
+            KEYS.modem_missed(1): [f"shaper {KEYS.modem_missed(1)}"],
+        }
+        assert missed_3 == {KEYS.camera_missed(3): [], KEYS.modem_missed(3): []}
         # its own token was seen, the one in robot 1's name was not
         alive = [key for key, _ in tokens.samples]
         assert KEYS.alive("agent/2") in alive and KEYS.alive("agent/1") not in alive
