@@ -49,6 +49,16 @@ class Inbox:
         with self.lock:
             self.stats[report.step] = report
 
+    def refused(self, reason: str) -> dict[int, int]:
+        """Messages refused for ``reason``, by the step whose stats counted them."""
+        with self.lock:
+            return {
+                step: r.msgs
+                for step, report in self.stats.items()
+                for r in report.refusals
+                if r.reason == reason
+            }
+
     def step_done(self, step: int) -> bool:
         with self.lock:
             return all((r, step) in self.backlogs for r in (1, 2, 3, 4)) and step in self.stats
@@ -108,7 +118,11 @@ def test_shaper_process_lockstep_deliveries_backlogs_and_the_final_tick(tmp_path
         assert inbox.backlogs[(2, 1)].delivered == 1
         queued = {c.peer: c.queued_bytes for c in inbox.backlogs[(1, 1)].channels}
         assert queued == {2: 0, 3: 1000, 4: 0}
-        assert {r.reason for r in inbox.stats[1].refusals} == {"truncated", "unknown_src"}
+        # robot 2's garbage is in its tx count, so step 1 waited for it; robot 99's
+        # envelope is in nobody's, and zenoh-python runs each subscriber's callbacks on a
+        # thread of its own, so the done reports may overtake it: counted by step 2 (below)
+        assert inbox.refused("truncated") == {1: 1}
+        assert {r.reason for r in inbox.stats[1].refusals} <= {"truncated", "unknown_src"}
 
         done(1)
         session.put(keys.clock, ClockTick(2, 2.0).encode())
@@ -117,6 +131,9 @@ def test_shaper_process_lockstep_deliveries_backlogs_and_the_final_tick(tmp_path
         assert inbox.backlogs[(3, 2)].delivered == 1
         channel_13 = next(r for r in inbox.stats[2].channels if r.channel == "1-3")
         assert channel_13.sent_bytes == 400 and channel_13.capacity_bytes == 600
+        # robot 99's envelope, put before step 0's done reports: refused once, by step 2
+        unknown = inbox.refused("unknown_src")
+        assert list(unknown.values()) == [1] and set(unknown) <= {1, 2}, unknown
 
         # Robot 4's agent "dies": the shaper waits its timeout, warns and goes on.
         done(2, (1, 2, 3))
@@ -141,3 +158,7 @@ def test_shaper_process_lockstep_deliveries_backlogs_and_the_final_tick(tmp_path
     totals = json.loads((tmp_path / LINK_TOTALS_FILE).read_text())
     assert totals["end_to_end"]["delivered_bytes"] == 1092
     assert totals["in_flight_at_end_bytes"] == 50
+    assert {r: n["msgs"] for r, n in totals["refusals"].items()} == {
+        "truncated": 1,
+        "unknown_src": 1,
+    }

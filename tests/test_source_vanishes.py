@@ -35,10 +35,11 @@ from uwmap.common.run_layout import (
     robot_dir,
     trajectory_file,
 )
-from uwmap.common.wire import ClockTick
+from uwmap.common.wire import ClockTick, DoneReport
+from uwmap.link_shaper.stats_wire import StatsReport
 
 ROBOTS = (1, 2)
-KILL_AFTER_STEP = 4  # the source is killed once the clock has reached this step
+KILL_AFTER_STEP = 4  # the source is killed once the shaper and every agent have taken it
 EXIT_WITHIN_S = 20.0  # after the kill; a loaded 2-core machine, and the agents' final solve
 LINE = re.compile(
     r"^uwmap (agent \d|shaper): warning: mission source went away at step (\d+) "
@@ -99,11 +100,24 @@ def test_shaper_and_agents_exit_3_with_their_outputs_when_the_source_is_killed(
     net = PrivateZenoh.on_free_port()
     common = ["--mission", str(mission_path), *net.child_args()]
     ticks: list[ClockTick] = []
-    on_tick = {keys.clock: lambda s: ticks.append(ClockTick.decode(s.payload.to_bytes()))}
+    taken: dict[str, int] = {}  # the last step each process published that it handled
+
+    def took(process: str, step: int) -> None:
+        taken[process] = max(taken.get(process, -1), step)
+
+    def on_done(sample) -> None:
+        report = DoneReport.decode(sample.payload.to_bytes())
+        took(f"agent_{report.robot}", report.step)
+
+    heard = {
+        keys.clock: lambda s: ticks.append(ClockTick.decode(s.payload.to_bytes())),
+        keys.modem_stats: lambda s: took("shaper", StatsReport.decode(s.payload.to_bytes()).step),
+        keys.agent_done_all: on_done,
+    }
     with (
         net.open() as session,
         AliveTokens(session, keys) as alive,
-        subscriptions(session, on_tick),
+        subscriptions(session, heard),
         UwmapProcesses(tmp_path / "logs", common=common) as procs,
     ):
         procs.start("shaper", "shaper", "--out", str(out))
@@ -111,10 +125,16 @@ def test_shaper_and_agents_exit_3_with_their_outputs_when_the_source_is_killed(
             procs.start(f"agent_{robot}", "agent", "--robot", str(robot), "--out", str(out))
         procs.wait_for(lambda: alive.up("shaper", *(f"agent/{r}" for r in ROBOTS)), 90, "up")
         source = procs.start("source", "source")
+        # not the tick this test hears: a dying source's last tick may reach it and not
+        # the others, so wait until each has published a step it handled
+        everyone = ("shaper", *(f"agent_{r}" for r in ROBOTS))
         procs.wait_for(
-            lambda: any(t.step >= KILL_AFTER_STEP for t in ticks) or source.poll() is not None,
+            lambda: (
+                all(taken.get(p, -1) >= KILL_AFTER_STEP for p in everyone)
+                or source.poll() is not None
+            ),
             120,
-            f"step {KILL_AFTER_STEP}",
+            f"step {KILL_AFTER_STEP} handled by the shaper and the agents",
         )
         assert source.poll() is None, ("source ended early", procs.logs())
         source.send_signal(signal.SIGKILL)
