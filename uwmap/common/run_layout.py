@@ -7,7 +7,8 @@ these names.
                                            passwords beside it are deleted at its end)
     <run>/truth/robot_<r>.tum, clock.json   the true trajectories, the clock's summary (source)
     <run>/link_stats.jsonl, link_totals.json   the shaper's accounting
-    <run>/robot_<r>/graph.g2o, trajectory_robot_<o>.tum, counters.json, mosaic.png
+    <run>/robot_<r>/graph.g2o, trajectory_robot_<o>.tum, counters.json, mosaic.png,
+                   estimates_over_time.npz
     <run>/robot_<r>/input.log              what the agent acted on, step by step (it resumes
                                            from it after a crash; robot_agent/input_log.py)
     <run>/metrics.json, report.md, errors.png, bandwidth.png, mosaic.png
@@ -27,6 +28,7 @@ RECORDING_FILE = "recording.rrd"
 COUNTERS_FILE = "counters.json"
 INPUT_LOG_FILE = "input.log"  # an agent's append-only log of each step's inputs
 GRAPH_FILE = "graph.g2o"
+ESTIMATE_HISTORY_FILE = "estimates_over_time.npz"  # an agent's estimates every few steps
 METRICS_FILE = "metrics.json"
 REPORT_FILE = "report.md"
 ERRORS_PLOT = "errors.png"

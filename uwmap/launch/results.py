@@ -8,10 +8,13 @@ from pathlib import Path
 import numpy as np
 
 from uwmap.common.errors import UwmapError
+from uwmap.common.g2o import read_g2o_edges
 from uwmap.common.run_layout import (
     BANDWIDTH_PLOT,
     COUNTERS_FILE,
     ERRORS_PLOT,
+    ESTIMATE_HISTORY_FILE,
+    GRAPH_FILE,
     METRICS_FILE,
     MOSAIC_FILE,
     report_file,
@@ -22,9 +25,11 @@ from uwmap.common.tum import read_vertex_poses
 from uwmap.launch.evaluation import (
     MapErrors,
     Poses,
+    false_inter_robot_edges,
     map_errors,
     own_drift_percent,
     team_errors,
+    team_errors_over_time,
     vertex_errors,
 )
 from uwmap.launch.link_summary import load_link_table
@@ -53,6 +58,35 @@ def load_counters(out_dir: Path, robot: int) -> dict:
         return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise UwmapError(f"{path}: cannot read the agent's counters: {exc}") from None
+
+
+def load_history(out_dir: Path, robot: int) -> dict[str, np.ndarray] | None:
+    """Agent ``robot``'s snapshots of its estimates, None if it wrote none."""
+    path = robot_dir(out_dir, robot) / ESTIMATE_HISTORY_FILE
+    if not path.exists():
+        return None
+    try:
+        with np.load(path) as data:
+            return {name: data[name] for name in data.files}
+    except (OSError, ValueError, KeyError) as exc:
+        raise UwmapError(f"{path}: cannot read the agent's estimates: {exc}") from None
+
+
+def footprints_px(mission: Mission) -> dict[int, float]:
+    """Each robot's footprint on the floor, in scene pixels (frame size x altitude)."""
+    return {r.id: mission.camera.frame_px * r.path.altitude for r in mission.robots}
+
+
+def bytes_figures(counters: dict[int, dict], inter_robot_edges: int) -> dict:
+    """What the agents handed the link: every envelope, its header, acknowledgements and
+    segments sent again included (the outbox's ``bytes_sent``; ``recovery_bytes`` is a part
+    of it, not more), and the inter-robot edges found per 1000 of those bytes."""
+    sent = sum(c.get("bytes_sent", 0) for c in counters.values())
+    return {
+        "bytes_sent": sent,
+        "bytes_sent_by_robot": {str(r): c.get("bytes_sent", 0) for r, c in counters.items()},
+        "inter_robot_edges_per_kb": inter_robot_edges / (sent / 1000) if sent else None,
+    }
 
 
 def graph_completeness(counters: dict[int, dict]) -> dict[str, float | None]:
@@ -107,6 +141,9 @@ def evaluate_run(mission: Mission, out_dir: Path) -> dict:
         errors_over_time[robot] = (np.array([times[k] for k in keys]), errors[:, 0])
     counters = {robot: load_counters(out_dir, robot) for robot in present}
     link = load_link_table(out_dir)
+    graphs = [read_g2o_edges(robot_dir(out_dir, r) / GRAPH_FILE) for r in present]
+    histories = {r: h for r in present if (h := load_history(out_dir, r)) is not None}
+    inter_robot = sum(c.get("inter_robot_edges_found", 0) for c in counters.values())
     metrics = {
         "strategy": mission.strategy.name,
         "robots": len(mission.robots),
@@ -118,7 +155,11 @@ def evaluate_run(mission: Mission, out_dir: Path) -> dict:
             "mean": _mean_of_known(drift.values()),
             "per_robot": drift,
         },
-        "inter_robot_edges": sum(c.get("inter_robot_edges_found", 0) for c in counters.values()),
+        "inter_robot_edges": inter_robot,
+        "false_inter_robot_edges": false_inter_robot_edges(graphs, truth, footprints_px(mission)),
+        **bytes_figures(counters, inter_robot),
+        # what the channels carried: fragments, per-frame overhead, every hop
+        "link_airtime_bytes": int(link.sent_bytes.sum()),
         "images_sent": sum(c.get("images_sent", 0) for c in counters.values()),
         "images_useful": sum(c.get("images_useful", 0) for c in counters.values()),
         "graph_completeness": graph_completeness(counters),
@@ -130,6 +171,7 @@ def evaluate_run(mission: Mission, out_dir: Path) -> dict:
         "mission_s": clock.get("mission_s"),
         "realtime_factor": _ratio(clock.get("mission_s"), clock.get("wall_s")),
         "mission_ended": clock.get("ended"),
+        "error_over_time": team_errors_over_time(histories, truth, mission.clock.step_s),
         "per_robot": {str(robot): maps[robot].as_dict() for robot in present},
     }
     (out_dir / METRICS_FILE).write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")

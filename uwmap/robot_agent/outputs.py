@@ -15,6 +15,10 @@ Into ``<out>/robot_<N>/`` (the folder the launcher reads):
   received) placed at its final estimate, at a quarter of the scene's resolution.
 - ``counters.json``: edges by kind, rejected edges by reason, images sent / received /
   useful, bad messages by reason, bytes sent, and timings.
+- ``estimates_over_time.npz``: every ``HISTORY_EVERY_STEPS`` steps, the position the agent
+  then held for each of its vertices (arrays ``step``, ``owner``, ``vertex``, ``x_px``,
+  ``y_px``), for the error against mission time. Kept in memory: an agent restarted from
+  its input log has the snapshots from its restart on only (the replay takes none).
 """
 
 from __future__ import annotations
@@ -25,8 +29,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from uwmap.common.g2o import g2o_id
 from uwmap.common.run_layout import (
     COUNTERS_FILE,
+    ESTIMATE_HISTORY_FILE,
     GRAPH_FILE,
     MOSAIC_FILE,
     frame_time_s,
@@ -39,11 +45,45 @@ from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.agent import RobotAgent
 from uwmap.robot_agent.mosaic import render_mosaic
 
-G2O_ID_STRIDE = 1_000_000
+HISTORY_EVERY_STEPS = 25  # a snapshot costs a read of the whole map; 40 in 1000 steps
 
 
-def g2o_id(ref: VertexRef) -> int:
-    return ref.robot * G2O_ID_STRIDE + ref.vertex
+class EstimateHistory:
+    """The agent's current vertex positions every ``every`` steps (its iSAM2 estimate, not
+    the final batch solve): enough to draw the map's error as the mission goes."""
+
+    def __init__(self, agent: RobotAgent, every: int = HISTORY_EVERY_STEPS) -> None:
+        self.agent = agent
+        self.every = every
+        self._columns: list[np.ndarray] = []  # one (n, 5) block per snapshot
+
+    def after_step(self, step: int, mission_time_s: float = 0.0) -> None:
+        """Take a snapshot at every ``every``-th step (the StepLoop's ``on_step``)."""
+        if step % self.every:
+            return
+        state = self.agent.state
+        graph = state.graph
+        for owner in sorted({state.robot, *state.peers}):
+            vertices, xy = graph.positions(owner)
+            if not len(vertices):
+                continue
+            block = np.empty((len(vertices), 5))
+            block[:, 0], block[:, 1], block[:, 2] = step, owner, vertices
+            block[:, 3:] = xy
+            self._columns.append(block)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        table = np.concatenate(self._columns) if self._columns else np.zeros((0, 5))
+        return {
+            "step": table[:, 0].astype(np.int32),
+            "owner": table[:, 1].astype(np.int32),
+            "vertex": table[:, 2].astype(np.int32),
+            "x_px": table[:, 3].astype(np.float32),
+            "y_px": table[:, 4].astype(np.float32),
+        }
+
+    def write(self, path: Path) -> None:
+        np.savez_compressed(path, **self.arrays())
 
 
 def write_g2o(path: Path, agent: RobotAgent, estimate: dict[VertexRef, np.ndarray]) -> None:
@@ -133,9 +173,15 @@ def counters_of(agent: RobotAgent) -> dict:
 
 
 def write_outputs(
-    out_dir: Path, agent: RobotAgent, *, start_steps: dict[int, int], step_s: float
+    out_dir: Path,
+    agent: RobotAgent,
+    *,
+    start_steps: dict[int, int],
+    step_s: float,
+    history: EstimateHistory | None = None,
 ) -> Path:
-    """Write the final graph, trajectories and counters; returns the folder."""
+    """Write the final graph, trajectories and counters (and the ``history`` of the
+    estimates, if one was kept); returns the folder."""
     folder = robot_dir(out_dir, agent.state.robot)
     folder.mkdir(parents=True, exist_ok=True)
     estimate = agent.state.graph.final_estimate()
@@ -155,6 +201,8 @@ def write_outputs(
     frontend = agent.state.frontend
     mosaic = render_mosaic(frontend.frames, estimate, scales=frontend.scales)
     cv2.imwrite(str(folder / MOSAIC_FILE), mosaic)
+    if history is not None:
+        history.write(folder / ESTIMATE_HISTORY_FILE)
     counters = counters_of(agent)
     (folder / COUNTERS_FILE).write_text(json.dumps(counters, indent=2) + "\n", encoding="utf-8")
     return folder

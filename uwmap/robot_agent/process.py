@@ -53,7 +53,7 @@ from uwmap.robot_agent.input_log import (
     read_log,
     set_aside,
 )
-from uwmap.robot_agent.outputs import write_outputs
+from uwmap.robot_agent.outputs import EstimateHistory, write_outputs
 from uwmap.robot_agent.resume import (
     Replayed,
     envelope_id,
@@ -251,6 +251,12 @@ def main(
         if claimed:
             log.info("took robot %d of mission %s (--robot auto)", robot, mission.name)
         view = AgentView(viewer if viewer is not None else NullViewer(), agent)
+        history = EstimateHistory(agent)
+
+        def after_step(k: int, time_s: float) -> None:
+            history.after_step(k)
+            view.after_step(k, time_s)
+
         contents, journal = _open_log(mission, robot, out_dir, fresh)
         keys = link.keys
         tx = link.publisher(keys.modem_tx(robot))
@@ -262,7 +268,7 @@ def main(
             timeout_s=AGENT_WAIT_FACTOR * mission.clock.done_timeout_s,
             publish_tx=lambda e: tx.put(e.encode()),
             publish_done=lambda d: done.put(d.encode()),
-            on_step=view.after_step,
+            on_step=after_step,
             boot_id=new_boot_id(),
         )
         link.subscribe(keys.clock, "clock")
@@ -290,7 +296,9 @@ def main(
         peers = link.presence([agent_process(peer) for peer in agent.state.peers])
         source_gone = _run(link, loop, source, peers)
         # stopped by a signal: the outputs so far are still worth keeping
-        write_outputs(out_dir, agent, start_steps=start_steps, step_s=mission.clock.step_s)
+        write_outputs(
+            out_dir, agent, start_steps=start_steps, step_s=mission.clock.step_s, history=history
+        )
         if loop.finished:
             journal.end()  # a later start of this command begins afresh
         journal.close()
