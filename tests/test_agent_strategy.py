@@ -9,6 +9,7 @@ from uwmap.mission.model import StrategyConfig
 from uwmap.robot_agent.outbox import ChannelState, Outbox
 from uwmap.robot_agent.strategy import (
     FullExchange,
+    ImagePick,
     NearestToPeer,
     NoExchange,
     make_strategy,
@@ -36,13 +37,13 @@ VIEW = View({1: [(0, 0), (100, 0), (200, 0)], 2: [(190, 50), (400, 0)]})
 
 def test_algorithm_1_hand_worked_example():
     strategy = NearestToPeer(d_max_px=128.0)
-    assert strategy.choose(1, 2, VIEW, max_images=1) == [2]  # 50.99, nearest
-    assert strategy.choose(1, 2, VIEW, max_images=1) == [1]  # 102.96 < 128
+    assert strategy.choose(1, 2, VIEW, max_images=1) == [ImagePick(2)]  # 50.99, nearest
+    assert strategy.choose(1, 2, VIEW, max_images=1) == [ImagePick(1)]  # 102.96 < 128
     assert strategy.choose(1, 2, VIEW, max_images=1) == []  # v0 at 196.47 >= d_max
     assert strategy.sent == {2: {1, 2}}
     # S_j is per peer: another peer starts from an empty set
     view3 = View({1: VIEW.positions(1)[1].tolist(), 3: [(0, 10)]})
-    assert strategy.choose(1, 3, view3, max_images=5) == [0]  # one image per step at most
+    assert strategy.choose(1, 3, view3, max_images=5) == [ImagePick(0)]  # one a step at most
 
 
 def test_algorithm_1_thresholds_ties_and_empty_peers():
@@ -56,9 +57,9 @@ def test_algorithm_1_thresholds_ties_and_empty_peers():
 
 def test_full_sends_everything_and_none_nothing():
     full = FullExchange()
-    assert full.choose(1, 2, VIEW, max_images=2) == [0, 1]
-    assert full.choose(1, 2, VIEW, max_images=2) == [2]
-    assert full.choose(1, 3, VIEW, max_images=9) == [0, 1, 2]
+    assert full.choose(1, 2, VIEW, max_images=2) == [ImagePick(0), ImagePick(1)]
+    assert full.choose(1, 2, VIEW, max_images=2) == [ImagePick(2)]
+    assert full.choose(1, 3, VIEW, max_images=9) == [ImagePick(0), ImagePick(1), ImagePick(2)]
     none = NoExchange()
     assert none.choose(1, 2, VIEW, max_images=9) == [] and not none.sends_updates
     assert isinstance(make_strategy(StrategyConfig(name="multi", d_max_px=64)), NearestToPeer)

@@ -54,7 +54,7 @@ def _shaped(mission: Mission, case: str, strategy: str, rate_bps: float, loss: f
     robots=st.integers(2, 6),
     frames=st.integers(1, 25),
     case=st.sampled_from(EDGE_CASES),
-    strategy=st.sampled_from(("none", "multi", "full")),
+    strategy=st.sampled_from(("none", "multi", "full", "gain")),
     rate_bps=st.sampled_from((300.0, 1200.0, 4800.0)),
     loss=st.sampled_from((0.0, 0.3)),
 )

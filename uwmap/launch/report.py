@@ -12,7 +12,12 @@ SEED_TABLE = {
     "multi": (13.52, 7.70, 0.509),
     "none": (28.94, 20.99, 1.322),
 }
-STRATEGY_NAMES = {"full": "Full Comms", "multi": "Multi-Robot (Algorithm 1)", "none": "No Comms"}
+STRATEGY_NAMES = {
+    "full": "Full Comms",
+    "multi": "Multi-Robot (Algorithm 1)",
+    "none": "No Comms",
+    "gain": "Information gain",
+}
 
 
 def _number(value: float | None, digits: int = 2) -> str:

@@ -346,7 +346,7 @@ class LinkConfig(_Section):
     seed: int = Field(0, ge=0)
 
 
-StrategyName = Literal["none", "full", "multi"]
+StrategyName = Literal["none", "full", "multi", "gain"]
 STRATEGY_NAMES: tuple[str, ...] = typing.get_args(StrategyName)
 
 

@@ -31,6 +31,7 @@ from uwmap.robot_agent import reliable as R
 from uwmap.robot_agent import updates as U
 from uwmap.robot_agent.codec import MessageCodec, encode_jpeg
 from uwmap.robot_agent.conditioning import FrameConditioner
+from uwmap.robot_agent.exchange_view import AgentExchangeView
 from uwmap.robot_agent.frontend import Frontend, PrepareFn, Proposal, RegisterFn
 from uwmap.robot_agent.graph import Edge, PoseGraph
 from uwmap.robot_agent.loop_search import search_radius_px
@@ -127,6 +128,16 @@ class RobotAgent:
             ),
         )
         self.state.graph.set_prior(VertexRef(robot, 0), start_pose)
+        # what the strategy sees: estimates, marginals, ties, texture, bytes per image
+        self.exchange_view = AgentExchangeView(
+            robot,
+            self.state.graph,
+            self.state.frontend.frames,
+            self.footprint_px,
+            encode=lambda ref, reduction: self.codec.encode(self._image_message(ref, reduction)),
+            capacity=self.state.outbox.capacity_bytes_per_step,
+            graph_backlog=self.state.outbox.pending_graph_bytes,
+        )
         self.state.chains = {peer: PeerChain(robot) for peer in peers}
         self.state.deferred = {peer: deque() for peer in peers}
 
@@ -150,6 +161,7 @@ class RobotAgent:
         s.step = step
         s.counters.steps += 1
         self.step_images_sent, self.step_images_received = [], {}
+        self.exchange_view.new_step(step)
         if not s.started:
             self._queue_start()
         if backlog is not None:
@@ -170,6 +182,7 @@ class RobotAgent:
         t = time.perf_counter()
         accepted = s.graph.optimize()
         isam_ms += (time.perf_counter() - t) * 1e3
+        self.exchange_view.note_accepted(accepted)
 
         t = time.perf_counter()
         own_ids, own_xy = s.graph.positions(s.robot)
@@ -181,8 +194,10 @@ class RobotAgent:
         self._register_received_images(step)
 
         t = time.perf_counter()
-        accepted += s.graph.optimize()
+        gated = s.graph.optimize()
         isam_ms += (time.perf_counter() - t) * 1e3
+        self.exchange_view.note_accepted(gated)
+        accepted += gated
         self._broadcast(accepted)
         if self.last_frame_step is not None and step > self.last_frame_step:
             s.outbox.graph_share = 1.0  # the drain: the graph first, images with what is left
@@ -308,22 +323,24 @@ class RobotAgent:
         if self.last_frame_step is not None and s.step > self.last_frame_step:
             return []  # the drain: finish what was started, start nothing new
         payloads = []
-        for vertex in s.strategy.choose(s.robot, peer, s.graph, max_images):
-            ref = VertexRef(s.robot, vertex)
-            image = s.frontend.frames.get(ref)
-            if image is None:
+        mission_reduction = 2 if self.half_images else 1
+        for pick in s.strategy.choose(s.robot, peer, self.exchange_view, max_images):
+            ref = VertexRef(s.robot, pick.vertex)
+            if ref not in s.frontend.frames:
                 continue
             # every peer must be able to place it: the edges found on it go to them all
             for other in s.peers:
-                self._tell_chain(other, vertex)
-            payloads.append(self.codec.encode(self._image_message(ref, image)))
+                self._tell_chain(other, pick.vertex)
+            reduction = pick.reduction or mission_reduction
+            payloads.append(self.exchange_view.message(pick.vertex, reduction))
             self.step_images_sent.append((ref, peer))
             s.sent_images.add(ref)
         return payloads
 
-    def _image_message(self, ref: VertexRef, image: np.ndarray) -> ImageMessage:
-        """The Image of an own frame: whole, or at half its sides on a slow link."""
-        if not self.half_images:
+    def _image_message(self, ref: VertexRef, reduction: int) -> ImageMessage:
+        """The Image of an own frame: whole, or at half its sides (``reduction`` 2)."""
+        image = self.state.frontend.frames[ref]
+        if reduction == 1:
             return ImageMessage(ref, encode_jpeg(image, self.jpeg_quality), self.jpeg_quality)
         rows, cols = self.codec.image_shape(2)
         small = cv2.resize(image, (cols, rows), interpolation=cv2.INTER_AREA)
@@ -403,6 +420,7 @@ class RobotAgent:
             self._compass(VertexRef(s.robot, vertex), compass_rad)
         if self.conditioner is not None:
             image = self.conditioner.condition(image)
+        self.exchange_view.note_frame(vertex, image)
         proposal, failures = s.frontend.own_frame(vertex, image, altitude_scale)
         for reason in failures:
             s.graph.counters.rejected[reason] += 1

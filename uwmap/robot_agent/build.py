@@ -48,6 +48,16 @@ def half_images(mission: Mission) -> bool:
     return _lean_on_slow_link(mission, mission.strategy.image_size, "half", HALF_IMAGE_BELOW_BPS)
 
 
+def image_reductions(mission: Mission) -> tuple[int, ...]:
+    """The image resolutions a strategy that weighs bytes may choose from: the mission's
+    (``half_images``), and on a link slow enough for half images also whole ones (whole
+    images only on faster links: there the coarse edges of half images cost map accuracy
+    that their bytes do not buy back)."""
+    if mission.strategy.image_size == "auto" and half_images(mission):
+        return (1, 2)
+    return (2,) if half_images(mission) else (1,)
+
+
 def compass_sigma_rad(mission: Mission) -> float | None:
     """The compass accuracy the agent trusts: its vehicle's stated noise (None: no compass),
     at least half a degree."""
@@ -89,7 +99,7 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         start_pose=own_start_pose(paths[robot]),
         scales={r.id: r.path.altitude for r in mission.robots},
         frame_shape=(frame_px, frame_px),
-        strategy=make_strategy(mission.strategy),
+        strategy=make_strategy(mission.strategy, image_reductions(mission)),
         default_capacity_bytes_per_step=mission.link.rate_bps / 8.0 * mission.clock.step_s,
         frame_bytes=mission.link.frame_bytes,  # one segment per modem frame
         jpeg_quality=mission.strategy.jpeg_quality,

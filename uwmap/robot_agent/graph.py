@@ -372,6 +372,16 @@ class PoseGraph:
     def _store(self, estimate: gtsam.Values) -> None:
         self._estimate.set_from_values(estimate)
 
+    def covariance(self, ref: VertexRef) -> np.ndarray | None:
+        """The current marginal covariance of ``ref`` (x, y, theta in its own frame, as
+        gtsam gives it), or None if it is not placed (for the exchange strategy)."""
+        if ref not in self._estimate:
+            return None
+        try:
+            return np.asarray(self._isam.marginalCovariance(ref.key))
+        except RuntimeError:
+            return self._marginals.get(ref)
+
     def final_estimate(self) -> dict[VertexRef, np.ndarray]:
         """A batch Levenberg-Marquardt solve from the current estimate (for the outputs:
         a converged answer that does not depend on the order the edges came in)."""

@@ -7,6 +7,8 @@ All share the small ``ExchangeStrategy`` protocol, so a better one plugs in by n
 - ``multi``: the seed paper's Algorithm 1, exactly: per peer j and per step, among the own
   vertices not yet sent to j (the set S_j), the one whose estimated position is nearest to
   any of j's vertex estimates, if that distance is below ``d_max_px``; it joins S_j.
+- ``gain``: the image, and its resolution, worth most expected information per byte
+  (``gain``).
 
 A strategy is asked once per peer per step, and only when the outbox has room for an image
 to that peer, so that a chosen image is handed to the modem in the same step.
@@ -15,7 +17,7 @@ to that peer, so that a chosen image is handed to the modem in the same step.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -29,15 +31,70 @@ class GraphView(Protocol):
     def positions(self, robot: int) -> tuple[list[int], np.ndarray]: ...
 
 
+class ExchangeView(GraphView, Protocol):
+    """What the agent shows a strategy that weighs images (``gain``) besides estimates."""
+
+    footprint_px: float
+    step: int
+
+    def has_frame(self, vertex: int) -> bool:
+        """Whether the own frame of ``vertex`` is held (it can be sent)."""
+        ...
+
+    def covariance(self, robot: int, vertex: int) -> np.ndarray | None:
+        """The vertex's current marginal covariance (x_px, y_px, theta) in the world
+        frame, or None if it is not placed."""
+        ...
+
+    def typical_sigma_px(self, robot: int) -> float:
+        """Position standard deviation of the robot's newest vertex (its largest)."""
+        ...
+
+    def ties(self, robot: int, peer: int) -> list[tuple[float, float]]:
+        """Where inter-robot edges between the two robots hold: the own end's position."""
+        ...
+
+    def tied(self, peer: int) -> set[int]:
+        """Own vertices with an inter-robot edge to ``peer``."""
+        ...
+
+    def capacity_bytes_per_step(self, peer: int) -> float:
+        """What the link to ``peer`` carries per step, as the shaper last said."""
+        ...
+
+    def graph_backlog_bytes(self, peer: int) -> int:
+        """Graph messages to ``peer`` waiting for airtime."""
+        ...
+
+    def texture(self, vertex: int) -> float:
+        """The own frame's texture energy (``gain.texture_energy``)."""
+        ...
+
+    def typical_texture(self) -> float:
+        """The median texture energy of the own frames so far."""
+        ...
+
+    def image_bytes(self, vertex: int, reduction: int) -> int | None:
+        """Bytes of the own image as a message at ``reduction`` (1 whole, 2 half sides)."""
+        ...
+
+
+class ImagePick(NamedTuple):
+    """An own image to send: its vertex, and its reduction (None: the mission's)."""
+
+    vertex: int
+    reduction: int | None = None
+
+
 class ExchangeStrategy(Protocol):
     """Decides, per peer and step, which own vertices' images to send."""
 
     name: str
     sends_updates: bool
 
-    def choose(self, robot: int, peer: int, view: GraphView, max_images: int) -> list[int]:
-        """Own vertex indices to send to ``peer`` now (at most ``max_images``); the
-        strategy records them as sent."""
+    def choose(self, robot: int, peer: int, view: ExchangeView, max_images: int) -> list[ImagePick]:
+        """Own images to send to ``peer`` now (at most ``max_images``); the strategy
+        records them as sent."""
         ...
 
 
@@ -47,7 +104,7 @@ class NoExchange:
     name = "none"
     sends_updates = False
 
-    def choose(self, robot: int, peer: int, view: GraphView, max_images: int) -> list[int]:
+    def choose(self, robot: int, peer: int, view: GraphView, max_images: int) -> list[ImagePick]:
         return []
 
 
@@ -60,12 +117,12 @@ class FullExchange:
     def __init__(self) -> None:
         self.sent: dict[int, set[int]] = {}
 
-    def choose(self, robot: int, peer: int, view: GraphView, max_images: int) -> list[int]:
+    def choose(self, robot: int, peer: int, view: GraphView, max_images: int) -> list[ImagePick]:
         sent = self.sent.setdefault(peer, set())
         own_ids, _ = view.positions(robot)
         chosen = [v for v in own_ids if v not in sent][: max(max_images, 0)]
         sent.update(chosen)
-        return chosen
+        return [ImagePick(v) for v in chosen]
 
 
 class NearestToPeer:
@@ -78,7 +135,7 @@ class NearestToPeer:
         self.d_max_px = d_max_px
         self.sent: dict[int, set[int]] = {}  # S_j per peer j
 
-    def choose(self, robot: int, peer: int, view: GraphView, max_images: int) -> list[int]:
+    def choose(self, robot: int, peer: int, view: GraphView, max_images: int) -> list[ImagePick]:
         if max_images <= 0:
             return []
         sent = self.sent.setdefault(peer, set())
@@ -86,7 +143,7 @@ class NearestToPeer:
         if best is None:
             return []
         sent.add(best)
-        return [best]
+        return [ImagePick(best)]
 
 
 def select_nearest(
@@ -112,12 +169,17 @@ def select_nearest(
     return int(own_ids[rows[best]])
 
 
-def make_strategy(config: StrategyConfig) -> ExchangeStrategy:
-    """The strategy a mission asks for."""
+def make_strategy(config: StrategyConfig, reductions: Sequence[int] = (1,)) -> ExchangeStrategy:
+    """The strategy a mission asks for; ``reductions``: the image resolutions its link
+    offers (1 whole, 2 half sides), for a strategy that chooses among them."""
     if config.name == "none":
         return NoExchange()
     if config.name == "full":
         return FullExchange()
     if config.name == "multi":
         return NearestToPeer(config.d_max_px)
+    if config.name == "gain":
+        from uwmap.robot_agent.gain import InformationGain  # it builds on this module
+
+        return InformationGain(reductions=reductions)
     raise ValueError(f"unknown strategy {config.name!r}")
