@@ -169,3 +169,12 @@ def test_the_history_snapshots_every_nth_step(tmp_path) -> None:
     with np.load(path) as data:
         assert data["y_px"].tolist() == arrays["y_px"].tolist()
     assert math.isclose(float(arrays["y_px"][-1]), 6.0)
+    history.after_step(11)
+    history.finish()  # the last step run, before the final solve
+    history.finish()  # once
+    assert sorted(set(history.arrays()["step"].tolist())) == [0, 5, 10, 11]
+    assert len(history.arrays()["step"]) == 12
+    done = EstimateHistory(agent, every=5)
+    done.after_step(10)
+    done.finish()  # the last step had its snapshot already
+    assert len(done.arrays()["step"]) == 3

@@ -121,6 +121,7 @@ def test_outages_strategies_seeds_and_jobs() -> None:
         (["--seeds", "none"], "--seeds"),
         (["--jobs", "0"], "--jobs 0: at least 1"),
         (["--jobs", "many"], "--jobs 'many'"),
+        (["--strategies", "multi,none", "--baseline", "full"], "--baseline 'full'"),
     ],
 )
 def test_a_bad_flag_is_exit_2_and_one_line(flags: list[str], message: str, capsys) -> None:

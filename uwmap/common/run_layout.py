@@ -86,12 +86,15 @@ def vertex_at_time(start_step: int, time_s: float, step_s: float) -> int:
 
 
 # uwmap sweep: one folder per cell under <sweep>/cells/, each a run folder of `uwmap run`
-#     <sweep>/sweep.json, sweep.md, sweep_rate.png, sweep_loss.png
+#     <sweep>/sweep.json, sweep.md, sweep_rate.png, sweep_loss.png, sweep_bytes.png,
+#     sweep_time.png
 #     <sweep>/cells/<cell>/run.log (the child's stdout and stderr), then its run folder
 SWEEP_FILE = "sweep.json"
 SWEEP_TABLE_FILE = "sweep.md"
 SWEEP_RATE_PLOT = "sweep_rate.png"
 SWEEP_LOSS_PLOT = "sweep_loss.png"
+SWEEP_BYTES_PLOT = "sweep_bytes.png"
+SWEEP_TIME_PLOT = "sweep_time.png"
 SWEEP_CELLS_DIR = "cells"
 RUN_LOG_FILE = "run.log"
 

@@ -2,8 +2,9 @@
 
 Each cell is a ``uwmap run`` of its own (a child process, its output in the cell's
 ``run.log``), several at once; the sweep reads every cell's ``metrics.json`` and writes
-``sweep.json``, ``sweep.md`` and two plots. The grid, the gain and the table are in
-``sweep`` (pure), the plots in ``sweep_plots``.
+``sweep.json``, ``sweep.md`` and four plots. The grid, the gain and the table are in
+``sweep`` (pure), the paired comparison in ``sweep_compare`` (pure), the plots in
+``sweep_plots``.
 """
 
 from __future__ import annotations
@@ -35,13 +36,16 @@ from uwmap.common.run_layout import (
     METRICS_FILE,
     MISSION_FILE,
     RUN_LOG_FILE,
+    SWEEP_BYTES_PLOT,
     SWEEP_FILE,
     SWEEP_LOSS_PLOT,
     SWEEP_RATE_PLOT,
     SWEEP_TABLE_FILE,
+    SWEEP_TIME_PLOT,
     sweep_cell_dir,
 )
 from uwmap.launch import sweep as grid
+from uwmap.launch import sweep_compare as compare
 from uwmap.launch.children import Child, ProcessGroup, stop_children, uwmap_argv
 from uwmap.launch.progress import StatusLine
 
@@ -49,6 +53,7 @@ MEMORY_PER_RUN_BYTES = 1.5e9  # a run of the paper mission holds about 1.1 GB in
 STOP_GRACE_S = 40.0  # a cell's `uwmap run` gives each of its own signals 10 s
 POLL_S = 0.2
 TAIL_LINES = 15
+PLOTS = (SWEEP_RATE_PLOT, SWEEP_LOSS_PLOT, SWEEP_BYTES_PLOT, SWEEP_TIME_PLOT)
 
 EPILOG = """the grid:
   The link settings are every --rates crossed with every --loss, plus one setting per
@@ -61,11 +66,15 @@ EPILOG = """the grid:
   a cell is g = (E_none - E) / (E_none - E_full) with its own seed's references (E: mean
   position error; 0 = no better than no communication, 1 = as good as full on a perfect
   link). The user's --set overrides apply to every cell, before the cell's own.
+  The paired comparison: on every setting, each strategy's error over the --baseline's
+  (default multi, when it runs) on the same seed, and the mean of those ratios.
 
 outputs:
   DIR/cells/<setting>_<strategy>_s<seed>/   each cell: a `uwmap run` folder and run.log
-  DIR/sweep.json, sweep.md                  every cell; mean/std over seeds, gain per seed
+  DIR/sweep.json, sweep.md                  every cell; mean/std over seeds, gain per seed,
+                                            the paired comparison
   DIR/sweep_rate.png, sweep_loss.png        error against rate (log) and against loss
+  DIR/sweep_bytes.png, sweep_time.png       error against bytes sent, against mission time
   A failed cell does not stop the sweep. Run again with the same --out to resume: cells
   whose metrics.json exists are not run again.
 
@@ -134,6 +143,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "run once per seed as the gain's references)",
     )
     parser.add_argument(
+        "--baseline",
+        metavar="NAME",
+        help="strategy the others are compared with, paired by seed (one of --strategies; "
+        f"default: {compare.DEFAULT_BASELINE} when it runs)",
+    )
+    parser.add_argument(
         "--seeds",
         default=grid.DEFAULT_SEEDS,
         metavar="N|S,S,...",
@@ -170,20 +185,36 @@ class Flags:
     strategies: list[str]
     seeds: list[int]
     jobs: int
+    baseline: str | None
 
 
 def parse_flags(args: argparse.Namespace) -> Flags:
     """Every sweep flag read, or a UsageError naming the one that is wrong."""
     from uwmap.mission.model import STRATEGY_NAMES
 
+    strategies = grid.parse_strategies(args.strategies, STRATEGY_NAMES)
     return Flags(
         rates=grid.parse_rates(args.rates),
         losses=grid.parse_losses(args.loss),
         outages=grid.parse_outages(args.outage),
-        strategies=grid.parse_strategies(args.strategies, STRATEGY_NAMES),
+        strategies=strategies,
         seeds=grid.parse_seeds(args.seeds),
         jobs=_parse_jobs(args.jobs),
+        baseline=compare.choose_baseline(args.baseline, strategies),
     )
+
+
+def _mission_argument(mission: str | None) -> str | None:
+    """``--mission`` as each cell's ``uwmap run`` is given it: a file by its absolute path
+    (the cells run elsewhere), a built-in mission by its name."""
+    from uwmap.mission.loading import builtin_missions
+
+    if mission is None:
+        return None
+    path = Path(mission)
+    if not path.exists() and mission in builtin_missions():
+        return mission
+    return str(path.resolve())
 
 
 def run(args: argparse.Namespace) -> int:
@@ -211,7 +242,7 @@ def run(args: argparse.Namespace) -> int:
         for cell in cells
     }
     out_dir = Path(args.out) if args.out is not None else default_out_dir("sweep")
-    mission_arg = str(Path(args.mission).resolve()) if args.mission else None
+    mission_arg = _mission_argument(args.mission)
 
     sweep = Sweep(
         out_dir=out_dir,
@@ -286,6 +317,7 @@ def _header(
             "strategies": flags.strategies,
             "seeds": flags.seeds,
             "jobs": flags.jobs,
+            "baseline": flags.baseline,
             "out": str(out_dir),
         },
         "grid": {
@@ -295,6 +327,7 @@ def _header(
             "seeds": flags.seeds,
             "cells": len(cells),
             "gain": "(E_none - E) / (E_none - E_full), paired by seed",
+            "baseline": flags.baseline,
         },
     }
 
@@ -414,9 +447,14 @@ class Sweep:
         if child is not None:
             record["log_tail"] = ProcessGroup.tail(child, TAIL_LINES)
 
-    def payload(self, *, interrupted: bool) -> tuple[dict[str, Any], list, list]:
+    @property
+    def baseline(self) -> str | None:
+        return self.header.get("grid", {}).get("baseline")
+
+    def payload(self, *, interrupted: bool) -> tuple[dict[str, Any], list, list, dict]:
         records = grid.with_gains(self.records)
-        aggregates = grid.aggregate(records)
+        aggregates = compare.with_series(grid.aggregate(records), records)
+        comparison = compare.paired_comparison(records, self.baseline)
         references = {
             str(seed): errors for seed, errors in sorted(grid.reference_errors(records).items())
         }
@@ -428,31 +466,44 @@ class Sweep:
             "interrupted": interrupted,
             "cells": records,
             "aggregates": aggregates,
+            "paired_comparison": comparison,
         }
-        return data, records, aggregates
+        return data, records, aggregates, comparison
 
     def write(self, *, interrupted: bool = False, plots: bool = False) -> None:
         """sweep.json and sweep.md as things stand; with ``plots``, the pictures too."""
-        data, records, aggregates = self.payload(interrupted=interrupted)
+        data, records, aggregates, comparison = self.payload(interrupted=interrupted)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         _write_atomic(self.out_dir / SWEEP_FILE, json.dumps(data, indent=2) + "\n")
-        names = (SWEEP_RATE_PLOT, SWEEP_LOSS_PLOT) if plots else ()
+        names = PLOTS if plots else ()
         table = grid.markdown_table(
-            self.facts, self.settings, aggregates, records, plots=names, interrupted=interrupted
+            self.facts,
+            self.settings,
+            aggregates,
+            records,
+            plots=names,
+            interrupted=interrupted,
+            sections=compare.comparison_markdown(comparison, self.settings),
         )
         _write_atomic(self.out_dir / SWEEP_TABLE_FILE, table)
         if plots:
             self.plot(aggregates, records)
 
     def plot(self, aggregates: list, records: list) -> None:
-        from uwmap.launch.sweep_plots import plot_error_vs_loss, plot_error_vs_rate
+        from uwmap.launch import sweep_plots as P
 
         references = grid.reference_means(records)
         seeds = len({record["seed"] for record in records})
         title = f"sweep of mission {self.facts.name}, {seeds} seed{'s' if seeds > 1 else ''}"
-        plots = ((plot_error_vs_rate, SWEEP_RATE_PLOT), (plot_error_vs_loss, SWEEP_LOSS_PLOT))
-        for plot, name in plots:
+        for plot, name in (
+            (P.plot_error_vs_rate, SWEEP_RATE_PLOT),
+            (P.plot_error_vs_loss, SWEEP_LOSS_PLOT),
+        ):
             plot(self.out_dir / name, aggregates, self.settings, references, title)
+        P.plot_error_vs_bytes(
+            self.out_dir / SWEEP_BYTES_PLOT, aggregates, records, self.settings, title
+        )
+        P.plot_error_vs_time(self.out_dir / SWEEP_TIME_PLOT, aggregates, self.settings, title)
 
 
 # --- running the cells -----------------------------------------------------------------

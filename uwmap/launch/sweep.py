@@ -512,6 +512,11 @@ def cell_figures(metrics: Mapping[str, Any]) -> dict[str, Any]:
         "position_error_std_px": _at(metrics, "position_error_px", "std"),
         "heading_error_mean_rad": _at(metrics, "heading_error_rad", "mean"),
         "inter_robot_edges": _at(metrics, "inter_robot_edges"),
+        "false_inter_robot_edges": _at(metrics, "false_inter_robot_edges", "count"),
+        "bytes_sent": _at(metrics, "bytes_sent"),
+        "inter_robot_edges_per_kb": _at(metrics, "inter_robot_edges_per_kb"),
+        "link_airtime_bytes": _at(metrics, "link_airtime_bytes"),
+        "error_over_time": _at(metrics, "error_over_time"),
         "images_sent": _at(metrics, "images_sent"),
         "images_useful": _at(metrics, "images_useful"),
         "link": _at(metrics, "link"),
@@ -627,6 +632,9 @@ def aggregate(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
                     for key in ("at_last_frame", "after_drain")
                 },
                 "inter_robot_edges_mean": _mean(f.get("inter_robot_edges") for f in figures),
+                "false_edges_mean": _mean(f.get("false_inter_robot_edges") for f in figures),
+                "bytes_sent_mean": _mean(f.get("bytes_sent") for f in figures),
+                "edges_per_kb_mean": _mean(f.get("inter_robot_edges_per_kb") for f in figures),
                 "images_sent_mean": _mean(f.get("images_sent") for f in figures),
                 "images_useful_mean": _mean(f.get("images_useful") for f in figures),
                 "times_capacity_mean": _mean(
@@ -684,6 +692,11 @@ def _gain_cell(row: Mapping[str, Any]) -> str:
     return text
 
 
+def _kilobytes(value: Any) -> str:
+    number = _finite(value)
+    return "n/a" if number is None else f"{number / 1000:.1f}"
+
+
 def _link_cell(row: Mapping[str, Any]) -> str:
     use = _finite(row["times_capacity_mean"])
     if use is None:
@@ -713,9 +726,10 @@ def _seeds_cell(row: Mapping[str, Any]) -> str:
 
 TABLE_HEADER = (
     "| rate (bit/s) | loss | outage | strategy | error (px), mean ± std over seeds "
-    "| gain (per seed) | inter-robot edges | images sent → useful | link use "
-    "| completeness (last frame → drained) | failed seeds |\n"
-    "|---|---|---|---|---|---|---|---|---|---|---|"
+    "| gain (per seed) | inter-robot edges | false edges | sent (kB) | edges per kB "
+    "| images sent → useful | link use | completeness (last frame → drained) "
+    "| failed seeds |\n"
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
 )
 
 
@@ -735,6 +749,9 @@ def table_row(row: Mapping[str, Any], setting: Mapping[str, Any]) -> str:
         _error_cell(row),
         _gain_cell(row),
         _count(row["inter_robot_edges_mean"]),
+        _count(row["false_edges_mean"]),
+        _kilobytes(row["bytes_sent_mean"]),
+        _fmt(row["edges_per_kb_mean"], 3),
         images,
         _link_cell(row),
         _completeness_cell(row),
@@ -751,8 +768,10 @@ def markdown_table(
     *,
     plots: Sequence[str] = (),
     interrupted: bool = False,
+    sections: Sequence[str] = (),
 ) -> str:
-    """sweep.md: what ran, the references per seed, one row per (setting, strategy)."""
+    """sweep.md: what ran, the references per seed, one row per (setting, strategy), then
+    the lines of ``sections`` (the paired comparison) and the plots."""
     tally = counts(records)
     seeds = sorted({int(r["seed"]) for r in records})
     refs = reference_errors(records)
@@ -770,7 +789,11 @@ def markdown_table(
         "link, on the same mission and seed (0: no better than no communication, 1: as good "
         "as every image over a perfect link). Errors are the mean over seeds of each run's "
         "mean position error, ± their sample standard deviation; link use is the mean bytes "
-        "per channel per step against capacity. Gilbert-Elliott loss reads "
+        "per channel per step against capacity; sent is every byte the agents handed the "
+        "link (envelopes with their headers, acknowledgements, segments sent again), edges "
+        "per kB the inter-robot edges found per 1000 of those bytes, and false edges the "
+        "inter-robot edges whose measurement is off the truth by more than the threshold "
+        "each run's metrics.json states (means over seeds). Gilbert-Elliott loss reads "
         "good_to_bad/bad_to_good/loss_good/loss_bad. The plots show the rate x loss "
         "settings; the outage settings are in this table only.",
         "",
@@ -792,7 +815,7 @@ def markdown_table(
             f"- `{r['cell']}`: exit code {r.get('exit_code')}; see `{r['folder']}/run.log`"
             for r in failed
         ]
-    lines += [""]
+    lines += ["", *sections]
     for plot in plots:
         lines += [f"![{plot}]({plot})", ""]
     return "\n".join(lines)

@@ -1,5 +1,6 @@
 """The sweep's pictures: mean position error against the link rate and against the loss
-probability, one line per strategy (and loss model, or rate), with the references."""
+probability, one line per strategy (and loss model, or rate), with the references; error
+against the bytes the agents sent (every cell a point); error against mission time."""
 
 from __future__ import annotations
 
@@ -127,4 +128,110 @@ def plot_error_vs_loss(
             )
     _references(axes, references)
     axes.set_xlabel("loss probability per fragment (Gilbert-Elliott: long-run rate)")
+    _finish(axes, figure, path, title, empty=not rows)
+
+
+def _colours(strategies: Sequence[str]) -> dict[str, str]:
+    """One colour per strategy, the same in every plot of a sweep."""
+    cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    return {name: cycle[i % len(cycle)] for i, name in enumerate(dict.fromkeys(strategies))}
+
+
+def plot_error_vs_bytes(
+    path: Path,
+    aggregates: Sequence[Row],
+    records: Sequence[Row],
+    settings: Mapping[str, Row],
+    title: str,
+) -> None:
+    """Error against the bytes the agents handed the link: every finished cell a point
+    (a colour per strategy; the references as stars), and per strategy and loss model a
+    line through its rate settings' means over seeds."""
+    figure, axes = plt.subplots(figsize=(9, 4.8), dpi=110)
+    colours = _colours([r["strategy"] for r in [*aggregates, *records]])
+    points = [
+        r
+        for r in records
+        if r.get("figures")
+        and r["figures"].get("position_error_mean_px") is not None
+        and r["figures"].get("bytes_sent") is not None
+    ]
+    for strategy in colours:
+        for reference in (False, True):
+            mine = [
+                r
+                for r in points
+                if r["strategy"] == strategy and (r["kind"] == "reference") == reference
+            ]
+            if not mine:
+                continue
+            axes.scatter(
+                [r["figures"]["bytes_sent"] / 1000 for r in mine],
+                [r["figures"]["position_error_mean_px"] for r in mine],
+                s=40 if reference else 14,
+                marker="*" if reference else "o",
+                alpha=0.9 if reference else 0.45,
+                color=colours[strategy],
+                label=f"{strategy} (reference)" if reference else None,
+            )
+    lines: dict[tuple[str, str], list[Row]] = {}
+    for row in _grid_rows(aggregates):
+        if row.get("bytes_sent_mean"):
+            lines.setdefault((row["strategy"], settings[row["setting"]]["loss"]), []).append(row)
+    losses = list(dict.fromkeys(loss for _, loss in lines))
+    several_losses = len(losses) > 1
+    styles = ["-", "--", ":", "-."]
+    for (strategy, loss), members in lines.items():
+        members.sort(key=lambda r: r["bytes_sent_mean"])
+        axes.plot(
+            [r["bytes_sent_mean"] / 1000 for r in members],
+            [r["error_mean_px"] for r in members],
+            marker="o",
+            ms=4,
+            lw=1.2,
+            color=colours[strategy],
+            ls=styles[losses.index(loss) % len(styles)],
+            label=f"{strategy}, loss {loss}" if several_losses else strategy,
+        )
+    sent = [r["figures"]["bytes_sent"] / 1000 for r in points if r["figures"]["bytes_sent"] > 0]
+    if sent and max(sent) > 20 * min(sent):
+        axes.set_xscale("symlog", linthresh=1.0)  # log, but `none`'s 0 kB stays on the axis
+    axes.set_xlabel("bytes the agents sent (kB: envelopes, headers, acks, resends)")
+    _finish(axes, figure, path, title, empty=not points)
+
+
+def plot_error_vs_time(
+    path: Path, aggregates: Sequence[Row], settings: Mapping[str, Row], title: str
+) -> None:
+    """The team's mean position error as the mission goes (each agent's estimate every few
+    steps, averaged over seeds): a line per rate x loss setting and strategy, a colour per
+    strategy, a line style per setting."""
+    figure, axes = plt.subplots(figsize=(9, 4.8), dpi=110)
+    rows = [
+        r
+        for r in aggregates
+        if r["kind"] in ("grid", "reference")
+        and (r.get("error_over_time_mean") or {}).get("mission_s")
+    ]
+    colours = _colours([r["strategy"] for r in aggregates])
+    styles = ["-", "--", ":", "-."]
+    tokens = list(dict.fromkeys(r["setting"] for r in rows if r["kind"] == "grid"))
+    for row in rows:
+        series = row["error_over_time_mean"]
+        setting = settings[row["setting"]]
+        if row["kind"] == "reference":
+            link = "unlimited" if row["strategy"] == "full" else "reference"
+            style = (0, (1, 3))
+        else:
+            link = f"{number_text(setting['rate_bps'])} bit/s, loss {setting['loss']}"
+            style = styles[tokens.index(row["setting"]) % len(styles)]
+        axes.plot(
+            series["mission_s"],
+            series["position_error_mean_px"],
+            color=colours[row["strategy"]],
+            ls=style,
+            lw=1.2,
+            label=f"{row['strategy']}, {link}",
+        )
+    axes.set_xlabel("mission time (s)")
     _finish(axes, figure, path, title, empty=not rows)

@@ -15,10 +15,11 @@ Into ``<out>/robot_<N>/`` (the folder the launcher reads):
   received) placed at its final estimate, at a quarter of the scene's resolution.
 - ``counters.json``: edges by kind, rejected edges by reason, images sent / received /
   useful, bad messages by reason, bytes sent, and timings.
-- ``estimates_over_time.npz``: every ``HISTORY_EVERY_STEPS`` steps, the position the agent
-  then held for each of its vertices (arrays ``step``, ``owner``, ``vertex``, ``x_px``,
-  ``y_px``), for the error against mission time. Kept in memory: an agent restarted from
-  its input log has the snapshots from its restart on only (the replay takes none).
+- ``estimates_over_time.npz``: every ``HISTORY_EVERY_STEPS`` steps and at its last step,
+  the position the agent then held for each of its vertices (arrays ``step``, ``owner``,
+  ``vertex``, ``x_px``, ``y_px``), for the error against mission time. Kept in memory:
+  an agent restarted from its input log has the snapshots from its restart on only (the
+  replay takes none).
 """
 
 from __future__ import annotations
@@ -49,28 +50,40 @@ HISTORY_EVERY_STEPS = 25  # a snapshot costs a read of the whole map; 40 in 1000
 
 
 class EstimateHistory:
-    """The agent's current vertex positions every ``every`` steps (its iSAM2 estimate, not
-    the final batch solve): enough to draw the map's error as the mission goes."""
+    """The agent's current vertex positions every ``every`` steps and at the last step it
+    ran (its iSAM2 estimate, not the outputs' final batch solve): enough to draw the map's
+    error as the mission goes."""
 
     def __init__(self, agent: RobotAgent, every: int = HISTORY_EVERY_STEPS) -> None:
         self.agent = agent
         self.every = every
         self._columns: list[np.ndarray] = []  # one (n, 5) block per snapshot
+        self._last_step: int | None = None
+        self._taken: int | None = None  # the step of the latest snapshot
 
     def after_step(self, step: int, mission_time_s: float = 0.0) -> None:
         """Take a snapshot at every ``every``-th step (the StepLoop's ``on_step``)."""
-        if step % self.every:
-            return
+        self._last_step = step
+        if step % self.every == 0:
+            self._snapshot(step)
+
+    def finish(self) -> None:
+        """A snapshot of the last step run, unless it has one: the series ends where the
+        agent did. Call it before the final solve changes the estimate."""
+        if self._last_step is not None and self._taken != self._last_step:
+            self._snapshot(self._last_step)
+
+    def _snapshot(self, step: int) -> None:
         state = self.agent.state
-        graph = state.graph
         for owner in sorted({state.robot, *state.peers}):
-            vertices, xy = graph.positions(owner)
+            vertices, xy = state.graph.positions(owner)
             if not len(vertices):
                 continue
             block = np.empty((len(vertices), 5))
             block[:, 0], block[:, 1], block[:, 2] = step, owner, vertices
             block[:, 3:] = xy
             self._columns.append(block)
+        self._taken = step
 
     def arrays(self) -> dict[str, np.ndarray]:
         table = np.concatenate(self._columns) if self._columns else np.zeros((0, 5))
@@ -184,6 +197,8 @@ def write_outputs(
     estimates, if one was kept); returns the folder."""
     folder = robot_dir(out_dir, agent.state.robot)
     folder.mkdir(parents=True, exist_ok=True)
+    if history is not None:
+        history.finish()
     estimate = agent.state.graph.final_estimate()
     write_g2o(folder / GRAPH_FILE, agent, estimate)
     for robot in sorted({ref.robot for ref in estimate}):
