@@ -79,7 +79,9 @@ def write_report(path: Path, mission: Mission, metrics: dict) -> None:
         "",
         "## Exchange",
         "",
-        f"- inter-robot edges: {metrics['inter_robot_edges']}",
+        f"- inter-robot edges: {metrics['inter_robot_edges']}{_false_edges(metrics)}",
+        f"- bytes the agents sent: {metrics['bytes_sent']} (headers, acks and resends in; "
+        f"{_number(metrics['inter_robot_edges_per_kb'], 3)} inter-robot edges per kB)",
         f"- images sent: {metrics['images_sent']}, images that produced an edge: "
         f"{metrics['images_useful']}",
         f"- bytes per channel per step: mean {_number(link['mean_bytes_per_channel_step'], 1)}, "
@@ -97,6 +99,15 @@ def write_report(path: Path, mission: Mission, metrics: dict) -> None:
         "",
     ]
     path.write_text("\n".join(lines), encoding="utf-8")
+
+
+def _false_edges(metrics: dict) -> str:
+    false = metrics.get("false_inter_robot_edges")
+    if not false:
+        return ""
+    limits = sorted(set(false["threshold_px"].values()))
+    limit = "/".join(_number(px, 1) for px in limits) or "n/a"
+    return f", {false['count']} of {false['total']} false (off the truth by > {limit} px)"
 
 
 def summary_line(metrics: dict) -> str:
