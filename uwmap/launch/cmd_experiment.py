@@ -1,4 +1,4 @@
-"""``uwmap experiment``: the seed paper's Table I, none, full and multi on one mission."""
+"""``uwmap experiment``: the seed paper's Table I (none, full, multi) and gain, on one mission."""
 
 from __future__ import annotations
 
