@@ -290,3 +290,92 @@ def test_backlog_reports_queued_bytes_per_channel() -> None:
     assert {c.peer: c.queued_bytes for c in report.channels} == {2: 1000, 3: 0, 4: 0}
     assert all(c.capacity_bytes_per_step == 600 for c in report.channels)
     assert next(r for r in out.backlogs if r.robot == 3).delivered == 1
+
+
+def test_backlog_reports_split_a_shared_channel_among_peers() -> None:
+    shaper = make(topology="shared")
+    shaper.offer(1, env(1, 2, 1000))
+    shaper.offer(1, env(1, 3, 400))
+    report = next(r for r in shaper.advance(1, 1.0).backlogs if r.robot == 1)
+    # 600 B/s shared by 4 robots, robot 1's turn split among its 3 peers; each message
+    # still queued (the first is on the air) counted once, under its own destination
+    assert {c.peer: c.queued_bytes for c in report.channels} == {2: 1000, 3: 400, 4: 0}
+    assert all(c.capacity_bytes_per_step == 50 for c in report.channels)
+
+
+def test_backlog_reports_of_a_hub_count_the_spoke_channel_once() -> None:
+    shaper = make(topology="hub", hub_robot=1)
+    shaper.offer(2, env(2, 3, 300))
+    shaper.offer(2, env(2, 1, 900))
+    out = shaper.advance(1, 1.0)
+    # the spoke's one channel carries all three peers' traffic: a third of it each
+    spoke = next(r for r in out.backlogs if r.robot == 2)
+    assert {c.peer: c.queued_bytes for c in spoke.channels} == {1: 900, 3: 0, 4: 0}
+    assert all(c.capacity_bytes_per_step == 200 for c in spoke.channels)
+    # 2 -> 3 is through its first hop: the hub's modem holds it on the channel to 3
+    hub = next(r for r in out.backlogs if r.robot == 1)
+    assert {c.peer: c.queued_bytes for c in hub.channels} == {2: 0, 3: 300, 4: 0}
+    assert all(c.capacity_bytes_per_step == 600 for c in hub.channels)
+
+
+# --- TDMA ----------------------------------------------------------------------------
+
+
+def tdma(**link: object) -> LinkShaper:
+    return make(topology="shared", mac="tdma", **link)
+
+
+def test_tdma_robots_send_only_in_their_slots_in_id_order() -> None:
+    shaper = tdma(tdma_slot_s=1.0, frame_bytes=200)  # a slot: 600 B, three frames
+    for src in (4, 2, 3, 1):
+        dst = 1 if src != 1 else 2
+        shaper.offer(src, env(src, dst, 1200, seq=src))
+    senders, sent = [], []
+    for k in range(1, 9):
+        out = shaper.advance(k, float(k))
+        senders.append([Envelope.decode(raw).src for _, raw in out.deliveries])
+        sent.append(row(out.stats, "shared").sent_bytes)
+    # slot k-1 belongs to robot k: each message needs two of its robot's slots
+    assert senders == [[], [], [], [], [1], [2], [3], [4]]
+    assert sent == [600] * 8
+    assert shaper.totals.delivered_bytes == 4 * 1200
+
+
+def test_tdma_frame_never_straddles_a_slot_and_the_guard_stays_silent() -> None:
+    # slot 1 s, guard 0.25 s: 450 B a slot; frames of 256 B, one a slot
+    shaper = tdma(tdma_slot_s=1.0, tdma_guard_s=0.25)
+    shaper.offer(1, env(1, 2, 512))
+    sent = [row(shaper.advance(k, float(k)).stats, "shared").sent_bytes for k in range(1, 9)]
+    assert sent == [256, 0, 0, 0, 256, 0, 0, 0]
+    assert shaper.totals.delivered_bytes == 512
+
+
+def test_tdma_default_slot_is_one_frame_and_reports_the_slot_share() -> None:
+    shaper = tdma(tdma_guard_s=0.1)
+    slot_s = 256 * 8 / 4800 + 0.1
+    report = next(r for r in shaper.advance(1, 1.0).backlogs if r.robot == 2)
+    share = 256 / (4 * slot_s)  # a frame per cycle of 4 slots
+    assert [c.peer for c in report.channels] == [1, 3, 4]
+    assert all(
+        c.capacity_bytes_per_step == pytest.approx(share / 3, rel=1e-6) for c in report.channels
+    )
+
+
+def test_tdma_graph_update_goes_first_in_the_next_slot() -> None:
+    shaper = tdma(tdma_slot_s=1.0, frame_bytes=200)
+    shaper.offer(1, env(1, 2, 1200))  # 600 B in slot 0, the rest in slot 4
+    shaper.advance(1, 1.0)
+    shaper.offer(1, env(1, 3, 100, priority=PRIORITY_GRAPH))
+    out = [shaper.advance(k, float(k)).deliveries for k in range(2, 6)]
+    assert [[dst for dst, _ in d] for d in out] == [[], [], [], [3]]
+    # slot 4 took the update and two of the image's three frames left (700 B > 600)
+    later = [shaper.advance(k, float(k)).deliveries for k in range(6, 10)]
+    assert [[dst for dst, _ in d] for d in later] == [[], [], [], [2]]
+
+
+def test_tdma_is_a_half_duplex_option_and_a_slot_holds_a_frame() -> None:
+    with pytest.raises(ValueError, match="duplex"):
+        LinkConfig(mac="tdma", duplex="full")
+    with pytest.raises(ValueError, match="must hold one modem frame"):
+        LinkConfig(mac="tdma", tdma_slot_s=0.4, rate_bps=4800)
+    assert LinkConfig(mac="tdma", rate_bps=300).slot_s == pytest.approx(256 * 8 / 300)

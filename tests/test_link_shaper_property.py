@@ -3,7 +3,9 @@ byte offered is delivered, lost, dropped, refused or still queued. Plus the step
 
 from __future__ import annotations
 
-from hypothesis import given, settings
+import math
+
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from uwmap.common.wire import Envelope
@@ -72,6 +74,10 @@ def test_capacity_is_never_exceeded_and_bytes_are_conserved(link: dict, steps: l
             for name in totals:
                 totals[name] += getattr(row, f"{name}_bytes")
             totals["queued"] = row.queued_bytes
+    _assert_conserved(ledger, shaper)
+
+
+def _assert_conserved(ledger: dict[str, dict[str, int]], shaper) -> None:
     for channel, t in ledger.items():
         accounted = t["delivered"] + t["lost"] + t["dropped"] + t["refused"] + t["queued"]
         assert t["offered"] == accounted, channel
@@ -83,6 +89,75 @@ def test_capacity_is_never_exceeded_and_bytes_are_conserved(link: dict, steps: l
         + e2e.refused_bytes
         + shaper.queued_bytes()
     )
+
+
+tdma_links = st.fixed_dictionaries(
+    {
+        "rate_bps": st.integers(20, 2000).map(lambda capacity: 8.0 * capacity),
+        "topology": st.sampled_from(["shared", "mesh", "hub"]),
+        "frame_bytes": st.integers(16, 300),
+        "frame_overhead_bytes": st.integers(0, 20),
+        "queue_limit_bytes": st.integers(64, 5000),
+        "tdma_slot_s": st.one_of(st.none(), st.floats(0.05, 3.0)),
+        "tdma_guard_s": st.floats(0.0, 0.5),
+        "loss": st.fixed_dictionaries(
+            {"model": st.sampled_from(["none", "bernoulli"]), "probability": st.floats(0, 0.5)}
+        ),
+        "seed": st.integers(0, 100),
+    }
+)
+tdma_traffic = st.lists(
+    st.lists(
+        st.tuples(st.sampled_from(ROBOTS), st.sampled_from(ROBOTS), st.integers(0, 2000)),
+        max_size=10,
+    ),
+    min_size=1,
+    max_size=14,
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(link=tdma_links, steps=tdma_traffic, tick_s=st.sampled_from([1.0, 0.5, 0.3]))
+def test_tdma_robots_send_only_in_their_slots(link: dict, steps: list, tick_s: float) -> None:
+    """Every frame on the air lies wholly in its sender's window (slot in id order, less
+    the guard); no tick carries more than the one line's capacity; every byte accounted."""
+    try:
+        config = LinkConfig(**link, mac="tdma", hub_robot=2)
+    except ValueError:
+        assume(False)  # a slot that cannot hold a frame is refused (tested elsewhere)
+    shaper = shaper_from_link_config(config, ROBOTS, tick_s)
+    frames: list[tuple[tuple[int, ...], int, float, float]] = []
+    for key, channel in shaper.channels.items():
+
+        def record(tx, start_s, end_s, result, *, _key=key, _done=channel._fragment_done):
+            frames.append((_key, tx.senders[0], start_s, end_s))
+            _done(tx, start_s, end_s, result)
+
+        channel._fragment_done = record
+    shaper.advance(0, 0.0)
+    ledger: dict[str, dict[str, int]] = {}
+    seq = 0
+    for k, step_offers in enumerate(steps, start=1):
+        for src, dst, size in step_offers:
+            if src != dst:
+                seq += 1
+                shaper.offer(src, Envelope(src, dst, seq, seq % 2, bytes(size)).encode())
+        for row in shaper.advance(k, k * tick_s).stats.channels:
+            assert row.sent_bytes <= math.floor(config.rate_bps / 8 * tick_s) + 1
+            totals = ledger.setdefault(
+                row.channel,
+                dict.fromkeys(["offered", "delivered", "lost", "dropped", "refused"], 0),
+            )
+            for name in totals:
+                totals[name] += getattr(row, f"{name}_bytes")
+            totals["queued"] = row.queued_bytes
+    slot_s, guard_s = config.slot_s, config.tdma_guard_s
+    byte_s = 8.0 / config.rate_bps  # a slot starts on the byte that holds its instant
+    for key, robot, start_s, end_s in frames:
+        slot = math.floor((start_s + byte_s) / slot_s + 1e-9)
+        assert key[slot % len(key)] == robot
+        assert end_s <= slot * slot_s + slot_s - guard_s + 1e-9
+    _assert_conserved(ledger, shaper)
 
 
 def test_saturated_channel_uses_its_whole_capacity() -> None:

@@ -7,6 +7,10 @@ boundaries byte by byte. Between fragments the line takes the next graph update 
 sender before any image (round robin among senders within a class), so graph updates
 wait at most for the one fragment already on the air. A fragment hit by loss or an
 outage still uses its airtime; the message is lost when its last fragment is through.
+
+With a TDMA ``schedule`` (half duplex only) each robot has a line of its own that is on
+the air only in the robot's slots (``tdma``); the slots never overlap, so the channel
+still carries at most its rate.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from dataclasses import dataclass, field
 from uwmap.link_shaper.accounting import Counters
 from uwmap.link_shaper.impairments import LossModel, NoLoss, Outage, in_outage
 from uwmap.link_shaper.queues import PRIORITIES, DropPolicy, Message, SenderQueue
+from uwmap.link_shaper.tdma import TdmaSchedule
 from uwmap.link_shaper.token_bucket import TokenBucket
 
 DelayFn = Callable[[int, int], float]  # (sender, receiver) -> propagation delay in s
@@ -32,6 +37,7 @@ class _Transmitter:
     airtime: int = 0  # airtime bytes of that whole fragment
     turn: int = 0  # round robin among senders
     start_s: float = 0.0  # when that fragment went on the air
+    position: int = 0  # TDMA: the line's next free byte position (TdmaSchedule)
 
 
 @dataclass
@@ -59,10 +65,13 @@ class Channel:
         loss: LossModel | None = None,
         outages: tuple[Outage, ...] = (),
         delay: DelayFn | None = None,
+        schedule: TdmaSchedule | None = None,
         start_s: float = 0.0,
     ) -> None:
         if duplex not in ("half", "full"):
             raise ValueError(f"duplex must be 'half' or 'full', got {duplex!r}")
+        if schedule is not None and (duplex != "half" or set(schedule.robots) != set(robots)):
+            raise ValueError("a TDMA schedule needs a half-duplex channel and its robots")
         self.robots = robots
         self.rate_bps = rate_bps
         self.frame_bytes = frame_bytes
@@ -72,9 +81,11 @@ class Channel:
         self.loss = loss or NoLoss()
         self.outages = outages
         self.delay = delay
+        self.schedule = None if unlimited else schedule  # unlimited: at once, no slots
         limit = None if unlimited else queue_limit_bytes
         self.queues = {r: SenderQueue(limit_bytes=limit, policy=drop_policy) for r in robots}
-        groups = [robots] if duplex == "half" else [(r,) for r in robots]
+        own_lines = duplex == "full" or self.schedule is not None
+        groups = [(r,) for r in robots] if own_lines else [robots]
         self._transmitters = [self._transmitter(g, start_s) for g in groups]
         self._in_water: list[tuple[float, Message]] = []  # (due time, message)
         self.counters = Counters()
@@ -87,11 +98,27 @@ class Channel:
             max_burst_bytes=self.frame_bytes + self.overhead,
             start_s=start_s,
         )
-        return _Transmitter(bucket=bucket, senders=senders)
+        tx = _Transmitter(bucket=bucket, senders=senders)
+        if self.schedule is not None:
+            tx.position = self.schedule.position(start_s)
+        return tx
 
     def capacity_bytes(self, seconds: float) -> float:
-        """Airtime bytes the channel can carry in ``seconds`` (all transmitters)."""
-        return len(self._transmitters) * self.rate_bps * seconds / 8.0
+        """Airtime bytes the channel can carry in ``seconds`` (all transmitters; the TDMA
+        slots share one line)."""
+        lines = 1 if self.schedule is not None else len(self._transmitters)
+        return lines * self.rate_bps * seconds / 8.0
+
+    def share_bytes_per_s(self) -> float:
+        """The airtime one robot of the channel can count on when all of them send: its
+        slots under TDMA, its own line at full duplex, a turn of the one line on the
+        shared channel. Each end of a half-duplex pair is told the whole line (as the
+        mesh always was: the two seldom send at full load at once)."""
+        if self.schedule is not None:
+            return self.schedule.share_bytes_per_s()
+        if self.duplex == "full" or len(self.robots) <= 2:
+            return self.rate_bps / 8.0
+        return self.rate_bps / 8.0 / len(self.robots)
 
     def queued(self) -> tuple[int, int]:
         """(bytes, messages) held by the senders' queues and still in the water."""
@@ -119,7 +146,10 @@ class Channel:
         """Transmit up to mission time ``t_s``; return what arrived or was lost by then."""
         result = ChannelResult()
         for tx in self._transmitters:
-            self._serve(tx, t_s, result)
+            if self.schedule is not None:
+                self._serve_slots(tx, t_s, result)
+            else:
+                self._serve(tx, t_s, result)
         arrived = [(due, m) for due, m in self._in_water if due <= t_s + _DUE_EPS_S]
         if arrived:
             self._in_water = [(due, m) for due, m in self._in_water if due > t_s + _DUE_EPS_S]
@@ -156,6 +186,45 @@ class Channel:
             if tx.current is None and used < budget:
                 tx.bucket.forfeit_idle()  # nothing left to send: the line was idle
         self.counters.sent_bytes += used
+
+    def _serve_slots(self, tx: _Transmitter, t_s: float, result: ChannelResult) -> None:
+        """One robot's line under TDMA: frames only within its windows, each whole in one."""
+        schedule = self.schedule
+        assert schedule is not None
+        (robot,) = tx.senders
+        now = schedule.position(t_s)
+        used = 0
+        while True:
+            if tx.current is None:
+                # Pick the fragment only when it can start, so a graph update handed over
+                # before its slot still goes ahead of any waiting image.
+                message = self._head(robot)
+                if message is None:
+                    break
+                airtime = message.fragments[message.next_fragment] + self.overhead
+                start = schedule.fit(robot, tx.position, airtime)
+                if start >= now:
+                    break  # its slot is still to come
+                self._next_fragment(tx)
+                tx.position = start
+                tx.start_s = schedule.time_of(start)
+            step = min(tx.remaining, now - tx.position)
+            used += step
+            tx.position += step
+            tx.remaining -= step
+            if tx.remaining > 0:
+                break  # the fragment carries on in the next step, in the same window
+            self._fragment_done(tx, tx.start_s, schedule.time_of(tx.position), result)
+        if tx.current is None:
+            tx.position = max(tx.position, now)  # idle until now: no airtime saved
+        self.counters.sent_bytes += used
+
+    def _head(self, sender: int) -> Message | None:
+        for priority in PRIORITIES:
+            message = self.queues[sender].head(priority)
+            if message is not None:
+                return message
+        return None
 
     def _next_fragment(self, tx: _Transmitter) -> bool:
         n = len(tx.senders)

@@ -6,6 +6,7 @@ from uwmap.common.errors import MissionError
 from uwmap.link_shaper.channel import Channel, DelayFn
 from uwmap.link_shaper.impairments import LossSpec, Outage, channel_seed, propagation_delay_s
 from uwmap.link_shaper.shaper import LinkShaper
+from uwmap.link_shaper.tdma import TdmaSchedule
 from uwmap.link_shaper.topology import ChannelKey, Topology, channel_label
 from uwmap.mission.model import LinkConfig
 
@@ -52,6 +53,13 @@ def shaper_from_link_config(
                 sound_speed_m_per_s=link.sound_speed_m_per_s,
             )
 
+    def schedule(key: ChannelKey) -> TdmaSchedule | None:
+        if link.mac != "tdma":
+            return None
+        return TdmaSchedule(
+            robots=key, rate_bps=link.rate_bps, slot_s=link.slot_s, guard_s=link.tdma_guard_s
+        )
+
     channels = {
         key: Channel(
             robots=key,
@@ -65,6 +73,7 @@ def shaper_from_link_config(
             loss=loss.build(channel_seed(link.seed, key)),
             outages=outages[key],
             delay=delay,
+            schedule=schedule(key),
         )
         for key in topology.channels
     }

@@ -107,6 +107,14 @@ class SenderQueue:
             evicted.append(victim)
         return evicted
 
+    def bytes_by_dst(self) -> dict[int, int]:
+        """Bytes queued per final destination (a hub's queue holds relayed messages)."""
+        found: dict[int, int] = {}
+        for queue in self.classes.values():
+            for message in queue:
+                found[message.dst] = found.get(message.dst, 0) + message.size
+        return found
+
     def head(self, priority: int) -> Message | None:
         queue = self.classes[priority]
         return queue[0] if queue else None

@@ -5,6 +5,11 @@ Pure: no Zenoh, no files. The process hands it raw envelopes and ticks and publi
 what ``advance`` returns. A message relayed by the hub is handed to its second channel
 at the tick its first hop ends, so it starts its second hop in the next step (the hub's
 modem stores and forwards).
+
+Backlog reports are per peer, as the agents pace each peer's stream: a robot's queue on a
+channel is split by destination, and the airtime it can count on there (its share) by the
+peers it reaches over that channel, so that a channel several peers go through (the
+shared one, a spoke's channel to the hub) is counted once, not once per peer.
 """
 
 from __future__ import annotations
@@ -56,6 +61,7 @@ class LinkShaper:
         self.topology = topology
         self.channels = channels
         self.frame_bytes = frame_bytes
+        self.step_s = step_s
         self.step_capacity_bytes = rate_bps * step_s / 8.0
         self.unlimited = unlimited
         # Latest known positions in scene px (from truth topics), read by the channels'
@@ -160,11 +166,20 @@ class LinkShaper:
             delivered[dst] += 1
         reports = []
         for robot in self.topology.robots:
-            channels = []
+            by_channel: dict[ChannelKey, list[int]] = {}  # channel -> peers reached over it
             for peer in self.topology.peers(robot):
-                hop = self.topology.first_hop(robot, peer)
-                queued = self.channels[hop.channel].queues[robot].bytes
-                channels.append(ChannelBacklog(peer, queued, self.step_capacity_bytes))
+                by_channel.setdefault(self.topology.first_hop(robot, peer).channel, []).append(peer)
+            channels = []
+            for key, peers in by_channel.items():
+                channel = self.channels[key]
+                queued = channel.queues[robot].bytes_by_dst()
+                if self.unlimited:  # queues drain at once: the nominal line, as always
+                    capacity = self.step_capacity_bytes
+                else:
+                    capacity = channel.share_bytes_per_s() * self.step_s / len(peers)
+                for peer in peers:
+                    channels.append(ChannelBacklog(peer, queued.get(peer, 0), capacity))
+            channels.sort(key=lambda c: c.peer)
             reports.append(BacklogReport(robot, step, delivered[robot], tuple(channels)))
         return reports
 

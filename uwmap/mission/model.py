@@ -6,6 +6,7 @@ Loading, overrides and the one-line errors are in ``loading``.
 
 from __future__ import annotations
 
+import math
 import typing
 from typing import Annotated, Literal
 
@@ -327,6 +328,19 @@ class LinkConfig(_Section):
     frame_overhead_bytes: int = Field(0, ge=0, le=1024)
     queue_limit_bytes: int = Field(16384, ge=64)
     drop_policy: Literal["tail", "oldest"] = "tail"
+    mac: Literal["none", "tdma"] = Field(
+        "none",
+        description="who may send when on a half-duplex channel: none (the channel serves "
+        "its robots' frames in turn, as a perfect arbiter), or tdma (slots of tdma_slot_s "
+        "in robot-id order; a robot sends only in its own slot, less tdma_guard_s at its "
+        "end, and a frame only if it ends within the slot)",
+    )
+    tdma_slot_s: float | None = Field(
+        None, gt=0, le=3600, description="TDMA slot; default: one modem frame's airtime + guard"
+    )
+    tdma_guard_s: float = Field(
+        0.0, ge=0, le=600, description="TDMA: silence at each slot's end (propagation)"
+    )
     loss: LossConfig = Field(default_factory=LossConfig)
     outages: list[OutageConfig] = Field(default_factory=list)
     propagation_delay: bool = False
@@ -344,6 +358,34 @@ class LinkConfig(_Section):
         "authenticate is on; uwmap run makes one in the run folder if none is given",
     )
     seed: int = Field(0, ge=0)
+
+    @property
+    def frame_airtime_s(self) -> float:
+        """Seconds one full modem frame holds the line."""
+        return (self.frame_bytes + self.frame_overhead_bytes) * 8.0 / self.rate_bps
+
+    @property
+    def slot_s(self) -> float:
+        """The TDMA slot in use (``tdma_slot_s``, or one frame's airtime plus the guard)."""
+        if self.tdma_slot_s is not None:
+            return self.tdma_slot_s
+        return self.frame_airtime_s + self.tdma_guard_s
+
+    @model_validator(mode="after")
+    def _tdma_fits(self) -> LinkConfig:
+        if self.mac != "tdma":
+            return self
+        if self.duplex != "half":
+            raise ValueError("link.mac = 'tdma' needs link.duplex = 'half'")
+        window_bytes = (self.slot_s - self.tdma_guard_s) * self.rate_bps / 8.0
+        # counted in whole bytes as the schedule does (1e-6: float noise of a default slot)
+        if math.floor(window_bytes + 1e-6) < self.frame_bytes + self.frame_overhead_bytes:
+            raise ValueError(
+                f"link.tdma_slot_s {self.slot_s:g} s less the guard {self.tdma_guard_s:g} s "
+                f"must hold one modem frame ({self.frame_airtime_s:.4g} s at "
+                f"{self.rate_bps:g} bit/s)"
+            )
+        return self
 
 
 StrategyName = Literal["none", "full", "multi", "gain"]
