@@ -177,12 +177,15 @@ def main() -> None:
         "replayed_steps": restarted.get("replayed_steps"),
         "replay_s": restarted.get("replay_s"),
         "caught_up_steps": restarted.get("caught_up_steps"),
+        # mission time it was away: the steps it ran as catch-up steps
+        "absent_mission_s": restarted.get("caught_up_steps", 0) * mission.clock.step_s,
         "caught_up_with_deliveries": restarted.get("caught_up_with_deliveries"),
         "uninterrupted": a,
         "uninterrupted_again": again,
         "restarted": b,
         "restarted_against_uninterrupted": change(a, b),
         "uninterrupted_again_against_uninterrupted": change(a, again) if again else None,
+        "restarted_against_uninterrupted_again": change(again, b) if again else None,
         "restart_lines": restarted.get("restart_lines"),
     }
     (out / "restart.json").write_text(json.dumps(summary, indent=2))
