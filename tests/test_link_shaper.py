@@ -308,13 +308,16 @@ def test_backlog_reports_of_a_hub_count_the_spoke_channel_once() -> None:
     shaper.offer(2, env(2, 3, 300))
     shaper.offer(2, env(2, 1, 900))
     out = shaper.advance(1, 1.0)
-    # the spoke's one channel carries all three peers' traffic: a third of it each
+    # the spoke's one channel carries all three peers' traffic: a third of it each; 2 -> 3
+    # is through its first hop, held by the hub's modem on the channel to 3, and is still
+    # robot 2's on its way to 3
     spoke = next(r for r in out.backlogs if r.robot == 2)
-    assert {c.peer: c.queued_bytes for c in spoke.channels} == {1: 900, 3: 0, 4: 0}
+    assert {c.peer: c.queued_bytes for c in spoke.channels} == {1: 900, 3: 300, 4: 0}
     assert all(c.capacity_bytes_per_step == 200 for c in spoke.channels)
-    # 2 -> 3 is through its first hop: the hub's modem holds it on the channel to 3
     hub = next(r for r in out.backlogs if r.robot == 1)
     assert {c.peer: c.queued_bytes for c in hub.channels} == {2: 0, 3: 300, 4: 0}
+    spoke = next(r for r in shaper.advance(2, 2.0).backlogs if r.robot == 2)
+    assert {c.peer: c.queued_bytes for c in spoke.channels} == {1: 0, 3: 0, 4: 0}
     assert all(c.capacity_bytes_per_step == 600 for c in hub.channels)
 
 

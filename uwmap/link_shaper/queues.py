@@ -8,6 +8,7 @@ header, which the channel charges separately as the per-frame overhead.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -107,12 +108,15 @@ class SenderQueue:
             evicted.append(victim)
         return evicted
 
+    def messages(self) -> Iterator[Message]:
+        for queue in self.classes.values():
+            yield from queue
+
     def bytes_by_dst(self) -> dict[int, int]:
         """Bytes queued per final destination (a hub's queue holds relayed messages)."""
         found: dict[int, int] = {}
-        for queue in self.classes.values():
-            for message in queue:
-                found[message.dst] = found.get(message.dst, 0) + message.size
+        for message in self.messages():
+            found[message.dst] = found.get(message.dst, 0) + message.size
         return found
 
     def head(self, priority: int) -> Message | None:

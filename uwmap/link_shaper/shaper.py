@@ -9,7 +9,9 @@ modem stores and forwards).
 Backlog reports are per peer, as the agents pace each peer's stream: a robot's queue on a
 channel is split by destination, and the airtime it can count on there (its share) by the
 peers it reaches over that channel, so that a channel several peers go through (the
-shared one, a spoke's channel to the hub) is counted once, not once per peer.
+shared one, a spoke's channel to the hub) is counted once, not once per peer. A spoke's
+messages that the hub's modem holds for their second hop still count as the spoke's, so
+that its pacing and its resend allowances see the whole route.
 """
 
 from __future__ import annotations
@@ -164,6 +166,7 @@ class LinkShaper:
         delivered = {robot: 0 for robot in self.topology.robots}
         for dst, _ in deliveries:
             delivered[dst] += 1
+        onward = self._relayed_bytes()
         reports = []
         for robot in self.topology.robots:
             by_channel: dict[ChannelKey, list[int]] = {}  # channel -> peers reached over it
@@ -178,10 +181,24 @@ class LinkShaper:
                 else:
                     capacity = channel.share_bytes_per_s() * self.step_s / len(peers)
                 for peer in peers:
-                    channels.append(ChannelBacklog(peer, queued.get(peer, 0), capacity))
+                    ahead = queued.get(peer, 0) + onward.get((robot, peer), 0)
+                    channels.append(ChannelBacklog(peer, ahead, capacity))
             channels.sort(key=lambda c: c.peer)
             reports.append(BacklogReport(robot, step, delivered[robot], tuple(channels)))
         return reports
+
+    def _relayed_bytes(self) -> dict[tuple[int, int], int]:
+        """(src, dst) -> bytes queued for a hop after their first (only the hub has any)."""
+        found: dict[tuple[int, int], int] = {}
+        if self.topology.kind != "hub":
+            return found
+        for channel in self.channels.values():
+            for queue in channel.queues.values():
+                for message in queue.messages():
+                    if message.hop_index > 0:
+                        key = (message.src, message.dst)
+                        found[key] = found.get(key, 0) + message.size
+        return found
 
     def _stats(self, step: int, t_s: float, interval_s: float) -> StatsReport:
         rows = []
