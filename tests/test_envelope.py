@@ -3,6 +3,8 @@ the wire, composed odometry, graph completeness, and what counts as over capacit
 
 from __future__ import annotations
 
+import json
+
 import gtsam
 import numpy as np
 import pytest
@@ -175,3 +177,26 @@ def test_a_half_image_is_a_third_of_the_bytes_and_comes_back_at_the_frame_size()
         C.MessageCodec(robot_ids=[1, 2], frame_shape=FRAME).encode(
             ImageMessage(VertexRef(2, 3), C.encode_jpeg(small, 50), None, reduction=2)
         )
+
+
+def test_the_link_summary_reads_a_shared_channel_as_one_channel(tmp_path):
+    from uwmap.common.run_layout import LINK_STATS_FILE
+    from uwmap.launch.link_summary import load_link_table
+
+    def row(kind, step, sent, capacity, a=0, b=0):
+        return {
+            "kind": kind,
+            "a": a,
+            "b": b,
+            "step": step,
+            "sent_bytes": sent,
+            "capacity_bytes": capacity,
+        }
+
+    rows = [row(1, 0, 0, 0.0), row(2, 0, 0, 0.0)]  # the shared channel and refusals
+    rows += [row(1, s, 300, 600.0) for s in (1, 2)] + [row(2, s, 0, 0.0) for s in (1, 2)]
+    (tmp_path / LINK_STATS_FILE).write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    summary = load_link_table(tmp_path).summary()
+    assert summary["channels"] == 1
+    assert summary["capacity_bytes_per_channel_step"] == 600.0
+    assert summary["times_capacity_mean"] == pytest.approx(200 / 600)  # steps 0, 1, 2

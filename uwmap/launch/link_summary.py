@@ -11,7 +11,7 @@ import numpy as np
 
 from uwmap.common.errors import UwmapError
 from uwmap.common.run_layout import LINK_STATS_FILE
-from uwmap.link_shaper.accounting import KIND_PAIR
+from uwmap.link_shaper.accounting import KIND_PAIR, KIND_SHARED
 
 
 @dataclass(frozen=True)
@@ -19,7 +19,7 @@ class LinkTable:
     """Sent bytes per step (rows) and channel (columns), with each channel's capacity."""
 
     steps: np.ndarray  # (S,)
-    channels: list[tuple[int, int]]
+    channels: list[tuple[int, int]]  # (a, b) of a pair; (0, 0) the shared channel
     sent_bytes: np.ndarray  # (S, C)
     capacity_bytes: np.ndarray  # (S, C)
     unlimited: bool
@@ -65,7 +65,8 @@ def load_link_table(out_dir: Path) -> LinkTable:
     if not path.exists():
         raise UwmapError(f"{path}: the shaper wrote no link statistics")
     rows = [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line]
-    rows = [row for row in rows if row["kind"] == KIND_PAIR]
+    # the channels: each pair's, or the one a shared topology has (refusals are none)
+    rows = [row for row in rows if row["kind"] in (KIND_PAIR, KIND_SHARED)]
     steps = sorted({row["step"] for row in rows})
     channels = sorted({(row["a"], row["b"]) for row in rows})
     step_index = {step: i for i, step in enumerate(steps)}

@@ -6,11 +6,12 @@ and gets back the envelopes to hand the modem. Order within a step (repeatable i
 1. received messages, sorted by (sender, sequence number): Start places a peer's first
    vertex, Update adds an edge, Image is kept until its vertex is placed;
 2. the own frame: incremental edge (or skip / bridge, see ``frontend``), then one iSAM2
-   update so that the new vertex has an estimate;
+   update so that the new vertex (and the peers' new vertices) has an estimate;
 3. loop search for the new vertex and registration of the candidates;
 4. received images whose vertex is placed, registered against nearby own frames;
-5. one iSAM2 update (gating loop and inter-robot edges), Updates for the own edges that
-   were accepted, broadcast to every peer; then the outbox: graph first, images after.
+5. one iSAM2 update (gating the loop and inter-robot edges, received and own), Updates for
+   the own edges that were accepted, broadcast to every peer; then the outbox: graph
+   first, images after.
 """
 
 from __future__ import annotations
@@ -180,7 +181,9 @@ class RobotAgent:
             compass = sensors[1] if len(sensors) > 1 else None
             new_vertex = self._own_frame(vertex, image, altitude, compass)
         t = time.perf_counter()
-        accepted = s.graph.optimize()
+        # the peers' loop and inter-robot edges are gated with the own ones below: one
+        # update that reaches deep into the graph a step, not two
+        accepted = s.graph.optimize(gate=False)
         isam_ms += (time.perf_counter() - t) * 1e3
         self.exchange_view.note_accepted(accepted)
 

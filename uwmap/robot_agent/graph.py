@@ -163,13 +163,19 @@ class PoseGraph:
 
     # --- optimization ---------------------------------------------------------------
 
-    def optimize(self) -> list[Edge]:
+    def optimize(self, *, gate: bool = True) -> list[Edge]:
         """Place what can be placed, gate, and run one incremental update.
-        Returns the edges accepted in this call."""
+        Returns the edges accepted in this call. ``gate`` False: loop and inter-robot
+        edges stay pending for a later call (only what places vertices goes in now: cheap,
+        where a gated edge re-solves the graph back to its older end)."""
         factors, values, accepted, to_gate = self._place()
         if factors.size() and not self._update(factors, values):
             self._unsolvable(accepted)
             accepted = []
+        if not gate:
+            for edge in to_gate:
+                self.pending[edge.key] = edge
+            to_gate = []
         factors = gtsam.NonlinearFactorGraph()
         gated: list[Edge] = []
         for edge in to_gate:
