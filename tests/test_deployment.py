@@ -17,6 +17,8 @@ from helpers import UWMAP, UwmapProcesses, child_env, crossing_mission, run_uwma
 from uwmap.common.connection import ConnectionOptions, free_tcp_port
 from uwmap.common.errors import UwmapError
 from uwmap.common.keys import MissionKeys
+from uwmap.common.run_layout import input_log_file, robot_dir
+from uwmap.robot_agent.input_log import last_logged_step
 
 
 def _router(procs: UwmapProcesses) -> str:
@@ -237,7 +239,13 @@ def test_in_an_open_realtime_team_uwmap_run_restarts_an_agent_that_dies(tmp_path
             return agent is not None
 
         assert wait_until(agent_2_running, 120), "robot 2's agent did not start"
-        time.sleep(12.0)  # up, and some way into the mission's 29 s
+        # some way into the mission's 290 steps, by its own log: a slow start takes no
+        # share of the time the restarted agent has before the end
+        log = input_log_file(robot_dir(run_dir, 2))
+        reached = wait_until(
+            lambda: (last_logged_step(log) or -1) >= 40, 120, give_up=lambda: run.poll() is not None
+        )
+        assert reached, "robot 2's agent never reached step 40"
         os.kill(agent, signal.SIGKILL)
         output, _ = run.communicate(timeout=600)
     finally:
