@@ -4,13 +4,16 @@ All four agents run in this one process (single-threaded, ``launch.in_process``)
 the frames the source's camera renders and linked by the link shaper's pure core, so robot
 1 sees the traffic it would see in a real run; only robot 1's steps are timed. Prints and writes
 ``{"ms_per_step_mean", "ms_per_step_p95", "registrations_per_step", "isam2_ms_mean",
-"loop_search_ms_mean"}`` plus robot 1's final position error against the truth.
+"loop_search_ms_mean"}`` plus robot 1's final position error against the truth, the CPU
+time of its steps (``cpu_ms_per_step_mean``: what a shared machine's other work does not
+inflate) and the means per quarter of the mission (the graph, and the cost, grow with it).
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/agent.py --json bench/results/agent.json
 
 With ``--teams 4,8,16`` it runs the mission with its team grown to each size (the paths
 again, mirrored through the scene's centre and later, see ``grown_team``) and reports the
-figures per size and each size's cost per step against the first's.
+figures per size and each size's cost per step against the first's (wall, CPU, and over
+the last quarter of the steps).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from uwmap.common.vertex import VertexRef  # noqa: E402
 from uwmap.launch.in_process import run_team  # noqa: E402
 from uwmap.mission.loading import load_mission, mission_to_toml, validate_mission  # noqa: E402
 from uwmap.mission.model import Mission  # noqa: E402
+from uwmap.robot_agent.agent import RobotAgent  # noqa: E402
 
 TEAM_DELAY_STEPS = 25  # each copy of the team starts this much later than the one before
 
@@ -61,10 +65,31 @@ def grown_team(mission: Mission, size: int) -> Mission:
     return validate_mission(tomllib.loads(mission_to_toml(grown)))  # checked as a file is
 
 
+def _quarters(values: list[float]) -> list[float]:
+    """The mean of each quarter of ``values``, in order."""
+    return [float(np.mean(part)) for part in np.array_split(np.asarray(values), 4) if part.size]
+
+
 def time_team(mission: Mission, robot: int) -> dict:
     """The figures of ``robot``'s steps with the whole team run in this process."""
+    cpu_ms: list[float] = []
+    step = RobotAgent.step
+
+    def timed_step(agent: RobotAgent, *args, **kwargs):  # RobotAgent.step's signature
+        t = time.thread_time()
+        out = step(agent, *args, **kwargs)
+        if agent.state.robot == robot:
+            cpu_ms.append((time.thread_time() - t) * 1e3)
+        return out
+
+    # the CPU time of the timed robot's steps as well as their wall time: on a machine
+    # shared with other work, wall time counts the waits for a core too
+    RobotAgent.step = timed_step  # type: ignore[method-assign]
     started = time.perf_counter()
-    run = run_team(mission)  # the agent times its own steps (state.times.step_ms)
+    try:
+        run = run_team(mission)  # the agent times its own steps (state.times.step_ms)
+    finally:
+        RobotAgent.step = step  # type: ignore[method-assign]
     wall_s = time.perf_counter() - started
     agent, paths, steps = run.agents[robot], run.paths, run.steps
     times = agent.state.times
@@ -80,8 +105,13 @@ def time_team(mission: Mission, robot: int) -> dict:
         "robots": len(mission.robots),
         "ms_per_step_mean": float(np.mean(timed)),
         "ms_per_step_p95": float(np.percentile(timed, 95)),
+        "cpu_ms_per_step_mean": float(np.mean(cpu_ms)),
+        "cpu_ms_per_step_by_quarter": _quarters(cpu_ms),
         "registrations_per_step": float(np.mean(times.registrations)),
         "isam2_ms_mean": float(np.mean(times.isam2_ms)),
+        # the graph grows over the mission: the last quarter is where the cost is
+        "ms_per_step_by_quarter": _quarters(timed),
+        "isam2_ms_by_quarter": _quarters(times.isam2_ms),
         "loop_search_ms_mean": float(np.mean(times.loop_search_ms)),
         "steps": steps,
         "robot": robot,
@@ -113,14 +143,26 @@ def main() -> int:
         by_size = {}
         for size in sizes:
             by_size[str(size)] = time_team(grown_team(mission, size), args.robot)
-            print(f"{size} robots: {by_size[str(size)]['ms_per_step_mean']:.1f} ms a step")
+            row = by_size[str(size)]
+            print(
+                f"{size} robots: {row['ms_per_step_mean']:.1f} ms a step "
+                f"({row['cpu_ms_per_step_mean']:.1f} ms CPU)"
+            )
         first = by_size[str(sizes[0])]["ms_per_step_mean"]
+        first_quarters = by_size[str(sizes[0])]["ms_per_step_by_quarter"]
         figures = {
             "teams": by_size,
             "cost_ratio": {n: f["ms_per_step_mean"] / first for n, f in by_size.items()},
             "isam2_ratio": {
                 n: f["isam2_ms_mean"] / by_size[str(sizes[0])]["isam2_ms_mean"]
                 for n, f in by_size.items()
+            },
+            "cpu_cost_ratio": {
+                n: f["cpu_ms_per_step_mean"] / by_size[str(sizes[0])]["cpu_ms_per_step_mean"]
+                for n, f in by_size.items()
+            },
+            "last_quarter_cost_ratio": {
+                n: f["ms_per_step_by_quarter"][-1] / first_quarters[-1] for n, f in by_size.items()
             },
         }
     emit(figures, args.json)
