@@ -6,13 +6,13 @@ import numpy as np
 
 from uwmap.common.wire import PRIORITY_BULK, PRIORITY_GRAPH
 from uwmap.mission.model import StrategyConfig
+from uwmap.robot_agent.build import make_strategy
 from uwmap.robot_agent.outbox import ChannelState, Outbox
 from uwmap.robot_agent.strategy import (
     FullExchange,
     ImagePick,
     NearestToPeer,
     NoExchange,
-    make_strategy,
     select_nearest,
 )
 

@@ -11,7 +11,7 @@ import pytest
 from uwmap.launch.in_process import run_team
 from uwmap.mission.loading import builtin_missions, load_mission
 from uwmap.mission.random_mission import random_mission
-from uwmap.robot_agent.build import image_reductions
+from uwmap.robot_agent.build import image_reductions, make_strategy
 from uwmap.robot_agent.gain import (
     InformationGain,
     information_gain,
@@ -19,7 +19,7 @@ from uwmap.robot_agent.gain import (
     register_probability,
     texture_energy,
 )
-from uwmap.robot_agent.strategy import ImagePick, make_strategy
+from uwmap.robot_agent.strategy import ImagePick
 
 FOOTPRINT = 128.0
 

@@ -4,15 +4,21 @@ strategy (pure: no Zenoh; the process and the in-process team both build agents 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from uwmap.common.errors import MissionError
-from uwmap.mission.model import Mission
+from uwmap.mission.model import Mission, StrategyConfig
 from uwmap.mission.paths import RobotPath, mission_paths, mission_steps
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.agent import RobotAgent
-from uwmap.robot_agent.strategy import make_strategy
+from uwmap.robot_agent.gain import InformationGain
+from uwmap.robot_agent.strategy import (
+    ExchangeStrategy,
+    FullExchange,
+    NearestToPeer,
+    NoExchange,
+)
 
 
 def own_start_pose(path: RobotPath) -> tuple[float, float, float]:
@@ -20,6 +26,20 @@ def own_start_pose(path: RobotPath) -> tuple[float, float, float]:
     place that knows where a path begins."""
     first = path.pose(0)
     return (first.x_px, first.y_px, P.camera_angle_from_heading(first.heading_rad))
+
+
+def make_strategy(config: StrategyConfig, reductions: Sequence[int] = (1,)) -> ExchangeStrategy:
+    """The strategy a mission asks for; ``reductions``: the image resolutions its link
+    offers (1 whole, 2 half sides), for a strategy that chooses among them."""
+    if config.name == "none":
+        return NoExchange()
+    if config.name == "full":
+        return FullExchange()
+    if config.name == "multi":
+        return NearestToPeer(config.d_max_px)
+    if config.name == "gain":
+        return InformationGain(reductions=reductions)
+    raise ValueError(f"unknown strategy {config.name!r}")
 
 
 REFERENCE_RATE_BPS = 4800.0  # the seed paper's link: below it, the lean Updates

@@ -22,8 +22,6 @@ from typing import NamedTuple, Protocol
 import numpy as np
 from scipy.spatial import cKDTree
 
-from uwmap.mission.model import StrategyConfig
-
 
 class GraphView(Protocol):
     """What a strategy may look at: the current estimates of the joint graph."""
@@ -167,19 +165,3 @@ def select_nearest(
     if not d[best] < d_max_px:
         return None
     return int(own_ids[rows[best]])
-
-
-def make_strategy(config: StrategyConfig, reductions: Sequence[int] = (1,)) -> ExchangeStrategy:
-    """The strategy a mission asks for; ``reductions``: the image resolutions its link
-    offers (1 whole, 2 half sides), for a strategy that chooses among them."""
-    if config.name == "none":
-        return NoExchange()
-    if config.name == "full":
-        return FullExchange()
-    if config.name == "multi":
-        return NearestToPeer(config.d_max_px)
-    if config.name == "gain":
-        from uwmap.robot_agent.gain import InformationGain  # it builds on this module
-
-        return InformationGain(reductions=reductions)
-    raise ValueError(f"unknown strategy {config.name!r}")
