@@ -143,15 +143,15 @@ def test_half_images_where_a_coarse_edge_is_worth_its_bytes():
     assert InformationGain().choose(1, 2, sure, 1) == [ImagePick(0, 1)]
 
 
-def test_the_link_offers_half_images_only_where_it_is_slow():
+def test_the_link_rate_sets_the_resolution():
     mission = load_mission(builtin_missions()["paper"], ["strategy.name=gain"])
     assert image_reductions(mission) == (1,)
     slow = load_mission(builtin_missions()["paper"], ["link.rate_bps=600"])
-    assert image_reductions(slow) == (1, 2)
-    forced = load_mission(builtin_missions()["paper"], ["strategy.image_size=half"])
-    assert image_reductions(forced) == (2,)
-    strategy = make_strategy(slow.strategy.model_copy(update={"name": "gain"}), (1, 2))
-    assert isinstance(strategy, InformationGain) and strategy.reductions == (1, 2)
+    assert image_reductions(slow) == (2,)
+    forced = load_mission(builtin_missions()["paper"], ["strategy.image_size=full"])
+    assert image_reductions(forced) == (1,)
+    strategy = make_strategy(slow.strategy.model_copy(update={"name": "gain"}), (2,))
+    assert isinstance(strategy, InformationGain) and strategy.reductions == (2,)
 
 
 def test_a_team_sends_with_it_and_registers_what_it_sent():

@@ -69,12 +69,13 @@ def half_images(mission: Mission) -> bool:
 
 
 def image_reductions(mission: Mission) -> tuple[int, ...]:
-    """The image resolutions a strategy that weighs bytes may choose from: the mission's
-    (``half_images``), and on a link slow enough for half images also whole ones (whole
-    images only on faster links: there the coarse edges of half images cost map accuracy
-    that their bytes do not buy back)."""
-    if mission.strategy.image_size == "auto" and half_images(mission):
-        return (1, 2)
+    """The image resolutions a strategy that weighs bytes may choose from: the one the
+    link's rate gives (``half_images``). Choosing per image between whole and half ones
+    by the information model was measured worse on both ends (docs/results.md, "Choosing
+    what to send"): on the paper mission at 4800 bit/s half images' coarser edges cost
+    more accuracy than their bytes bought (0.41 px against 0.33 with whole ones only); on
+    the realistic mission at 600 bit/s whole images took the airtime of three half ones
+    (6.10 px against Algorithm 1's 5.85 with half ones)."""
     return (2,) if half_images(mission) else (1,)
 
 
