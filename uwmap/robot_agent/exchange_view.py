@@ -2,10 +2,12 @@
 the marginal covariances, where the robot is tied to each peer, its frames' texture and
 what each image costs in bytes.
 
-A vertex's marginal comes from iSAM2 at most once in ``COVARIANCE_REFRESH_STEPS`` (it
-changes slowly, and a strategy asks for the same vertices for every peer and step: 0.06 ms a
-marginal, hundreds a step in a team of 16); an image's message is encoded once per
-resolution and kept, so that the one chosen costs nothing more to send.
+A vertex's marginal comes from iSAM2 at most once in ``COVARIANCE_REFRESH_STEPS`` (a
+strategy asks for the same vertices for every peer: 0.06 ms a marginal). Kept for 10 steps,
+the paper mission at 4800 bit/s ended at 0.356 px against 0.327 with fresh ones each step,
+for 7% less wall time: the marginals that matter are the ones a loop or an inter-robot edge
+has just changed. An image's message is encoded once per resolution and kept, so that the
+one chosen costs nothing more to send.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from uwmap.robot_agent.gain import texture_energy, world_covariance
 from uwmap.robot_agent.graph import Edge, PoseGraph
 
 TEXTURE_MEMORY = 201  # own frames whose texture sets the typical one (the latest)
-COVARIANCE_REFRESH_STEPS = 10
+COVARIANCE_REFRESH_STEPS = 1
 
 
 class AgentExchangeView:
