@@ -56,6 +56,20 @@ def wait_until(
     return bool(condition())
 
 
+def agent_pid(launcher: int, robot: int) -> int | None:
+    """The pid of robot ``robot``'s agent among the children of ``launcher`` (a ``uwmap
+    run``), or None while it has none."""
+    for task in Path(f"/proc/{launcher}/task").iterdir():
+        for kid in (task / "children").read_text().split():
+            try:
+                argv = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
+            except FileNotFoundError:
+                continue
+            if b"agent" in argv and argv[argv.index(b"--robot") + 1] == str(robot).encode():
+                return int(kid)
+    return None
+
+
 def child_env(extra: Mapping[str, str] | None = None) -> dict[str, str]:
     """The environment of a child process: ours, single-threaded BLAS, then ``extra``."""
     return {**os.environ, **CHILD_ENV, **(extra or {})}

@@ -9,10 +9,17 @@ import signal
 import subprocess
 import threading
 import time
-from pathlib import Path
 
 import pytest
-from helpers import UWMAP, UwmapProcesses, child_env, crossing_mission, run_uwmap, wait_until
+from helpers import (
+    UWMAP,
+    UwmapProcesses,
+    agent_pid,
+    child_env,
+    crossing_mission,
+    run_uwmap,
+    wait_until,
+)
 
 from uwmap.common.connection import ConnectionOptions, free_tcp_port
 from uwmap.common.errors import UwmapError
@@ -231,11 +238,7 @@ def test_in_an_open_realtime_team_uwmap_run_restarts_an_agent_that_dies(tmp_path
 
         def agent_2_running() -> bool:
             nonlocal agent
-            for task in Path(f"/proc/{run.pid}/task").iterdir():
-                for kid in (task / "children").read_text().split():
-                    argv = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
-                    if b"agent" in argv and argv[argv.index(b"--robot") + 1] == b"2":
-                        agent = int(kid)
+            agent = agent_pid(run.pid, 2)
             return agent is not None
 
         assert wait_until(agent_2_running, 120), "robot 2's agent did not start"

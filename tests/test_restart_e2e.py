@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers import UWMAP, child_env, crossing_mission, wait_until
+from helpers import UWMAP, agent_pid, child_env, crossing_mission, wait_until
 
 from uwmap.common.run_layout import COUNTERS_FILE, METRICS_FILE, input_log_file, robot_dir
 from uwmap.robot_agent.input_log import last_logged_step
@@ -22,18 +22,6 @@ pytestmark = pytest.mark.slow
 
 SHORT = ["--set", "clock.max_steps=90", "--quiet"]
 ROBOT, KILL_STEP = 3, 55
-
-
-def _agent_pid(launcher: int, robot: int) -> int | None:
-    for task in Path(f"/proc/{launcher}/task").iterdir():
-        for kid in (task / "children").read_text().split():
-            try:
-                argv = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
-            except FileNotFoundError:
-                continue
-            if b"agent" in argv and argv[argv.index(b"--robot") + 1] == str(robot).encode():
-                return int(kid)
-    return None
 
 
 def _run(out_dir: Path, *, kill: bool) -> tuple[dict, dict, str]:
@@ -53,7 +41,7 @@ def _run(out_dir: Path, *, kill: bool) -> tuple[dict, dict, str]:
                 give_up=lambda: run.poll() is not None,
             )
             assert reached, "robot 3's agent never reached the step"
-            pid = _agent_pid(run.pid, ROBOT)
+            pid = agent_pid(run.pid, ROBOT)
             assert pid is not None
             os.kill(pid, signal.SIGKILL)
             killed_at = last_logged_step(log)
@@ -117,7 +105,7 @@ def test_a_fixed_team_goes_on_without_an_agent_that_dies_for_good(tmp_path):
             lambda: (last_logged_step(log) or -1) >= 30, 300, give_up=lambda: run.poll() is not None
         )
         assert reached, "robot 2's agent never reached step 30"
-        pid = _agent_pid(run.pid, 2)
+        pid = agent_pid(run.pid, 2)
         assert pid is not None
         os.kill(pid, signal.SIGKILL)
         output, _ = run.communicate(timeout=600)

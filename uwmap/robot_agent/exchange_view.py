@@ -47,7 +47,7 @@ class AgentExchangeView:
         self.step = 0
         self._textures: dict[int, float] = {}
         self._recent_textures: list[float] = []
-        self._ties: dict[int, list[tuple[VertexRef, VertexRef]]] = {}  # peer -> (own, peer)
+        self._ties: dict[int, list[VertexRef]] = {}  # peer -> own end of each edge to it
         self._tied: dict[int, set[int]] = {}  # peer -> own vertices tied to it
         self._covariances: dict[VertexRef, tuple[int, np.ndarray | None]] = {}  # (step, cov)
         self._messages: dict[tuple[int, int], bytes] = {}
@@ -71,7 +71,7 @@ class AgentExchangeView:
             if b.robot == self.robot:
                 a, b = b, a
             if a.robot == self.robot:
-                self._ties.setdefault(b.robot, []).append((a, b))
+                self._ties.setdefault(b.robot, []).append(a)
                 self._tied.setdefault(b.robot, set()).add(a.vertex)
 
     def message(self, vertex: int, reduction: int) -> bytes:
@@ -115,7 +115,7 @@ class AgentExchangeView:
 
     def ties(self, robot: int, peer: int) -> list[tuple[float, float]]:
         out = []
-        for own, _ in self._ties.get(peer, []):
+        for own in self._ties.get(peer, []):
             estimate = self.graph.estimate(own)
             if estimate is not None:
                 out.append((float(estimate[0]), float(estimate[1])))

@@ -111,13 +111,10 @@ def world_covariance(cov: np.ndarray, theta: float) -> np.ndarray:
 
 @dataclass
 class GainCounters:
-    calls: int = 0
     sent_whole: int = 0
     sent_half: int = 0
     came_back: dict[int, int] = field(default_factory=lambda: {1: 0, 2: 0})  # as an edge
     came_to_nothing: dict[int, int] = field(default_factory=lambda: {1: 0, 2: 0})
-    nothing_worth: int = 0  # calls with candidates, none worth the airtime
-    sent_gain_nats: float = 0.0  # the expected gain of what was sent
 
 
 @dataclass
@@ -140,7 +137,7 @@ class InformationGain:
         bad = self.counters.came_to_nothing[reduction]
         return (good + a) / (good + bad + a + b)
 
-    def _learn(self, robot: int, peer: int, view: ExchangeView) -> None:
+    def _learn(self, peer: int, view: ExchangeView) -> None:
         """Which images sent to ``peer`` came back as an edge, and which never will."""
         flying = self.in_flight.get(peer)
         if not flying:
@@ -159,12 +156,11 @@ class InformationGain:
     def choose(self, robot: int, peer: int, view: ExchangeView, max_images: int) -> list[ImagePick]:
         if max_images <= 0:
             return []
-        self.counters.calls += 1
-        self._learn(robot, peer, view)
+        self._learn(peer, view)
         pick = self._best(robot, peer, view)
         if pick is None:
             return []
-        vertex, reduction, gain, xy = pick
+        vertex, reduction, xy = pick
         self.sent.setdefault(peer, set()).add(vertex)
         self.sent_xy.setdefault(peer, []).append(xy)
         capacity = view.capacity_bytes_per_step(peer)
@@ -173,7 +169,6 @@ class InformationGain:
         if math.isfinite(airtime):
             wait = max(RESOLVE_STEPS, math.ceil(RESOLVE_AIRTIMES * airtime))
         self.in_flight.setdefault(peer, []).append((vertex, reduction, view.step, wait))
-        self.counters.sent_gain_nats += gain
         if reduction == 1:
             self.counters.sent_whole += 1
         else:
@@ -182,7 +177,7 @@ class InformationGain:
 
     def _best(
         self, robot: int, peer: int, view: ExchangeView
-    ) -> tuple[int, int, float, tuple[float, float]] | None:
+    ) -> tuple[int, int, tuple[float, float]] | None:
         own_ids, own_xy = view.positions(robot)
         peer_ids, peer_xy = view.positions(peer)
         if not len(own_ids) or not len(peer_ids):
@@ -191,19 +186,16 @@ class InformationGain:
         rows = np.array([i for i, v in enumerate(own_ids) if v not in sent and view.has_frame(v)])
         if not len(rows):
             return None
-        footprint = view.footprint_px
-        offset = REGISTRABLE_OFFSET * footprint
-        reach = offset + CANDIDATE_REACH_SIGMAS * view.typical_sigma_px(peer)
+        reach = REGISTRABLE_OFFSET * view.footprint_px
+        reach += CANDIDATE_REACH_SIGMAS * view.typical_sigma_px(peer)
         # the own images nearest to any peer vertex first; the exact score for a few of them
         peer_tree = cKDTree(peer_xy)
         d, _ = peer_tree.query(own_xy[rows], k=1)
         order = np.argsort(d, kind="stable")[:MAX_CANDIDATES]
         candidates = rows[order[d[order] <= reach]]
-        scored = self._score(robot, peer, view, own_ids, own_xy, candidates, peer_tree, peer_ids)
-        if scored is not None:
-            return scored
-        self.counters.nothing_worth += 1
-        return None
+        return self._score(
+            robot, peer, view, own_ids, own_xy, candidates, peer_tree, peer_ids, reach
+        )
 
     def _score(
         self,
@@ -215,16 +207,16 @@ class InformationGain:
         candidates: np.ndarray,
         peer_tree: cKDTree,
         peer_ids: Sequence[int],
-    ) -> tuple[int, int, float, tuple[float, float]] | None:
-        """The best (vertex, reduction, gain, position) by gain per byte among the candidate
-        rows, if one is worth ``MIN_GAIN_NATS``."""
-        footprint = view.footprint_px
-        offset = REGISTRABLE_OFFSET * footprint
+        radius: float,
+    ) -> tuple[int, int, tuple[float, float]] | None:
+        """The best (vertex, reduction, position) by gain per byte among the candidate
+        rows, if one is worth ``MIN_GAIN_NATS``; the peer vertices within ``radius`` of an
+        image are the ones it may overlap."""
+        offset = REGISTRABLE_OFFSET * view.footprint_px
         own_cov = {int(i): view.covariance(robot, int(own_ids[i])) for i in candidates}
         candidates = np.array([i for i in candidates if own_cov[int(i)] is not None], dtype=int)
         if not len(candidates):
             return None
-        radius = offset + CANDIDATE_REACH_SIGMAS * view.typical_sigma_px(peer)
         near = peer_tree.query_ball_point(own_xy[candidates], radius)
         peer_cov: dict[int, np.ndarray | None] = {}
         pair_c, pair_p = [], []
@@ -247,7 +239,7 @@ class InformationGain:
         p_overlap[p_overlap < MIN_P_OVERLAP] = 0.0
         keep = self._untied(robot, peer, view, own_xy[candidates])
         typical = view.typical_texture()
-        best: tuple[float, int, int, float, tuple[float, float]] | None = None
+        best: tuple[float, int, int, tuple[float, float]] | None = None
         for reduction in self.reductions:
             pair_gain = p_overlap * information_gain(sigma_rel, reduction)
             for c, row in enumerate(candidates):
@@ -263,7 +255,7 @@ class InformationGain:
                 gain = p * keep[c] * float(gains.sum())
                 if gain >= MIN_GAIN_NATS and (best is None or gain / cost > best[0]):
                     xy = own_xy[row]
-                    best = (gain / cost, vertex, reduction, gain, (float(xy[0]), float(xy[1])))
+                    best = (gain / cost, vertex, reduction, (float(xy[0]), float(xy[1])))
         return None if best is None else best[1:]
 
     def _untied(self, robot: int, peer: int, view: ExchangeView, xy: np.ndarray) -> np.ndarray:

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from uwmap.common.errors import UwmapError
+from uwmap.common.wire import CameraFrame
 
 log = logging.getLogger("uwmap.agent")
 
@@ -48,6 +49,11 @@ MAX_RECORD_BYTES = 64 << 20  # a longer length is a torn or foreign tail, not a 
 FSYNC_EVERY_S = 1.0  # see docs/deployment.md: what a power cut can lose
 
 Frame = tuple[int, float, np.ndarray, float, float]  # vertex, time, image, scale, compass
+
+
+def frame_of(vertex: int, frame: CameraFrame) -> Frame:
+    """The frame as ``RobotAgent.step`` takes it, for own vertex ``vertex``."""
+    return (vertex, frame.mission_time_s, frame.image, frame.altitude_scale, frame.compass_rad)
 
 
 class InputLogError(UwmapError):

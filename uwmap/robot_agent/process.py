@@ -48,6 +48,7 @@ from uwmap.robot_agent.input_log import (
     InputLog,
     LogContents,
     StepInputs,
+    frame_of,
     log_length,
     mission_digest,
     read_log,
@@ -138,9 +139,11 @@ class StepLoop:
             self.late += max(0, report.delivered - self.read_unreported.pop(report.step))
 
     def on_rx(self, data: bytes) -> None:
-        if self.skip_rx and envelope_id(data) in self.skip_rx:
-            self.skip_rx.discard(envelope_id(data))
-            return
+        if self.skip_rx:
+            name = envelope_id(data)
+            if name in self.skip_rx:
+                self.skip_rx.discard(name)
+                return
         self.rx.append(data)
 
     def poll(self) -> None:
@@ -171,9 +174,7 @@ class StepLoop:
         k = self.tick.step
         frame = None
         if self.frame is not None and self.frame.step == k:
-            vertex = self.vertex_at(k)
-            f = self.frame
-            frame = (vertex, f.mission_time_s, f.image, f.altitude_scale, f.compass_rad)
+            frame = frame_of(self.vertex_at(k), self.frame)
         if self.lockstep:
             backlog = self.backlog if self.backlog is not None and self.backlog.step == k else None
         else:  # the newest report not read yet: this step's, or one that came late

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from uwmap.common.errors import WireError
 from uwmap.common.wire import BacklogReport, Bundle, CameraFrame, ClockTick, Envelope
 from uwmap.robot_agent.agent import RobotAgent
-from uwmap.robot_agent.input_log import Frame, StepInputs
+from uwmap.robot_agent.input_log import Frame, StepInputs, frame_of
 
 
 @dataclass
@@ -52,10 +52,9 @@ class MissedStep:
     received: list[bytes] | None = None  # None: the shaper kept nothing of it
 
     def frame_tuple(self, vertex: int | None) -> Frame | None:
-        f = self.frame
-        if f is None or vertex is None:
+        if self.frame is None or vertex is None:
             return None
-        return (vertex, f.mission_time_s, f.image, f.altitude_scale, f.compass_rad)
+        return frame_of(vertex, self.frame)
 
 
 def source_reply(data: bytes, robot: int) -> tuple[ClockTick, dict[int, CameraFrame]]:
