@@ -3,6 +3,7 @@ inter-robot edges, order-free Updates, ``none`` silence, bad frames and bad mess
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import gtsam
@@ -166,6 +167,39 @@ def test_a_bad_consecutive_registration_does_not_break_the_chain(bad_pairs, kind
         np.hypot(*(graph.estimate(VertexRef(1, v))[:2] - np.array(path[v][:2]))) for v in range(10)
     )
     assert error < 1e-3  # constant velocity bridges this straight path exactly
+
+
+class CornerWorld(FakeWorld):
+    """Registration converges only from a rotation guess near the answer, as a polish
+    started from a wrong turn may not; from elsewhere it keeps the (right) answer untrusted."""
+
+    def register(self, ref_id, mov_id, guess=None, min_ncc=None):
+        reg = super().register(ref_id, mov_id)
+        if guess is None or abs(guess[0] - reg.rotation_rad) > 0.05:
+            return dataclasses.replace(
+                reg, trusted=False, reason="refinement did not converge", quality=0.98
+            )
+        return reg
+
+
+def test_a_corner_the_turn_guess_misses_is_registered_not_bridged():
+    world = CornerWorld()
+    turns = [0.0] * 5 + [0.45, 0.45, 0.0, 0.0, 0.0, -0.3, 0.0]  # the last turn is a bad guess
+    pose, path = gtsam.Pose2(100, 100, 0.0), []
+    for turn in turns:
+        path.append((pose.x(), pose.y(), pose.theta()))
+        pose = pose.compose(gtsam.Pose2(30.0, 0.0, turn))
+    agent = make_agent(world, 1, path[0], strategy=NoExchange())
+    for k, truth in enumerate(path):
+        agent.step(k, frame=(k, float(k), world.frame(truth)), received=[], backlog=None)
+    graph, counters = agent.state.graph, agent.state.frontend.counters
+    assert counters.bridge_edges == 0 and counters.skip_edges == 0
+    assert counters.polished_again >= 4  # the first pair (no guess) and each change of turn
+    error = max(
+        np.hypot(*(graph.estimate(VertexRef(1, v))[:2] - np.array(path[v][:2])))
+        for v in range(len(path))
+    )
+    assert error < 1e-3
 
 
 def test_bad_messages_are_counted_and_dropped():

@@ -9,6 +9,8 @@ altitudes) must not ruin the trajectory. The frontend then registers the frame a
 one before the previous ("skip" edge k-2 -> k); if that fails too, it bridges k-1 -> k with a
 weak constant-velocity edge (the last good motion, with a large covariance), so the chain
 stays connected and loop or inter-robot edges can pull the vertex into place later.
+Before either, a consecutive pair that correlates well but whose polish did not converge
+(started from a turn guess the corner no longer takes) is polished again from its own answer.
 
 Every registration is guided: the expected scale is the ratio of the altitudes (each own
 frame's as its DVL measured it; a peer's as its path plans it, the peer's altitude-hold
@@ -32,6 +34,7 @@ from typing import Any
 import gtsam
 import numpy as np
 
+from uwmap.common.frames import wrap_angle
 from uwmap.common.vertex import VertexRef
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.graph import Edge, EdgeKind
@@ -60,6 +63,9 @@ UNKNOWN_MOTION_PX_PER_STEP = 64.0  # a bridge with no motion known yet: this sig
 # it closes a loop (a 1,290 px, pi rad bridge did, 20 frames after a late start)
 GAP_MAX_SIGMA_PX = 500.0
 GAP_ROTATION_SIGMA_RAD = 1.0
+BACKBONE_RETRY_KINDS = ("incremental", "skip")
+UNCONVERGED = "refinement did not converge"  # registration.pair's reason
+RETRY_MIN_ROTATION_CHANGE_RAD = 0.01  # a retry from (nearly) the guess it had would repeat it
 PREPARED_CACHE = 96  # prepared frames kept (about 0.4 MB each)
 
 PrepareFn = Callable[[np.ndarray], Any]
@@ -90,6 +96,16 @@ def edge_from_registration(
     return (rel.x(), rel.y(), rel.theta()), cov, math.log(max(reg.scale, 1e-9))
 
 
+def _worth_polishing_again(reg: Any, guess: tuple[float, float] | None, gate: float | None) -> bool:
+    """Whether an untrusted registration failed only for not converging, at a correlation
+    the gate trusts, from a start other than its own answer."""
+    if reg.trusted or reg.reason != UNCONVERGED or reg.quality < (gate or MIN_NCC):
+        return False
+    if guess is None:
+        return True
+    return abs(wrap_angle(reg.rotation_rad - guess[0])) > RETRY_MIN_ROTATION_CHANGE_RAD
+
+
 @dataclass
 class FrontendCounters:
     registrations: int = 0
@@ -100,6 +116,7 @@ class FrontendCounters:
     scale_inconsistent: int = 0
     motion_checked: int = 0  # trusted below the default gate, being where the motion said
     motion_disagrees: int = 0  # ... or not, and so refused
+    polished_again: int = 0  # consecutive pairs registered again from their unconverged fit
     skip_edges: int = 0
     bridge_edges: int = 0
     gap_bridges: int = 0  # own frames that came after a gap (frames missed, a late start)
@@ -200,6 +217,12 @@ class Frontend:
         gate = self.min_ncc if expected_motion is None else MOTION_CHECKED_MIN_NCC
         reg = self._register(*prepared, guess=guess, min_ncc=gate)  # None: the default
         self.counters.guided += guess is not None
+        if kind in BACKBONE_RETRY_KINDS and _worth_polishing_again(reg, guess, gate):
+            # A wrong turn guess (a lane's corner ends sooner than the constant turn rate
+            # says) can leave a well correlated answer unconverged; polished again from it,
+            # the right one converges, where a bridge would carry the corner's turn on.
+            reg = self._register(*prepared, guess=(reg.rotation_rad, reg.scale), min_ncc=gate)
+            self.counters.polished_again += 1
         if not reg.trusted:
             self.counters.untrusted += 1
             return Proposal(None, "untrusted")
