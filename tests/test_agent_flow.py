@@ -202,6 +202,39 @@ def test_a_corner_the_turn_guess_misses_is_registered_not_bridged():
     assert error < 1e-3
 
 
+class NeverConvergesWorld(FakeWorld):
+    """One consecutive pair keeps its (right) answer unconverged whatever the start."""
+
+    def register(self, ref_id, mov_id, guess=None, min_ncc=None):
+        reg = super().register(ref_id, mov_id)
+        if (ref_id, mov_id) == (4, 5):
+            return dataclasses.replace(
+                reg, trusted=False, reason="refinement did not converge", quality=0.98
+            )
+        return reg
+
+
+def test_a_bridge_carries_a_well_correlated_unconverged_fit_not_the_last_motion():
+    world = NeverConvergesWorld()
+    world.bad = {(3, 5)}  # no skip either
+    turns = [0.0] * 4 + [0.4, 0.0, 0.0, 0.0]  # 4 -> 5 turns, the motion before it did not
+    pose, path = gtsam.Pose2(100, 100, 0.0), []
+    for turn in turns:
+        path.append((pose.x(), pose.y(), pose.theta()))
+        pose = pose.compose(gtsam.Pose2(30.0, 0.0, turn))
+    agent = make_agent(world, 1, path[0], strategy=NoExchange())
+    for k, truth in enumerate(path):
+        agent.step(k, frame=(k, float(k), world.frame(truth)), received=[], backlog=None)
+    counters = agent.state.frontend.counters
+    assert counters.bridge_edges == 1 and counters.unconverged_bridges == 1
+    graph = agent.state.graph
+    error = max(
+        np.hypot(*(graph.estimate(VertexRef(1, v))[:2] - np.array(path[v][:2])))
+        for v in range(len(path))
+    )
+    assert error < 1e-3  # the last motion, carried on, misses the turn and all after it
+
+
 def test_bad_messages_are_counted_and_dropped():
     world = FakeWorld()
     agent = make_agent(world, 1, (100.0, 100.0, 0.0))

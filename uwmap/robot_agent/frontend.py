@@ -7,7 +7,8 @@ received), prepares them on demand through a small cache, and turns registration
 A bad consecutive registration (untrusted, or its scale disagrees with the known
 altitudes) must not ruin the trajectory. The frontend then registers the frame against the
 one before the previous ("skip" edge k-2 -> k); if that fails too, it bridges k-1 -> k with a
-weak constant-velocity edge (the last good motion, with a large covariance), so the chain
+weak edge (the last good motion, or the pair's fit if it correlated well but its polish did not
+converge, with a large covariance), so the chain
 stays connected and loop or inter-robot edges can pull the vertex into place later.
 Before either, a consecutive pair that correlates well but whose polish did not converge
 (started from a turn guess the corner no longer takes) is polished again from its own answer.
@@ -66,6 +67,7 @@ GAP_ROTATION_SIGMA_RAD = 1.0
 BACKBONE_RETRY_KINDS = ("incremental", "skip")
 UNCONVERGED = "refinement did not converge"  # registration.pair's reason
 RETRY_MIN_ROTATION_CHANGE_RAD = 0.01  # a retry from (nearly) the guess it had would repeat it
+UNCONVERGED_MAX_LOG_SCALE_ERROR = 0.05  # log; consecutive frames' altitudes are measured
 PREPARED_CACHE = 96  # prepared frames kept (about 0.4 MB each)
 
 PrepareFn = Callable[[np.ndarray], Any]
@@ -119,6 +121,7 @@ class FrontendCounters:
     polished_again: int = 0  # consecutive pairs registered again from their unconverged fit
     skip_edges: int = 0
     bridge_edges: int = 0
+    unconverged_bridges: int = 0  # ... of which carry an unconverged fit, not the last motion
     gap_bridges: int = 0  # own frames that came after a gap (frames missed, a late start)
     no_frame: int = 0  # candidates without a frame yet (a vertex placed before its frame)
 
@@ -132,6 +135,9 @@ class Proposal:
     measurement: tuple[float, float, float, float, np.ndarray] | None = field(
         default=None, repr=False
     )  # (dx, dy, rotation, log_scale, 4x4 covariance) as registered, for the Update
+    # a well correlated answer whose polish did not converge: no edge, but a better mean
+    # for a bridge than the last motion (its x, y, theta as an edge's measurement)
+    unconverged: tuple[float, float, float] | None = None
 
 
 class Frontend:
@@ -225,7 +231,7 @@ class Frontend:
             self.counters.polished_again += 1
         if not reg.trusted:
             self.counters.untrusted += 1
-            return Proposal(None, "untrusted")
+            return Proposal(None, "untrusted", unconverged=self._unconverged(reg, s_ref, s_mov))
         if self.covariance_scale != 1.0:
             reg = dataclasses.replace(
                 reg, covariance=np.asarray(reg.covariance) * self.covariance_scale
@@ -257,6 +263,22 @@ class Frontend:
         raw = (reg.dx_px * to_planned, reg.dy_px * to_planned, reg.rotation_rad, log_scale, raw_cov)
         return Proposal(Edge(reference, moving, kind, measurement, cov), "", raw)
 
+    def _unconverged(
+        self, reg: Any, s_ref: float, s_mov: float
+    ) -> tuple[float, float, float] | None:
+        """The measurement of an untrusted registration whose only fault is a polish that
+        did not converge, at the default gate's correlation and the altitudes' scale."""
+        if reg.reason != UNCONVERGED or reg.quality < (self.min_ncc or MIN_NCC):
+            return None
+        measurement, _, log_scale = edge_from_registration(reg, reference_scale=s_ref)
+        if abs(log_scale - math.log(s_mov / s_ref)) > UNCONVERGED_MAX_LOG_SCALE_ERROR:
+            return None
+        if self._last_motion is not None:  # as far as the last step, within a bridge's sigma
+            travel = math.hypot(*self._last_motion[:2])
+            if abs(math.hypot(*measurement[:2]) - travel) > BRIDGE_SIGMAS[0] + 0.3 * travel:
+                return None
+        return measurement
+
     def own_frame(
         self, vertex: int, image: np.ndarray, altitude_scale: float | None = None
     ) -> tuple[Proposal, list[str]]:
@@ -284,6 +306,7 @@ class Frontend:
             self._last_motion = proposal.edge.measurement
             return proposal, failures
         failures.append(proposal.reason)
+        unconverged = proposal.unconverged
         before = VertexRef(self.robot, vertex - 2)
         if before in self.frames:
             twice = None
@@ -298,7 +321,8 @@ class Frontend:
                 return proposal, failures
             failures.append(proposal.reason)
         self.counters.bridge_edges += 1
-        return self._bridge(prev, ref), failures
+        self.counters.unconverged_bridges += unconverged is not None
+        return self._bridge(prev, ref, motion=unconverged), failures
 
     def _across_gap(self, last: int | None, ref: VertexRef) -> Proposal:
         """The edge to own frame ``ref`` when the frames before it are missing (the process
@@ -315,13 +339,20 @@ class Frontend:
         self.counters.bridge_edges += 1
         return self._bridge(origin, ref, steps=ref.vertex - origin.vertex)
 
-    def _bridge(self, prev: VertexRef, ref: VertexRef, steps: int = 1) -> Proposal:
-        """A weak constant-velocity edge prev -> ref, ``steps`` frames apart (the last good
-        motion; across a gap with none known, uncertain by half a frame per step, up to
-        ``GAP_MAX_SIGMA_PX``)."""
+    def _bridge(
+        self,
+        prev: VertexRef,
+        ref: VertexRef,
+        steps: int = 1,
+        motion: tuple[float, float, float] | None = None,
+    ) -> Proposal:
+        """A weak edge prev -> ref, ``steps`` frames apart: ``motion`` if given (one step's),
+        else constant velocity (the last good motion; across a gap with none known,
+        uncertain by half a frame per step, up to ``GAP_MAX_SIGMA_PX``)."""
         known = self._last_motion is not None or steps == 1
-        step_motion = self._last_motion or (0.0, 0.0, 0.0)
-        motion = tuple(steps * value for value in step_motion)
+        if motion is None:
+            step_motion = self._last_motion or (0.0, 0.0, 0.0)
+            motion = tuple(steps * value for value in step_motion)
         travel = math.hypot(motion[0], motion[1])
         sx, sy, st = BRIDGE_SIGMAS
         unknown = 0.0 if known else min(GAP_MAX_SIGMA_PX, steps * UNKNOWN_MOTION_PX_PER_STEP)
