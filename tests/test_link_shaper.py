@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from uwmap.common.errors import MissionError
-from uwmap.common.wire import PRIORITY_BULK, PRIORITY_GRAPH, BacklogReport, Envelope
+from uwmap.common.wire import BROADCAST, PRIORITY_BULK, PRIORITY_GRAPH, BacklogReport, Envelope
 from uwmap.link_shaper.factory import shaper_from_link_config
 from uwmap.link_shaper.shaper import LinkShaper
 from uwmap.link_shaper.stats_wire import StatsReport
@@ -298,9 +298,12 @@ def test_backlog_reports_split_a_shared_channel_among_peers() -> None:
     shaper.offer(1, env(1, 3, 400))
     report = next(r for r in shaper.advance(1, 1.0).backlogs if r.robot == 1)
     # 600 B/s shared by 4 robots, robot 1's turn split among its 3 peers; each message
-    # still queued (the first is on the air) counted once, under its own destination
-    assert {c.peer: c.queued_bytes for c in report.channels} == {2: 1000, 3: 400, 4: 0}
-    assert all(c.capacity_bytes_per_step == 50 for c in report.channels)
+    # still queued (the first is on the air) counted once, under its own destination; and
+    # the broadcast entry: all robot 1 holds there, its whole turn of the line
+    queued = {c.peer: c.queued_bytes for c in report.channels}
+    assert queued == {BROADCAST: 1400, 2: 1000, 3: 400, 4: 0}
+    capacity = {c.peer: c.capacity_bytes_per_step for c in report.channels}
+    assert capacity == {BROADCAST: 150, 2: 50, 3: 50, 4: 50}
 
 
 def test_backlog_reports_of_a_hub_count_the_spoke_channel_once() -> None:
@@ -358,10 +361,10 @@ def test_tdma_default_slot_is_one_frame_and_reports_the_slot_share() -> None:
     slot_s = 256 * 8 / 4800 + 0.1
     report = next(r for r in shaper.advance(1, 1.0).backlogs if r.robot == 2)
     share = 256 / (4 * slot_s)  # a frame per cycle of 4 slots
-    assert [c.peer for c in report.channels] == [1, 3, 4]
-    assert all(
-        c.capacity_bytes_per_step == pytest.approx(share / 3, rel=1e-6) for c in report.channels
-    )
+    assert [c.peer for c in report.channels] == [BROADCAST, 1, 3, 4]
+    whole, *per_peer = report.channels
+    assert whole.capacity_bytes_per_step == pytest.approx(share, rel=1e-6)  # a broadcast's
+    assert all(c.capacity_bytes_per_step == pytest.approx(share / 3, rel=1e-6) for c in per_peer)
 
 
 def test_tdma_graph_update_goes_first_in_the_next_slot() -> None:

@@ -166,7 +166,9 @@ def new_boot_id() -> int:
 
 @dataclass(frozen=True)
 class ChannelBacklog:
-    """One of a robot's channels as the shaper sees it at the end of a step."""
+    """One of a robot's channels as the shaper sees it at the end of a step: what it has
+    queued for ``peer`` and the airtime it can count on for it. On a shared channel a
+    ``BROADCAST`` entry gives all the robot has queued there and its whole airtime."""
 
     peer: int
     queued_bytes: int
@@ -210,12 +212,17 @@ class BacklogReport:
 PRIORITY_GRAPH = 0  # graph updates: never wait behind images
 PRIORITY_BULK = 1  # images
 ENVELOPE_VERSION = 1
+# An envelope's dst for every other robot at once: only on a channel the whole team hears
+# (the shared topology), where the shaper delivers one transmission to each robot. Robot
+# ids start at 1, so no robot is it. In a backlog report, the robot's whole airtime there.
+BROADCAST = 0
 
 
 @dataclass(frozen=True)
 class Envelope:
-    """A message handed to the modem: who sends it to whom, in which order, how urgent.
-    The payload is opaque to the link shaper."""
+    """A message handed to the modem: who sends it to whom (``BROADCAST``: every robot
+    that hears the channel), in which order, how urgent. The payload is opaque to the
+    link shaper."""
 
     src: int
     dst: int

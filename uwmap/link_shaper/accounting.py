@@ -23,6 +23,7 @@ REFUSE_REASONS: tuple[str, ...] = (
     "src_mismatch",
     "unknown_dst",
     "oversized",
+    "no_broadcast",  # a broadcast on a topology whose channels do not reach every robot
 )
 REASON_CODE = {reason: code for code, reason in enumerate(REFUSE_REASONS)}
 

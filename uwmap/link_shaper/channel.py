@@ -8,6 +8,12 @@ sender before any image (round robin among senders within a class), so graph upd
 wait at most for the one fragment already on the air. A fragment hit by loss or an
 outage still uses its airtime; the message is lost when its last fragment is through.
 
+A broadcast (dst ``BROADCAST``) is one transmission that every other robot of the channel
+receives: its airtime is spent once, and each receiver's modem draws its own loss for each
+fragment (in robot-id order, from the channel's stream) and hears it after its own
+propagation delay. It counts as delivered once its last copy is out of the water, if some
+receiver heard it, and as lost if none did.
+
 With a TDMA ``schedule`` (half duplex only) each robot has a line of its own that is on
 the air only in the robot's slots (``tdma``); the slots never overlap, so the channel
 still carries at most its rate.
@@ -18,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from uwmap.common.wire import BROADCAST
 from uwmap.link_shaper.accounting import Counters
 from uwmap.link_shaper.impairments import LossModel, NoLoss, Outage, in_outage
 from uwmap.link_shaper.queues import PRIORITIES, DropPolicy, Message, SenderQueue
@@ -42,9 +49,12 @@ class _Transmitter:
 
 @dataclass
 class ChannelResult:
-    """Messages that finished this channel's hop at this advance."""
+    """What this channel's hop gave at this advance: the copies that reached a receiver
+    (message, receiver), the messages done with (every copy out of the water, in that
+    order) and those lost."""
 
-    delivered: list[Message] = field(default_factory=list)
+    delivered: list[tuple[Message, int]] = field(default_factory=list)
+    completed: list[Message] = field(default_factory=list)
     lost: list[Message] = field(default_factory=list)
 
 
@@ -87,7 +97,7 @@ class Channel:
         own_lines = duplex == "full" or self.schedule is not None
         groups = [(r,) for r in robots] if own_lines else [robots]
         self._transmitters = [self._transmitter(g, start_s) for g in groups]
-        self._in_water: list[tuple[float, Message]] = []  # (due time, message)
+        self._in_water: list[tuple[float, Message, int]] = []  # (due time, message, receiver)
         self.counters = Counters()
 
     def _transmitter(self, senders: tuple[int, ...], start_s: float) -> _Transmitter:
@@ -122,8 +132,9 @@ class Channel:
 
     def queued(self) -> tuple[int, int]:
         """(bytes, messages) held by the senders' queues and still in the water."""
-        size = sum(q.bytes for q in self.queues.values()) + sum(m.size for _, m in self._in_water)
-        return size, sum(len(q) for q in self.queues.values()) + len(self._in_water)
+        water = {id(m): m for _, m, _ in self._in_water}  # a broadcast's copies count once
+        size = sum(q.bytes for q in self.queues.values()) + sum(m.size for m in water.values())
+        return size, sum(len(q) for q in self.queues.values()) + len(water)
 
     def offer(self, message: Message, sender: int) -> tuple[str, list[Message]]:
         """Hand ``message`` to ``sender``'s modem. Returns (outcome, evicted) where outcome
@@ -150,12 +161,16 @@ class Channel:
                 self._serve_slots(tx, t_s, result)
             else:
                 self._serve(tx, t_s, result)
-        arrived = [(due, m) for due, m in self._in_water if due <= t_s + _DUE_EPS_S]
+        arrived = [item for item in self._in_water if item[0] <= t_s + _DUE_EPS_S]
         if arrived:
-            self._in_water = [(due, m) for due, m in self._in_water if due > t_s + _DUE_EPS_S]
-            for _, message in sorted(arrived, key=lambda item: item[0]):
-                self.counters.add("delivered", message.size)
-                result.delivered.append(message)
+            self._in_water = [item for item in self._in_water if item[0] > t_s + _DUE_EPS_S]
+            still = {id(m) for _, m, _ in self._in_water}
+            for _, message, receiver in sorted(arrived, key=lambda item: item[0]):
+                result.delivered.append((message, receiver))
+                if id(message) not in still:  # its last copy
+                    still.add(id(message))
+                    self.counters.add("delivered", message.size)
+                    result.completed.append(message)
         return result
 
     def _serve(self, tx: _Transmitter, t_s: float, result: ChannelResult) -> None:
@@ -248,21 +263,30 @@ class Channel:
         assert message is not None
         tx.current = None
         message.on_air = False
-        # Draw the loss for every fragment, even in an outage, to keep the stream aligned.
-        lost = self.loss.lost()
-        if lost or in_outage(self.outages, start_s, end_s):
+        hop = message.hop
+        broadcast = hop.receiver == BROADCAST
+        receivers = [r for r in self.robots if r != hop.sender] if broadcast else [hop.receiver]
+        # Draw the loss for every fragment, even in an outage, to keep the stream aligned;
+        # a broadcast's receivers each draw their own.
+        outage = in_outage(self.outages, start_s, end_s)
+        for receiver in receivers:
+            if self.loss.lost() or outage:
+                message.lost_to.add(receiver)
+        if not broadcast and message.lost_to:
             message.lost = True
         message.next_fragment += 1
         if message.next_fragment < len(message.fragments):
             return
-        hop = message.hop
         self.queues[hop.sender].pop_head(message)
-        if message.lost:
+        heard = [r for r in receivers if r not in message.lost_to]
+        if not heard:
+            message.lost = True
             self.counters.add("lost", message.size)
             result.lost.append(message)
             return
-        due = end_s + (self.delay(hop.sender, hop.receiver) if self.delay else 0.0)
-        self._in_water.append((due, message))
+        for receiver in heard:
+            due = end_s + (self.delay(hop.sender, receiver) if self.delay else 0.0)
+            self._in_water.append((due, message, receiver))
 
     def start(self, t_s: float) -> None:
         """Start the budget at mission time ``t_s`` (before the first tick, nothing accrues)."""

@@ -44,6 +44,7 @@ class Message:
     next_fragment: int = 0
     lost: bool = False
     on_air: bool = False  # one of its fragments is being transmitted
+    lost_to: set[int] = field(default_factory=set)  # a broadcast: receivers that missed it
 
     @property
     def hop(self) -> Hop:
@@ -60,6 +61,7 @@ class Message:
         self.next_fragment = 0
         self.lost = False
         self.on_air = False
+        self.lost_to = set()
 
 
 class SenderQueue:

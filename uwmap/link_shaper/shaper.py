@@ -12,6 +12,12 @@ peers it reaches over that channel, so that a channel several peers go through (
 shared one, a spoke's channel to the hub) is counted once, not once per peer. A spoke's
 messages that the hub's modem holds for their second hop still count as the spoke's, so
 that its pacing and its resend allowances see the whole route.
+
+On the shared channel an envelope addressed to ``BROADCAST`` is one transmission that each
+other robot receives (``channel``); it is offered, and delivered or lost, once. Each
+robot's report there adds a ``BROADCAST`` entry: all it has queued on the channel and its
+whole share of the airtime, which paces an agent that sends for all peers at once. A
+broadcast on a topology whose channels do not reach every robot is refused.
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from uwmap.common.errors import WireError
-from uwmap.common.wire import BacklogReport, ChannelBacklog, Envelope
+from uwmap.common.wire import BROADCAST, BacklogReport, ChannelBacklog, Envelope
 from uwmap.link_shaper.accounting import (
     KIND_PAIR,
     KIND_SHARED,
@@ -31,7 +37,7 @@ from uwmap.link_shaper.accounting import (
 from uwmap.link_shaper.channel import Channel
 from uwmap.link_shaper.queues import Message
 from uwmap.link_shaper.stats_wire import RefusalCount, StatsReport
-from uwmap.link_shaper.topology import ChannelKey, Topology
+from uwmap.link_shaper.topology import ChannelKey, Hop, Topology
 
 
 @dataclass
@@ -99,9 +105,14 @@ class LinkShaper:
             return self._refuse("unknown_src", size)
         if envelope.src != robot:
             return self._refuse("src_mismatch", size)
-        if envelope.dst not in robots:
+        if envelope.dst == BROADCAST:
+            if not self.topology.broadcasts:
+                return self._refuse("no_broadcast", size)
+            hops: tuple[Hop, ...] = (self.topology.broadcast_hop(envelope.src),)
+        elif envelope.dst not in robots:
             return self._refuse("unknown_dst", size)
-        hops = self.topology.route(envelope.src, envelope.dst)
+        else:
+            hops = self.topology.route(envelope.src, envelope.dst)
         message = Message(raw, envelope.src, envelope.dst, envelope.priority, size, hops)
         self.totals.add("offered", size)
         return self._enqueue(message, 0)
@@ -148,12 +159,14 @@ class LinkShaper:
                 result = self.channels[key].advance(t_s)
                 for message in result.lost:
                     self.totals.add("lost", message.size)
-                for message in result.delivered:
+                for message, receiver in result.delivered:
+                    if message.hop_index + 1 == len(message.hops):
+                        output.deliveries.append((receiver, message.envelope))
+                for message in result.completed:
                     if message.hop_index + 1 < len(message.hops):
                         relayed.append(message)
                     else:
                         self.totals.add("delivered", message.size)
-                        output.deliveries.append((message.dst, message.envelope))
             for message in relayed:
                 self._enqueue(message, message.hop_index + 1)
         self._now_s = t_s if previous is None else max(previous, t_s)
@@ -183,6 +196,10 @@ class LinkShaper:
                 for peer in peers:
                     ahead = queued.get(peer, 0) + onward.get((robot, peer), 0)
                     channels.append(ChannelBacklog(peer, ahead, capacity))
+                if self.topology.broadcasts:  # the whole line, for all it sends there
+                    whole = capacity if self.unlimited else capacity * len(peers)
+                    everything = channel.queues[robot].bytes
+                    channels.append(ChannelBacklog(BROADCAST, everything, whole))
             channels.sort(key=lambda c: c.peer)
             reports.append(BacklogReport(robot, step, delivered[robot], tuple(channels)))
         return reports

@@ -3,7 +3,8 @@
 - ``mesh``: one channel per robot pair; a message takes one hop.
 - ``hub``: one channel between the hub robot and each spoke; a spoke-to-spoke message
   goes spoke -> hub, then hub -> spoke, costing airtime on both channels.
-- ``shared``: one channel for all robots; everybody's traffic shares one budget.
+- ``shared``: one channel for all robots; everybody's traffic shares one budget, and a
+  message addressed to ``BROADCAST`` is one transmission every other robot receives.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from itertools import combinations
 from typing import Literal
+
+from uwmap.common.wire import BROADCAST
 
 TopologyKind = Literal["mesh", "hub", "shared"]
 ChannelKey = tuple[int, ...]  # the sorted robot ids a channel joins
@@ -70,6 +73,17 @@ class Topology:
             Hop(tuple(sorted((src, self.hub))), src, self.hub),
             Hop(tuple(sorted((self.hub, dst))), self.hub, dst),
         )
+
+    @property
+    def broadcasts(self) -> bool:
+        """Whether one transmission reaches every robot (the shared channel)."""
+        return self.kind == "shared"
+
+    def broadcast_hop(self, src: int) -> Hop:
+        """The one hop of a broadcast from ``src``: the shared channel, to ``BROADCAST``."""
+        if not self.broadcasts or src not in self.robots:
+            raise ValueError(f"no broadcast from {src} on a {self.kind} topology")
+        return Hop(tuple(sorted(self.robots)), src, BROADCAST)
 
     def first_hop(self, src: int, dst: int) -> Hop:
         return self.route(src, dst)[0]
