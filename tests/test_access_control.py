@@ -65,6 +65,25 @@ def test_every_published_key_has_one_owner() -> None:
     assert owners[KEYS.modem_stats] == [SHAPER_USER]
 
 
+def test_a_broadcast_goes_on_its_senders_own_key_and_only_from_it() -> None:
+    """A broadcast has no key of its own: it is an envelope on the sender's tx key (the
+    one key a robot may put on), taken only from the key of the robot it names, and it
+    reaches the others on their rx keys, which only the shaper puts on."""
+    from uwmap.common.wire import BROADCAST, PRIORITY_GRAPH, Envelope
+    from uwmap.link_shaper.factory import shaper_from_link_config
+    from uwmap.mission.model import LinkConfig
+
+    keys = {key for grant in grants(KEYS, ROBOTS).values() for key in grant.put}
+    assert not any("broadcast" in key for key in keys)
+    shaper = shaper_from_link_config(LinkConfig(topology="shared"), ROBOTS, 1.0)
+    shaper.advance(0, 0.0)
+    raw = Envelope(2, BROADCAST, 0, PRIORITY_GRAPH, b"b" * 20).encode()
+    assert shaper.offer(1, raw) == "src_mismatch"  # robot 1's key, robot 2's name
+    assert shaper.offer(None, raw) == "unknown_src"  # a key that names no robot
+    assert shaper.offer(2, raw) == "queued"
+    assert sorted(dst for dst, _ in shaper.advance(1, 1.0).deliveries) == [1, 3]
+
+
 def test_the_acl_denies_by_default_and_allows_per_user_on_ingress() -> None:
     acl = acl_config(KEYS, ROBOTS)
     assert acl["enabled"] is True and acl["default_permission"] == "deny"

@@ -15,6 +15,7 @@ import pytest
 
 from uwmap.common.errors import WireError
 from uwmap.common.wire import (
+    BROADCAST,
     BacklogReport,
     Bundle,
     CameraFrame,
@@ -27,6 +28,7 @@ from uwmap.common.wire import (
 from uwmap.launch.run import mission_for_strategy
 from uwmap.mission.random_mission import random_mission
 from uwmap.mosaic_source.world import World
+from uwmap.robot_agent import reliable as R
 from uwmap.robot_agent.build import build_agent
 from uwmap.robot_agent.resume import shaper_reply, source_reply
 
@@ -91,6 +93,22 @@ SAMPLES = {
         ).encode()
     ],
 }
+
+
+def _link_payload(data: bytes) -> None:
+    """A link payload of the reliable streams, and of a repair within a message."""
+    received = R.decode(data)
+    if received.segment is not None:
+        R.parse_repair(received.segment.body)
+
+
+SAMPLES["link_payload"] = [
+    R.Segment(9, 0, 2, b"body").encode(R.Ack(3, ((5, 7),))),
+    R.Segment(70000, 1, 2, b"half").encode_broadcast(floor=69990),
+    R.Segment(4, 0, 1, R.repair(12, b"\x02update")).encode_broadcast(),
+    R.acks_alone(R.Ack(2), R.Ack(8, ((10, 12), (14, 15)))),
+    R.acks_alone(None, R.Ack(1)),
+]
 DECODERS = {
     "clock": ClockTick.decode,
     "camera": CameraFrame.decode,
@@ -100,6 +118,7 @@ DECODERS = {
     "envelope": Envelope.decode,
     "missed_frames": lambda data: source_reply(data, 1),
     "missed_deliveries": lambda data: shaper_reply(data, 1),
+    "link_payload": _link_payload,
 }
 
 
@@ -128,11 +147,12 @@ def test_every_decoder_survives_a_hundred_thousand_mutations(path):
     assert _decode_all(path, SLOW)
 
 
-def _peer_traffic() -> tuple[object, list[bytes], World]:
+def _peer_traffic(topology: str = "mesh") -> tuple[object, list[bytes], World]:
     """A two-robot mission: robot 2's real envelopes to robot 1 (Start, Updates, Images),
-    and the world to give robot 1 its own frames."""
+    and the world to give robot 1 its own frames; on the shared channel, broadcasts."""
     base = random_mission(4, robots=2, scene_size_px=(1024, 768), max_frames=30)
     data = base.model_dump()
+    data["link"]["topology"] = topology
     for robot in data["robots"]:  # both from the start, crossing the same ground
         robot["path"].update(start_step=0, frames=30)
     data["robots"][1]["path"] = dict(data["robots"][0]["path"])
@@ -150,8 +170,8 @@ def _peer_traffic() -> tuple[object, list[bytes], World]:
     return mission, sent, world
 
 
-def _agent_under_fire(cases: int) -> dict[str, int]:
-    mission, sent, world = _peer_traffic()
+def _agent_under_fire(cases: int, topology: str = "mesh") -> dict[str, int]:
+    mission, sent, world = _peer_traffic(topology)
     assert sent
     receiver = build_agent(mission, 1)
     rng = np.random.default_rng(11)
@@ -175,6 +195,13 @@ def _agent_under_fire(cases: int) -> dict[str, int]:
 def test_an_agent_takes_mutated_peer_traffic_without_harm():
     bad = _agent_under_fire(FAST)
     assert sum(bad.values()) > 0, bad  # turned away, by reason
+
+
+def test_an_agent_takes_mutated_broadcasts_without_harm():
+    mission, sent, _ = _peer_traffic("shared")
+    assert any(Envelope.decode(raw).dst == BROADCAST for raw in sent)  # they are broadcasts
+    bad = _agent_under_fire(FAST, "shared")
+    assert sum(bad.values()) > 0, bad
 
 
 @pytest.mark.slow

@@ -27,7 +27,7 @@ import numpy as np
 from uwmap.common.errors import WireError
 from uwmap.common.frames import wrap_angle
 from uwmap.common.vertex import VertexRef
-from uwmap.common.wire import BacklogReport, Envelope
+from uwmap.common.wire import BROADCAST, BacklogReport, Envelope
 from uwmap.robot_agent import reliable as R
 from uwmap.robot_agent import updates as U
 from uwmap.robot_agent.codec import MessageCodec, encode_jpeg
@@ -46,7 +46,7 @@ from uwmap.robot_agent.odometry import PeerChain, backbone_parent
 from uwmap.robot_agent.outbox import GRAPH_SHARE, ChannelState, Outbox
 from uwmap.robot_agent.pose import camera_angle_from_heading
 from uwmap.robot_agent.state import AgentState
-from uwmap.robot_agent.strategy import ExchangeStrategy
+from uwmap.robot_agent.strategy import ExchangeStrategy, note_sent
 
 LOOP_MIN_GAP = 5  # frames this close along the own path are neighbours, not loops
 LOOP_CANDIDATES = 2  # registrations per new frame against older own frames
@@ -84,6 +84,7 @@ class RobotAgent:
         min_ncc: float | None = None,
         compass_sigma_rad: float | None = None,
         team_key: bytes | None = None,
+        broadcast: bool = False,
         prepare: PrepareFn | None = None,
         register: RegisterFn | None = None,
     ) -> None:
@@ -126,6 +127,7 @@ class RobotAgent:
                 default_capacity_bytes_per_step=default_capacity_bytes_per_step,
                 frame_bytes=frame_bytes,
                 team_key=team_key,
+                broadcast=broadcast,
             ),
         )
         self.state.graph.set_prior(VertexRef(robot, 0), start_pose)
@@ -338,6 +340,11 @@ class RobotAgent:
             payloads.append(self.exchange_view.message(pick.vertex, reduction))
             self.step_images_sent.append((ref, peer))
             s.sent_images.add(ref)
+            if s.outbox.broadcast:  # every peer hears it: none is to be sent it again
+                xy = s.graph.estimate(ref)
+                for other in s.peers:
+                    if other != peer and xy is not None:
+                        note_sent(s.strategy, other, pick.vertex, (float(xy[0]), float(xy[1])))
         return payloads
 
     def _image_message(self, ref: VertexRef, reduction: int) -> ImageMessage:
@@ -361,7 +368,7 @@ class RobotAgent:
             except WireError as exc:
                 s.counters.bad_messages[exc.reason] += 1
                 continue
-            if envelope.dst != s.robot:
+            if envelope.dst not in (s.robot, BROADCAST):
                 s.counters.bad_messages["wrong_destination"] += 1
             elif envelope.src not in s.peers:
                 s.counters.bad_messages["unknown_sender"] += 1
@@ -370,7 +377,8 @@ class RobotAgent:
         envelopes.sort(key=lambda e: (e.src, e.seq))
         for envelope in envelopes:
             try:
-                message = s.outbox.take(envelope.src, envelope.payload, s.step)
+                broadcast = envelope.dst == BROADCAST
+                message = s.outbox.take(envelope.src, envelope.payload, s.step, broadcast=broadcast)
                 if message is not None:
                     self._handle(envelope.src, self.codec.decode(message))
             except WireError as exc:

@@ -134,6 +134,7 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         min_ncc=mission.registration.min_ncc,
         compass_sigma_rad=compass_sigma_rad(mission),
         team_key=team_key(mission),
+        broadcast=mission.link.topology == "shared",  # one transmission reaches every peer
         **registration,  # type: ignore[arg-type]
     )
 

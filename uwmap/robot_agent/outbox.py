@@ -16,6 +16,17 @@ it. The strategy is asked for an image at most once per peer and step, when no i
 segment to that peer is waiting. Acknowledgements ride on the first segment to a peer, or
 go alone (tiny, graph priority) when nothing else does.
 
+On a channel the whole team hears (``broadcast``: the shared topology) a message for every
+peer goes once, on the agent's broadcast stream (``reliable.BroadcastSendStream``), in
+envelopes addressed to ``BROADCAST``, and every peer takes it; a message for some peers
+only (and a broadcast one repaired for a peer) goes on that peer's stream. Identical
+messages queued for each peer in one step (an edge, the chain a peer needs to place it)
+are gathered into one for all when the step's sending starts. All of it is paced as one
+line: the robot's airtime on the channel (the shaper's ``BROADCAST`` backlog entry),
+with the same policy, the broadcast stream's classes sharing it 2 : 1 and the strategy
+asked for one image a step for the team, for each peer in turn until one gives one.
+Acks owed to a peer (of its stream to us, of its broadcast) go alone to it, in one payload.
+
 With a team key, every payload ends in a ``MAC_BYTES`` HMAC-SHA256 of the sender, the
 receiver and the payload, truncated: a payload that does not carry it is refused
 (``bad_mac``) before anything else reads it, so a forger without the key cannot inject a
@@ -33,7 +44,7 @@ from collections.abc import Callable, Hashable, Iterable
 from dataclasses import dataclass, field
 
 from uwmap.common.errors import WireError
-from uwmap.common.wire import PRIORITY_BULK, PRIORITY_GRAPH, Envelope
+from uwmap.common.wire import BROADCAST, PRIORITY_BULK, PRIORITY_GRAPH, Envelope
 from uwmap.robot_agent import reliable as R
 
 HORIZON_STEPS = 4.0  # how much the shaper may hold for one peer, in steps of capacity
@@ -63,7 +74,9 @@ class OutboxCounters:
     resent_msgs: int = 0  # segments sent again
     acks_sent: int = 0  # acks alone
     recovery_bytes: int = 0  # what recovery costs: resent segments, ack blocks, acks alone
-    bytes_by_peer: dict[int, int] = field(default_factory=dict)
+    bytes_by_peer: dict[int, int] = field(default_factory=dict)  # BROADCAST: to all at once
+    broadcast_messages: int = 0  # messages that went once for every peer
+    repaired_msgs: int = 0  # broadcast messages a peer got over its own stream instead
 
 
 # (peer, how many images fit) -> image payloads to send to that peer now
@@ -82,8 +95,10 @@ class Outbox:
         horizon_steps: float = HORIZON_STEPS,
         frame_bytes: int = DEFAULT_FRAME_BYTES,
         team_key: bytes | None = None,
+        broadcast: bool = False,
     ) -> None:
         self.robot = robot
+        self.broadcast = broadcast  # the whole team hears each transmission
         self.team_key = team_key  # None: payloads go unauthenticated
         self.peers = sorted(peers)
         self.default_capacity = default_capacity_bytes_per_step
@@ -92,11 +107,24 @@ class Outbox:
         body = frame_bytes - R.SEGMENT_HEADER_BYTES - R.MAX_ACK_BYTES - mac
         self.send = {p: R.SendStream(body_bytes=max(body, 16)) for p in self.peers}
         self.receive = {p: R.ReceiveStream() for p in self.peers}
+        # the peers' broadcast streams (heard on a shared channel), and our own
+        self.receive_broadcast = {p: R.BroadcastReceiveStream() for p in self.peers}
+        # a broadcast segment carries no ack, at most the floor; it is half a modem frame,
+        # so that what a TDMA slot of one frame has left after the graph messages and
+        # acks of the step still carries an image's segment (whole-frame segments waited
+        # for an empty slot, which a team's graph traffic seldom leaves)
+        broadcast_body = frame_bytes // 2 - R.SEGMENT_HEADER_BYTES - R.FLOOR_BYTES - mac
+        self.send_broadcast = (
+            R.BroadcastSendStream(max(broadcast_body, 16), self.peers) if broadcast else None
+        )
+        self._gathered: dict[bytes, tuple[set[int], tuple[Hashable, ...]]] = {}
+        self._image_turn = 0  # the peer the strategy is asked for first (broadcast)
         self.channels: dict[int, ChannelState] = {}
+        lines = [BROADCAST] if broadcast else self.peers
         # bytes handed over since the last report, less what the steps since drained
-        self._unreported: dict[int, float] = {p: 0 for p in self.peers}
-        self._reported: set[int] = set()  # peers with a report since the last step
-        self._class_bytes = {p: {"graph": 0.0, "bulk": 0.0} for p in self.peers}
+        self._unreported: dict[int, float] = {line: 0 for line in lines}
+        self._reported: set[int] = set()  # lines with a report since the last step
+        self._class_bytes = {p: {"graph": 0.0, "bulk": 0.0} for p in [*self.peers, BROADCAST]}
         self.graph_share = GRAPH_SHARE  # 1.0: graph messages strictly first
         self.next_seq = 0  # per-sender number of the next envelope
         self.counters = OutboxCounters()
@@ -112,9 +140,35 @@ class Outbox:
     ) -> None:
         """Queue a graph message for ``peers`` (default: every peer); ``facts``: the own
         edges it carries, by key (for what each peer has confirmed)."""
+        if self.send_broadcast is not None:
+            self._gather(payload, self.peers if peers is None else peers, facts)
+            return
         for peer in self.peers if peers is None else peers:
             self.send[peer].push(payload, "graph", facts)
             self.counters.graph_messages_sent += 1
+
+    def _gather(self, payload: bytes, peers: Iterable[int], facts: tuple[Hashable, ...]) -> None:
+        """Broadcast: hold a graph message until the step's sending, with every peer it is
+        queued for meanwhile (the same message to each peer in turn becomes one)."""
+        held, known = self._gathered.setdefault(payload, (set(), tuple(facts)))
+        held.update(p for p in peers if p in self.send)
+        if facts != known:  # another message by these bytes: the facts of both
+            self._gathered[payload] = (held, tuple(dict.fromkeys((*known, *facts))))
+
+    def _flush_gathered(self) -> None:
+        """The gathered graph messages onto the broadcast stream (for every peer) or the
+        peers' own streams, in the order they were first queued."""
+        assert self.send_broadcast is not None
+        for payload, (peers, facts) in self._gathered.items():
+            if len(peers) == len(self.peers):
+                self.send_broadcast.push(payload, "graph", facts)
+                self.counters.broadcast_messages += 1
+                self.counters.graph_messages_sent += 1
+                continue
+            for peer in sorted(peers):
+                self.send[peer].push(payload, "graph", facts)
+                self.counters.graph_messages_sent += 1
+        self._gathered.clear()
 
     def set_channels(self, channels: dict[int, ChannelState]) -> None:
         """The shaper's latest backlog report (peers it does not list keep their last).
@@ -130,7 +184,18 @@ class Outbox:
         return self.horizon_steps * self._state(peer).capacity_bytes_per_step - self._queued(peer)
 
     def pending_graph_bytes(self, peer: int) -> int:
-        return self.send[peer].queued_bytes("graph")
+        """Graph bytes waiting for airtime that ``peer`` is to get (broadcast: those to
+        every peer as well, and those gathered for it this step; not those gathered for
+        others, so that each peer in turn sees the same and is told the same)."""
+        own = self.send[peer].queued_bytes("graph")
+        if self.send_broadcast is None:
+            return own
+        gathered = sum(
+            len(m) + R.SEGMENT_HEADER_BYTES
+            for m, (peers, _) in self._gathered.items()
+            if peer in peers
+        )
+        return own + self.send_broadcast.queued_bytes("graph") + gathered
 
     def capacity_bytes_per_step(self, peer: int) -> float:
         """``peer``'s channel capacity as last reported (infinite on an unlimited link)."""
@@ -138,6 +203,8 @@ class Outbox:
 
     def step(self, step: int, pick_images: ImagePicker) -> list[Envelope]:
         """The envelopes to hand the modem at ``step``, in order."""
+        if self.send_broadcast is not None:
+            return self._broadcast_step(step, pick_images)
         out: list[Envelope] = []
         for peer in self.peers:
             if peer not in self._reported:
@@ -145,6 +212,107 @@ class Outbox:
             out += self._peer_step(peer, step, pick_images)
         self._reported.clear()
         return out
+
+    def _broadcast_step(self, step: int, pick_images: ImagePicker) -> list[Envelope]:
+        """Broadcast: one line for everything, by the same policy (module docstring)."""
+        stream = self.send_broadcast
+        assert stream is not None
+        if BROADCAST not in self._reported:
+            self._assume_a_step_drained(BROADCAST)
+        self._reported.clear()
+        self._flush_gathered()
+        stream.mark_due(step)
+        for peer in self.peers:
+            self.send[peer].mark_due(step)
+        out: list[Envelope] = []
+        asked = False
+        while self.budget(BROADCAST) > 0:
+            segment, peer = self._next_due_broadcast()
+            if segment is None:
+                segment, peer = self._next_new_unicast()
+            if segment is None and not self._window_full(BROADCAST):
+                if not asked and not stream.queues["bulk"]:
+                    asked = True
+                    self._ask_for_image(pick_images)
+                    self._flush_gathered()  # what the peers need to place the image
+                segment, peer = self._next_new(BROADCAST), BROADCAST
+            if segment is None:
+                break
+            self._hand(peer, segment, step, out)
+        if not out and self._queued(BROADCAST) <= 0 and self.budget(BROADCAST) > 0:
+            # an idle line: as ``_peer_step``, the oldest overdue segment goes again now
+            min_age = self._allowance_steps(BROADCAST, 0) + 1
+            while (probe := stream.probe(step, min_age)) is not None:
+                if not stream.out_of_tries(probe):
+                    self._hand(BROADCAST, probe, step, out)
+                    break
+                self._repair(probe)
+            for peer, probing in self.send.items():
+                probe = probing.probe(step, min_age) if not out else None
+                if probe is not None:
+                    self._hand(peer, probe, step, out)
+        for peer in self.peers:
+            receive, heard = self.receive[peer], self.receive_broadcast[peer]
+            if receive.ack_owed or heard.ack_owed:
+                ack = receive.ack() if receive.ack_owed else None
+                payload = R.acks_alone(ack, heard.ack() if heard.ack_owed else None)
+                self.counters.acks_sent += 1
+                self.counters.recovery_bytes += len(payload) + Envelope.HEADER_BYTES
+                out.append(self._envelope(peer, PRIORITY_GRAPH, payload))
+        return out
+
+    def _next_due_broadcast(self) -> tuple[R.Segment | None, int]:
+        """The next segment due again: of the broadcast (a peer still without it after
+        ``BROADCAST_TRIES`` is given its message over its own stream instead), then of
+        the peers' streams."""
+        stream = self.send_broadcast
+        assert stream is not None
+        while (segment := stream.next_due()) is not None:
+            if not stream.out_of_tries(segment):
+                return segment, BROADCAST
+            self._repair(segment)
+        for peer in self.peers:
+            segment = self.send[peer].next_due()
+            if segment is not None:
+                return segment, peer
+        return None, BROADCAST
+
+    def _repair(self, segment: R.Segment) -> None:
+        """The peers still without ``segment`` after its broadcast tries get its message
+        over their own streams."""
+        assert self.send_broadcast is not None
+        tracker, peers = self.send_broadcast.give_up(segment)
+        for peer in peers:
+            repaired = R.repair(tracker.first, tracker.message)
+            self.send[peer].push(repaired, tracker.cls, tracker.facts)
+            self.counters.repaired_msgs += 1
+
+    def _next_new_unicast(self) -> tuple[R.Segment | None, int]:
+        """The next first transmission on a peer's own stream (a message for some peers
+        only, a repair): they go ahead of the broadcast's new ones, being few."""
+        for peer in self.peers:
+            stream = self.send[peer]
+            waiting = stream.queues["graph"] or stream.queues["bulk"]
+            if waiting and len(stream.outstanding) < SEND_WINDOW:
+                return self._next_new(peer), peer
+        return None, BROADCAST
+
+    def _ask_for_image(self, pick_images: ImagePicker) -> None:
+        """One image for the whole team: the strategy is asked for each peer in turn,
+        from the one after the last that got one, until it gives one."""
+        stream = self.send_broadcast
+        assert stream is not None
+        n = len(self.peers)
+        for i in range(n):
+            peer = self.peers[(self._image_turn + i) % n]
+            payloads = pick_images(peer, 1)
+            if payloads:
+                self._image_turn = (self._image_turn + i + 1) % n
+                for payload in payloads:
+                    stream.push(payload, "bulk")
+                    self.counters.images_sent += 1
+                    self.counters.broadcast_messages += 1
+                return
 
     def _assume_a_step_drained(self, peer: int) -> None:
         """No word from the shaper since the last step (its report is late, as in realtime,
@@ -191,10 +359,18 @@ class Outbox:
         return out
 
     def _hand(self, peer: int, segment: R.Segment, step: int, out: list[Envelope]) -> None:
-        """Hand ``segment`` to ``peer``'s channel, with the ack we owe riding on it."""
-        stream, receive = self.send[peer], self.receive[peer]
-        ack = receive.ack() if receive.ack_owed else None
-        payload = segment.encode(ack)
+        """Hand ``segment`` to ``peer``'s channel, with the ack we owe riding on it (to
+        ``BROADCAST``: the segment of the broadcast stream, with its floor if owed)."""
+        if peer == BROADCAST:
+            stream: R.SendStream | None = self.send_broadcast
+            assert self.send_broadcast is not None
+            ack = None
+            payload = segment.encode_broadcast(self.send_broadcast.floor_owed(segment.seq))
+        else:
+            stream, receive = self.send[peer], self.receive[peer]
+            ack = receive.ack() if receive.ack_owed else None
+            payload = segment.encode(ack)
+        assert stream is not None
         allowance = self._allowance_steps(peer, len(payload))
         if stream.handed(segment, step, allowance):
             self.counters.resent_msgs += 1
@@ -211,11 +387,18 @@ class Outbox:
         """Whether ``peer`` has as many segments in flight as its acks can describe (an
         unlimited link has no window: it loses nothing and acknowledges at once)."""
         unlimited = not math.isfinite(self._state(peer).capacity_bytes_per_step)
-        return not unlimited and len(self.send[peer].outstanding) >= SEND_WINDOW
+        return not unlimited and len(self._stream(peer).outstanding) >= SEND_WINDOW
+
+    def _stream(self, peer: int) -> R.SendStream:
+        """``peer``'s stream, or the broadcast one (``BROADCAST``)."""
+        if peer == BROADCAST and self.send_broadcast is not None:
+            return self.send_broadcast
+        return self.send[peer]
 
     def _next_new(self, peer: int) -> R.Segment | None:
         """The next first transmission to ``peer``, by the airtime policy."""
-        queues, sent = self.send[peer].queues, self._class_bytes[peer]
+        stream = self._stream(peer)
+        queues, sent = stream.queues, self._class_bytes[peer]
         share = self.graph_share
         if queues["graph"] and queues["bulk"]:
             behind = sent["graph"] * (1 - share) <= sent["bulk"] * share
@@ -230,6 +413,8 @@ class Outbox:
                 sent[other] = max(sent[other], level)
         else:
             return None
+        if isinstance(stream, R.BroadcastSendStream):
+            return stream.next_new(cls)  # passing over messages all peers got as repairs
         return queues[cls].popleft()
 
     def _allowance_steps(self, peer: int, size: int) -> int:
@@ -240,12 +425,18 @@ class Outbox:
             return ACK_MARGIN_STEPS
         return 2 * math.ceil((self._queued(peer) + size) / capacity) + ACK_MARGIN_STEPS
 
+    def _line(self, peer: int) -> int:
+        """Whose report paces ``peer``: its own, or on a broadcast channel the robot's
+        whole airtime (every stream goes over that one line)."""
+        return BROADCAST if self.send_broadcast is not None else peer
+
     def _state(self, peer: int) -> ChannelState:
-        return self.channels.get(peer, ChannelState(0, self.default_capacity))
+        line = self._line(peer)
+        return self.channels.get(line, ChannelState(0, self.default_capacity))
 
     def _queued(self, peer: int) -> float:
         """Bytes at the shaper for ``peer``: as last reported, and handed over since."""
-        return self._state(peer).queued_bytes + self._unreported.get(peer, 0)
+        return self._state(peer).queued_bytes + self._unreported.get(self._line(peer), 0)
 
     def _mac(self, src: int, dst: int, payload: bytes) -> bytes:
         assert self.team_key is not None
@@ -261,37 +452,67 @@ class Outbox:
         self.counters.bytes_sent += size
         self.counters.envelopes_sent += 1
         self.counters.bytes_by_peer[peer] = self.counters.bytes_by_peer.get(peer, 0) + size
-        self._unreported[peer] = self._unreported.get(peer, 0) + size
+        line = self._line(peer)
+        self._unreported[line] = self._unreported.get(line, 0) + size
         return envelope
 
     # --- what comes in ------------------------------------------------------------
 
-    def take(self, peer: int, payload: bytes, step: int | None = None) -> bytes | None:
-        """One envelope's payload from ``peer``, received at ``step``: its ack is applied,
-        and the message its segment completes (if any) returned. Raises ``WireError`` on a
-        malformed payload, or one without the team's MAC."""
+    def take(
+        self, peer: int, payload: bytes, step: int | None = None, *, broadcast: bool = False
+    ) -> bytes | None:
+        """One envelope's payload from ``peer``, received at ``step`` (``broadcast``: the
+        envelope was addressed to every robot): its ack is applied, and the message its
+        segment completes (if any) returned. Raises ``WireError`` on a malformed payload,
+        or one without the team's MAC."""
         if self.team_key:
             body, mac = payload[:-MAC_BYTES], payload[-MAC_BYTES:]
+            dst = BROADCAST if broadcast else self.robot
             if len(payload) <= MAC_BYTES or not hmac.compare_digest(
-                mac, self._mac(peer, self.robot, body)
+                mac, self._mac(peer, dst, body)
             ):
                 raise WireError("bad_mac", f"payload from {peer} without the team's MAC")
             payload = body
         received = R.decode(payload)
+        if received.broadcast != broadcast:
+            raise WireError("wrong_destination", "a stream's segment in the other's envelope")
         if received.ack_cumulative16 is not None:
             self.send[peer].on_ack(received.ack_cumulative16, received.ack_ranges, step)
+        if received.broadcast_ack is not None:
+            if self.send_broadcast is None:
+                raise WireError("no_broadcast", f"an ack of a broadcast from {peer}")
+            self.send_broadcast.on_peer_ack(peer, *received.broadcast_ack, step)
         if received.segment is None:
             return None
-        return self.receive[peer].on_segment(received.segment)
+        if broadcast:
+            heard = self.receive_broadcast[peer]
+            message = heard.on_segment(received.segment)
+            if received.floor16 is not None:
+                heard.on_floor(received.floor16)
+            return message
+        message = self.receive[peer].on_segment(received.segment)
+        if message is None or self.send_broadcast is None:
+            return message  # repairs come only on a broadcast channel
+        repaired = R.parse_repair(message)
+        if repaired is not None:
+            return self.receive_broadcast[peer].on_repair(*repaired)
+        return message
 
     def confirmed_facts(self, peer: int) -> int:
         """Distinct own edges ``peer`` has confirmed it holds (in messages it acknowledged
-        whole; a composed Update holds the edges it composes)."""
-        return len(self.send[peer].counters.confirmed_facts)
+        whole, on its stream or the broadcast; a composed Update holds the edges it
+        composes)."""
+        facts = self.send[peer].counters.confirmed_facts
+        if self.send_broadcast is not None:
+            facts = facts | self.send_broadcast.bcounters.confirmed_facts[peer]
+        return len(facts)
 
     def unacked(self, peer: int) -> int:
         """Segments to ``peer`` not confirmed yet (queued, in flight or lost)."""
-        return self.send[peer].unacked
+        own = self.send[peer].unacked
+        if self.send_broadcast is None:
+            return own
+        return own + self.send_broadcast.unacked_by(peer)
 
     @property
     def tx_total(self) -> int:

@@ -27,6 +27,23 @@ Segment on the wire (inside an envelope's payload), little-endian:
 Segment header: 5 bytes, plus 3 to 35 when an ack rides along (3 with no hole). The type
 bytes lie apart from the codec's message types (1..5), so a stray codec message is told
 apart.
+
+On a channel the whole team hears (the ``shared`` topology) a sender also has one broadcast
+stream (``BroadcastSendStream``): one sequence space to every peer, each segment on the air
+once and taken by every peer. Each peer acknowledges it on its own, with an ack block as
+above sent to the broadcaster; a segment is outstanding, and sent again, only while some
+peer still lacks it. A peer that still lacks a segment after ``BROADCAST_TRIES`` handings
+is given the whole message over its own stream instead (a repair, tagged with the
+message's first broadcast seq so that a copy that also completes on the broadcast is
+taken once); when that leaves a peer with a hole nobody will fill, the broadcaster's
+segments carry its floor (every seq below it is settled), and the peer's cumulative
+number moves up to it.
+
+    BROADCAST_SEGMENT: type u8, seq u16, fragment index u8, fragment count u8, body
+    BROADCAST_SEGMENT_FLOOR: as BROADCAST_SEGMENT, then floor u16, then the body
+    BROADCAST_ACK (to the broadcaster): type u8, ack block of its broadcast stream
+    ACKS (to a peer): type u8, ack block of its own stream, ack block of its broadcast
+    repair (a message of the peer's own stream): REPAIR u8, first broadcast seq u16, message
 """
 
 from __future__ import annotations
@@ -34,13 +51,18 @@ from __future__ import annotations
 import math
 import struct
 from collections import deque
-from collections.abc import Hashable
+from collections.abc import Hashable, Iterable
 from dataclasses import dataclass, field
 from typing import Literal
 
 from uwmap.common.errors import WireError
 
 SEGMENT, SEGMENT_ACK, ACK = 0x10, 0x11, 0x12
+BROADCAST_SEGMENT, BROADCAST_ACK, ACKS, BROADCAST_SEGMENT_FLOOR = 0x13, 0x14, 0x15, 0x16
+REPAIR = 0x17  # first byte of a repaired broadcast message on a peer's own stream
+_FLOOR = struct.Struct("<H")
+FLOOR_BYTES = _FLOOR.size
+_REPAIR = struct.Struct("<BH")
 _SEGMENT = struct.Struct("<BHBB")
 _ACK = struct.Struct("<HB")
 _RANGE = struct.Struct("<HH")
@@ -54,6 +76,10 @@ RECEIVE_WINDOW = 4096  # segments ahead of the cumulative ack a receiver keeps
 MAX_PARTIAL_MESSAGES = 1024  # messages in reassembly per sender (memory bound)
 MAX_ALLOWANCE_STEPS = 64  # no allowance is longer
 BACKOFF_LIMIT = 4  # a retry waits at most this many times the current first allowance
+# handings of a broadcast segment before a peer still without it gets the message over its
+# own stream: a resend on the broadcast costs everyone's airtime, a repair only its own
+BROADCAST_TRIES = 3
+COMPLETED_MEMORY = 4096  # broadcast messages a receiver remembers having taken (repairs)
 
 SegmentClass = Literal["graph", "bulk"]
 
@@ -100,22 +126,38 @@ class Segment:
     count: int
     body: bytes
     cls: SegmentClass = "graph"
-    tracker: MessageTracker | None = field(default=None, compare=False, repr=False)
+    tracker: MessageTracker | BroadcastMessage | None = field(
+        default=None, compare=False, repr=False
+    )
 
     def encode(self, ack: Ack | None = None) -> bytes:
         kind = SEGMENT if ack is None else SEGMENT_ACK
         head = _SEGMENT.pack(kind, self.seq % SEQ_MODULO, self.index, self.count)
         return head + (ack.encode() if ack is not None else b"") + self.body
 
+    def encode_broadcast(self, floor: int | None = None) -> bytes:
+        """The payload of this segment of a broadcast stream, with the stream's floor
+        (every seq below it settled) when a peer needs to be told it."""
+        kind = BROADCAST_SEGMENT if floor is None else BROADCAST_SEGMENT_FLOOR
+        head = _SEGMENT.pack(kind, self.seq % SEQ_MODULO, self.index, self.count)
+        tail = b"" if floor is None else _FLOOR.pack(floor % SEQ_MODULO)
+        return head + tail + self.body
+
 
 @dataclass(frozen=True)
 class Received:
     """A decoded payload: a segment (its 16-bit seq as sent), an ack, or both. The ack's
-    ranges are offsets from its 16-bit cumulative number: (offset, length) pairs."""
+    ranges are offsets from its 16-bit cumulative number: (offset, length) pairs.
+    ``broadcast``: the segment is of the sender's broadcast stream (``floor16`` its floor,
+    if it carries one); ``broadcast_ack``: an ack of our broadcast stream, as
+    (cumulative16, ranges)."""
 
     segment: Segment | None
     ack_cumulative16: int | None
     ack_ranges: tuple[tuple[int, int], ...] = ()
+    broadcast: bool = False
+    floor16: int | None = None
+    broadcast_ack: tuple[int, tuple[tuple[int, int], ...]] | None = None
 
 
 def decode(payload: bytes) -> Received:
@@ -123,12 +165,18 @@ def decode(payload: bytes) -> Received:
     if not payload:
         raise WireError("truncated", "empty payload")
     kind = payload[0]
-    if kind == ACK:
+    if kind in (ACK, BROADCAST_ACK, ACKS):
         cumulative, ranges, end = _decode_ack(payload, 1)
+        received = Received(None, cumulative, ranges)
+        if kind == BROADCAST_ACK:
+            received = Received(None, None, broadcast_ack=(cumulative, ranges))
+        elif kind == ACKS:
+            b_cumulative, b_ranges, end = _decode_ack(payload, end)
+            received = Received(None, cumulative, ranges, broadcast_ack=(b_cumulative, b_ranges))
         if len(payload) != end:
             raise WireError("bad_length", f"ack of {len(payload)} B")
-        return Received(None, cumulative, ranges)
-    if kind not in (SEGMENT, SEGMENT_ACK):
+        return received
+    if kind not in (SEGMENT, SEGMENT_ACK, BROADCAST_SEGMENT, BROADCAST_SEGMENT_FLOOR):
         raise WireError("bad_type", f"link message type {kind}")
     if len(payload) < _SEGMENT.size:
         raise WireError("truncated", f"segment of {len(payload)} B")
@@ -136,13 +184,19 @@ def decode(payload: bytes) -> Received:
     if count == 0 or index >= count:
         raise WireError("bad_fragment", f"fragment {index} of {count}")
     offset = _SEGMENT.size
-    cumulative, ranges = None, ()
+    cumulative, ranges, floor = None, (), None
     if kind == SEGMENT_ACK:
         cumulative, ranges, offset = _decode_ack(payload, offset)
+    elif kind == BROADCAST_SEGMENT_FLOOR:
+        if len(payload) < offset + _FLOOR.size:
+            raise WireError("truncated", "broadcast floor")
+        (floor,) = _FLOOR.unpack_from(payload, offset)
+        offset += _FLOOR.size
     body = bytes(payload[offset:])
     if not body:
         raise WireError("truncated", "segment without a body")
-    return Received(Segment(seq, index, count, body), cumulative, ranges)
+    broadcast = kind in (BROADCAST_SEGMENT, BROADCAST_SEGMENT_FLOOR)
+    return Received(Segment(seq, index, count, body), cumulative, ranges, broadcast, floor)
 
 
 def _decode_ack(payload: bytes, offset: int) -> tuple[int, tuple[tuple[int, int], ...], int]:
@@ -172,6 +226,32 @@ def ack_only(ack: Ack) -> bytes:
     return bytes([ACK]) + ack.encode()
 
 
+def acks_alone(ack: Ack | None, broadcast_ack: Ack | None) -> bytes:
+    """The payload of the acks owed to one peer, sent alone: of its stream to us, of its
+    broadcast stream, or both in one payload."""
+    if broadcast_ack is None:
+        assert ack is not None
+        return ack_only(ack)
+    if ack is None:
+        return bytes([BROADCAST_ACK]) + broadcast_ack.encode()
+    return bytes([ACKS]) + ack.encode() + broadcast_ack.encode()
+
+
+def repair(first_seq: int, message: bytes) -> bytes:
+    """A broadcast message (first seq ``first_seq``) as a message of a peer's own stream."""
+    return _REPAIR.pack(REPAIR, first_seq % SEQ_MODULO) + message
+
+
+def parse_repair(message: bytes) -> tuple[int, bytes] | None:
+    """(first broadcast seq, 16 bits, the message) of a repair; None if it is none."""
+    if not message or message[0] != REPAIR:
+        return None
+    if len(message) <= _REPAIR.size:
+        raise WireError("truncated", f"repair of {len(message)} B")
+    _, first16 = _REPAIR.unpack_from(message)
+    return first16, message[_REPAIR.size :]
+
+
 # --- the sending side ---------------------------------------------------------------------
 
 
@@ -186,6 +266,7 @@ class Outstanding:
     handed_order: int  # when it was last handed, among all of the stream's handings
     tries: int = 1
     last_handed_step: int = -1
+    waiting: set[int] = field(default_factory=set)  # broadcast: peers yet to acknowledge it
 
 
 @dataclass
@@ -222,12 +303,17 @@ class SendStream:
         chunks = [message[i : i + self.body_bytes] for i in range(0, len(message), self.body_bytes)]
         if not chunks or len(chunks) > MAX_FRAGMENTS:
             raise ValueError(f"a message of {len(message)} B does not fit {MAX_FRAGMENTS} segments")
-        tracker = MessageTracker(len(chunks), tuple(facts))
+        tracker = self._tracker(message, cls, len(chunks), tuple(facts))
         for index, chunk in enumerate(chunks):
             segment = Segment(self.next_seq, index, len(chunks), chunk, cls, tracker)
             self.queues[cls].append(segment)
             self.next_seq += 1
         return len(chunks)
+
+    def _tracker(
+        self, message: bytes, cls: SegmentClass, count: int, facts: tuple[Hashable, ...]
+    ) -> MessageTracker | BroadcastMessage:
+        return MessageTracker(count, facts)
 
     def queued_bytes(self, cls: SegmentClass) -> int:
         return sum(len(s.body) + SEGMENT_HEADER_BYTES for s in self.queues[cls])
@@ -267,9 +353,7 @@ class SendStream:
         allowance_steps = max(1, allowance_steps, self.measured_allowance())
         self._handings += 1
         if entry is None:
-            self.outstanding[segment.seq] = Outstanding(
-                segment, step, step + allowance_steps, allowance_steps, self._handings, 1, step
-            )
+            self.outstanding[segment.seq] = self._new_entry(segment, step, allowance_steps)
             return False
         if self.due and self.due[0] == segment.seq:
             self.due.popleft()
@@ -284,6 +368,11 @@ class SendStream:
         self.counters.resent += 1
         self.counters.resent_bytes += size
         return True
+
+    def _new_entry(self, segment: Segment, step: int, allowance_steps: int) -> Outstanding:
+        return Outstanding(
+            segment, step, step + allowance_steps, allowance_steps, self._handings, 1, step
+        )
 
     def on_ack(
         self,
@@ -344,6 +433,157 @@ class SendStream:
         return len(self.outstanding) + sum(len(q) for q in self.queues.values())
 
 
+@dataclass(eq=False)
+class BroadcastMessage:
+    """A message of a broadcast stream: its bytes and class (for a repair), its seqs, the
+    peers it is still for (``recipients``: a peer given it as a repair leaves), and per
+    peer the segments it has not confirmed and the facts it carries."""
+
+    message: bytes
+    cls: SegmentClass
+    first: int
+    count: int
+    recipients: set[int]
+    missing: dict[int, int]
+    facts: tuple[Hashable, ...] = ()
+
+
+@dataclass
+class BroadcastCounters:
+    repairs: int = 0  # (message, peer) pairs handed to the peer's own stream instead
+    confirmed_facts: dict[int, set[Hashable]] = field(default_factory=dict)
+
+
+class BroadcastSendStream(SendStream):
+    """One sender's segments to every peer at once (a channel the whole team hears). As
+    ``SendStream``, with an acknowledgement per peer: a segment is outstanding while some
+    peer it is for has not acknowledged it, its round trip timed when the last one has."""
+
+    def __init__(self, body_bytes: int, peers: Iterable[int]) -> None:
+        super().__init__(body_bytes)
+        self.peers = tuple(sorted(peers))
+        self.bcounters = BroadcastCounters(confirmed_facts={p: set() for p in self.peers})
+        self.heard = {p: 0 for p in self.peers}  # each peer's latest cumulative number
+        self._peer_order = {p: {"graph": -1, "bulk": -1} for p in self.peers}
+
+    def _tracker(
+        self, message: bytes, cls: SegmentClass, count: int, facts: tuple[Hashable, ...]
+    ) -> BroadcastMessage:
+        missing = {p: count for p in self.peers}
+        return BroadcastMessage(message, cls, self.next_seq, count, set(self.peers), missing, facts)
+
+    def _new_entry(self, segment: Segment, step: int, allowance_steps: int) -> Outstanding:
+        entry = super()._new_entry(segment, step, allowance_steps)
+        assert isinstance(segment.tracker, BroadcastMessage)
+        entry.waiting = set(segment.tracker.recipients)
+        return entry
+
+    def next_new(self, cls: SegmentClass) -> Segment | None:
+        """The next queued segment of ``cls`` some peer still needs (a message every peer
+        was given as a repair is dropped)."""
+        queue = self.queues[cls]
+        while queue:
+            segment = queue.popleft()
+            tracker = segment.tracker
+            assert isinstance(tracker, BroadcastMessage)
+            if tracker.recipients:
+                return segment
+        return None
+
+    def on_peer_ack(
+        self,
+        peer: int,
+        cumulative16: int,
+        ranges: tuple[tuple[int, int], ...] = (),
+        step: int | None = None,
+    ) -> int:
+        """``peer``'s acknowledgement of this stream; how many segments it newly holds."""
+        if peer not in self.heard:
+            return 0
+        cumulative = unwrap(cumulative16, self.heard[peer])
+        self.heard[peer] = max(self.heard[peer], cumulative)
+        held_ranges = tuple((cumulative + o, cumulative + o + n) for o, n in ranges)
+        ack = Ack(cumulative, held_ranges)
+        order = self._peer_order[peer]
+        held = [s for s, e in self.outstanding.items() if peer in e.waiting and ack.holds(s)]
+        for seq in held:
+            entry = self.outstanding[seq]
+            order[entry.segment.cls] = max(order[entry.segment.cls], entry.handed_order)
+            self._confirm(entry, peer)
+            if not entry.waiting:
+                del self.outstanding[seq]
+                if step is not None and entry.tries == 1:
+                    self._sample_rtt(step - entry.handed_step)
+        if held and step is not None:
+            described = held_ranges[-1][1] if len(ranges) == MAX_RANGES else math.inf
+            for seq, entry in self.outstanding.items():
+                cls = entry.segment.cls
+                if peer in entry.waiting and seq < described and entry.handed_order < order[cls]:
+                    entry.due_step = min(entry.due_step, step)
+        return len(held)
+
+    def _confirm(self, entry: Outstanding, peer: int) -> None:
+        entry.waiting.discard(peer)
+        tracker = entry.segment.tracker
+        assert isinstance(tracker, BroadcastMessage)
+        if peer in tracker.missing:
+            tracker.missing[peer] -= 1
+            if tracker.missing[peer] == 0:
+                del tracker.missing[peer]
+                self.bcounters.confirmed_facts[peer].update(tracker.facts)
+
+    def out_of_tries(self, segment: Segment) -> bool:
+        """Whether ``segment``, due again, has had its handings on the broadcast."""
+        entry = self.outstanding.get(segment.seq)
+        return entry is not None and entry.tries >= BROADCAST_TRIES
+
+    def give_up(self, segment: Segment) -> tuple[BroadcastMessage, tuple[int, ...]]:
+        """The peers still without ``segment`` leave its message: they are to get it over
+        their own streams. Returns the message and those peers."""
+        tracker = segment.tracker
+        assert isinstance(tracker, BroadcastMessage)
+        entry = self.outstanding.get(segment.seq)
+        peers = tuple(sorted(entry.waiting)) if entry is not None else ()
+        for peer in peers:
+            tracker.recipients.discard(peer)
+            tracker.missing.pop(peer, None)
+            self.bcounters.repairs += 1
+        for seq in range(tracker.first, tracker.first + tracker.count):
+            other = self.outstanding.get(seq)
+            if other is None:
+                continue
+            other.waiting.difference_update(peers)
+            if not other.waiting:
+                del self.outstanding[seq]
+        if self.due and self.due[0] == segment.seq:
+            self.due.popleft()
+        return tracker, peers
+
+    def floor(self, handing: int) -> int:
+        """Every seq below it is settled: acknowledged by every peer it was for, or given
+        up on the broadcast (``handing``: the seq of the segment being handed now, which
+        is in neither the queues nor the outstanding ones)."""
+        heads = [q[0].seq for q in self.queues.values() if q]
+        return min([*self.outstanding, *heads, self.next_seq, handing])
+
+    def floor_owed(self, handing: int) -> int | None:
+        """The floor, if a peer is to be told it: some peer's cumulative number is below
+        it (a hole of its that nobody will fill: it was given that message as a repair)."""
+        floor = self.floor(handing)
+        return floor if any(c < floor for c in self.heard.values()) else None
+
+    def unacked_by(self, peer: int) -> int:
+        """Segments of this stream ``peer`` has not confirmed (in flight or queued)."""
+        flying = sum(1 for e in self.outstanding.values() if peer in e.waiting)
+        queued = sum(
+            1
+            for q in self.queues.values()
+            for s in q
+            if isinstance(s.tracker, BroadcastMessage) and peer in s.tracker.recipients
+        )
+        return flying + queued
+
+
 # --- the receiving side -------------------------------------------------------------------
 
 
@@ -375,6 +615,11 @@ class ReceiveStream:
     def on_segment(self, segment: Segment) -> bytes | None:
         """Take one segment (its ``seq`` as on the wire, 16 bits); the whole message once
         its last missing segment is in, else None."""
+        taken = self._take(segment)
+        return None if taken is None else taken[1]
+
+    def _take(self, segment: Segment) -> tuple[int, bytes] | None:
+        """As ``on_segment``, with the message's first seq."""
         seq = unwrap(segment.seq, self.cumulative)
         self.ack_owed = True  # even a duplicate: its sender missed our ack
         if seq < self.cumulative or seq in self.above:
@@ -400,7 +645,7 @@ class ReceiveStream:
             return None
         del self.partial[first]
         self.counters.messages += 1
-        return b"".join(partial.bodies[i] for i in range(partial.count))
+        return first, b"".join(partial.bodies[i] for i in range(partial.count))
 
     def _mark(self, seq: int) -> None:
         self.above.add(seq)
@@ -421,3 +666,52 @@ class ReceiveStream:
             else:
                 ranges.append((seq, seq + 1))
         return Ack(self.cumulative, tuple(ranges))
+
+
+class BroadcastReceiveStream(ReceiveStream):
+    """One peer's broadcast stream to the team, as we hear it: as ``ReceiveStream``, and
+    the sender's floor moves our cumulative number up (a hole below it will not be
+    filled: the message came, or comes, as a repair). A message is taken once, whether
+    it completes here or comes as a repair."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._completed: set[int] = set()
+        self._completed_order: deque[int] = deque()
+
+    def on_segment(self, segment: Segment) -> bytes | None:
+        taken = self._take(segment)
+        if taken is None:
+            return None
+        first, message = taken
+        return message if self._first_time(first) else None
+
+    def on_floor(self, floor16: int) -> None:
+        """The sender says every seq below ``floor16`` (16 bits) is settled."""
+        floor = unwrap(floor16, self.cumulative)
+        if not self.cumulative < floor <= self.cumulative + RECEIVE_WINDOW:
+            return
+        self.cumulative = floor
+        self.above = {seq for seq in self.above if seq >= floor}
+        while self.cumulative in self.above:
+            self.above.discard(self.cumulative)
+            self.cumulative += 1
+        for first, partial in list(self.partial.items()):
+            if any(first + i < floor for i in range(partial.count) if i not in partial.bodies):
+                del self.partial[first]  # a missing piece below the floor: never to come
+
+    def on_repair(self, first16: int, message: bytes) -> bytes | None:
+        """A message of this stream that came over the sender's stream to us instead."""
+        first = unwrap(first16, self.cumulative)
+        self.partial.pop(first, None)
+        return message if self._first_time(first) else None
+
+    def _first_time(self, first: int) -> bool:
+        if first in self._completed:
+            self.counters.duplicates += 1
+            return False
+        self._completed.add(first)
+        self._completed_order.append(first)
+        if len(self._completed_order) > COMPLETED_MEMORY:
+            self._completed.discard(self._completed_order.popleft())
+        return True

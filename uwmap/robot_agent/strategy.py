@@ -77,6 +77,18 @@ class ExchangeView(GraphView, Protocol):
         ...
 
 
+def note_sent(strategy: ExchangeStrategy, peer: int, vertex: int, xy: tuple[float, float]) -> None:
+    """An own image chosen for another peer and broadcast: ``peer`` gets it too, so the
+    strategy counts it as sent to ``peer`` (its S_j, and for ``gain`` the place it ties)
+    and does not send it again. Every strategy here keeps ``sent`` per peer."""
+    sent = getattr(strategy, "sent", None)
+    if isinstance(sent, dict):
+        sent.setdefault(peer, set()).add(vertex)
+    sent_xy = getattr(strategy, "sent_xy", None)
+    if isinstance(sent_xy, dict):
+        sent_xy.setdefault(peer, []).append(xy)
+
+
 class ImagePick(NamedTuple):
     """An own image to send: its vertex, and its reduction (None: the mission's)."""
 

@@ -1,0 +1,75 @@
+"""A mission's team figures in one process (``launch.in_process``, lockstep): the team's
+mean position error of the final maps (as ``uwmap run`` scores them: every vertex a robot
+holds against the truth, averaged over robots), the inter-robot edges found, the images
+sent and the bytes the agents handed their modems. For comparing link settings quickly
+(the shared channel's broadcast against per-peer copies, say) before one ``uwmap run``.
+
+    .venv/bin/python bench/team_figures.py --set link.topology=shared --set link.mac=tdma
+    .venv/bin/python bench/team_figures.py --mission team8 --set link.topology=shared
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from uwmap.launch.evaluation import map_errors, team_errors
+from uwmap.launch.in_process import run_team
+from uwmap.launch.results import load_map
+from uwmap.mission.loading import builtin_missions, load_mission
+from uwmap.robot_agent.outputs import write_outputs
+
+
+def team_figures(mission, out: Path) -> dict:
+    t0 = time.perf_counter()
+    run = run_team(mission)
+    wall_s = time.perf_counter() - t0
+    starts = {r.id: r.path.start_step for r in mission.robots}
+    truth = {}
+    for path in run.paths:
+        for vertex in range(len(path.xy_px)):
+            pose = path.pose(vertex)
+            truth[(path.robot, vertex)] = (pose.x_px, pose.y_px, pose.heading_rad)
+    maps = {}
+    for robot, agent in run.agents.items():
+        write_outputs(out, agent, start_steps=starts, step_s=mission.clock.step_s)
+        estimate, _ = load_map(out, robot, mission)
+        maps[robot] = map_errors(estimate, truth)
+    errors = team_errors(maps)
+    outboxes = {r: a.state.outbox.counters for r, a in run.agents.items()}
+    return {
+        "position_error_px": errors["position_error_px"]["mean"],
+        "inter_robot_edges": sum(
+            a.state.counters.found_edges.get("inter_robot", 0) for a in run.agents.values()
+        ),
+        "images_sent": sum(o.images_sent for o in outboxes.values()),
+        "images_received": sum(a.state.counters.images_received for a in run.agents.values()),
+        "bytes_sent": sum(o.bytes_sent for o in outboxes.values()),
+        "recovery_bytes": sum(o.recovery_bytes for o in outboxes.values()),
+        "vertices_held_min": min(len(a.state.graph.vertices()) for a in run.agents.values()),
+        "steps": run.steps,
+        "wall_s": round(wall_s, 1),
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--mission", default=None, help="a built-in mission's name or a file")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    args = parser.parse_args()
+    path = builtin_missions().get(args.mission, args.mission)
+    mission = load_mission(path, args.set)
+    with tempfile.TemporaryDirectory() as folder:
+        figures = team_figures(mission, Path(folder))
+    for key, value in figures.items():
+        print(f"{key}: {np.round(value, 6) if isinstance(value, float) else value}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
