@@ -249,3 +249,28 @@ def test_an_authenticated_broadcast_is_taken_and_a_forged_one_refused() -> None:
     assert envelope.dst == 2
     with pytest.raises(WireError):
         box.take(1, envelope.payload, 0, broadcast=True)
+
+
+def test_random_teams_on_the_shared_channel_run_to_their_end_with_every_chain_heard() -> None:
+    from uwmap.common.vertex import VertexRef
+    from uwmap.launch.in_process import run_team
+    from uwmap.launch.run import mission_for_strategy
+    from uwmap.mission.model import Mission
+    from uwmap.mission.random_mission import random_mission
+
+    for seed, robots, strategy, mac, loss in [
+        (5, 5, "multi", "none", 0.3),
+        (6, 3, "gain", "tdma", 0.1),
+    ]:
+        data = random_mission(seed, robots=robots, scene_size_px=(1024, 768), max_frames=20)
+        data = data.model_dump()
+        data["link"].update(topology="shared", mac=mac)
+        data["link"]["loss"] = {"model": "bernoulli", "probability": loss}
+        data["clock"]["drain_steps"] = 150
+        mission = mission_for_strategy(Mission.model_validate(data), strategy)
+        run = run_team(mission)  # no agent raises
+        for robot, agent in run.agents.items():
+            assert agent.state.outbox.counters.broadcast_messages > 0
+            for other, taken in run.frames_taken.items():
+                if taken and other != robot:  # every peer's chain reached it, to its end
+                    assert agent.state.graph.has_vertex(VertexRef(other, taken[-1]))
