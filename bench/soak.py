@@ -4,9 +4,10 @@
 
 Draws a random mission (``uwmap mission random``) of ``--robots`` robots, slows every
 robot by ``--speed-factor`` so that its path holds that many times the frames (a random
-mission's paths fill a few hundred steps), cuts it to ``--steps`` steps, runs it with
-``uwmap run`` and samples every child's resident
-memory (VmRSS from /proc) as the mission goes. Prints and saves, per process, the resident
+mission's paths fill a few hundred steps), cuts it to ``--steps`` steps (it is drawn for
+``--draw-frames`` frames a robot, so a shorter soak flies the start of the same mission),
+runs it with ``uwmap run`` and samples every child's resident memory (VmRSS from /proc)
+as the mission goes. Prints and saves, per process, the resident
 memory at 25%, 50% and 100% of the mission and its peak (VmHWM), the ratio of the end to
 the half-way mark (what memory that grows with the map only keeps near 1-2), the run's
 figures and its real-time factor.
@@ -93,23 +94,28 @@ def _sample(
     return marks, peaks
 
 
-def _slow_down(path: Path, factor: float) -> None:
-    """Every robot of the mission file at ``path`` flies ``factor`` times as fast."""
-    from uwmap.mission.loading import load_mission, mission_to_toml
+def soak_mission(path: Path, robots: int, draw_frames: int, seed: int, speed_factor: float) -> None:
+    """Write the soak's mission to ``path``: ``uwmap mission random --seed SEED --robots
+    ROBOTS --frames DRAW_FRAMES``, every robot flying ``speed_factor`` times as fast."""
+    from uwmap.mission.loading import mission_to_toml
+    from uwmap.mission.random_mission import random_mission
 
-    mission = load_mission(path)
-    robots = []
+    mission = random_mission(seed, robots=robots, max_frames=draw_frames)
+    changed = []
     for robot in mission.robots:
-        speed = robot.path.speed_px_per_step * factor
+        speed = robot.path.speed_px_per_step * speed_factor
         updated = robot.path.model_copy(update={"speed_px_per_step": speed, "frames": None})
-        robots.append(robot.model_copy(update={"path": updated}))
-    path.write_text(mission_to_toml(mission.model_copy(update={"robots": robots})))
+        changed.append(robot.model_copy(update={"path": updated}))
+    path.write_text(mission_to_toml(mission.model_copy(update={"robots": changed})))
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", type=int, default=16)
     parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument(
+        "--draw-frames", type=int, default=1000, help="frames a robot the mission is drawn with"
+    )
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--speed-factor", type=float, default=0.4)
     parser.add_argument("--json", metavar="OUT", help="also write the figures to this file")
@@ -118,12 +124,7 @@ def main() -> int:
     uwmap = [sys.executable, "-m", "uwmap.cli"]
     with tempfile.TemporaryDirectory(prefix="uwmap-soak-") as tmp:
         mission = Path(tmp) / "soak.toml"
-        subprocess.run(
-            [*uwmap, "mission", "random", "--seed", str(args.seed), "--robots",
-             str(args.robots), "--frames", str(args.steps), "--out", str(mission)],
-            check=True, env=env, cwd=REPO,
-        )  # fmt: skip
-        _slow_down(mission, args.speed_factor)
+        soak_mission(mission, args.robots, args.draw_frames, args.seed, args.speed_factor)
         out_dir = Path(tmp) / "run"
         run = subprocess.Popen(
             [*uwmap, "run", "--mission", str(mission), "--set",
