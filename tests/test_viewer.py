@@ -92,6 +92,7 @@ def _child(role: str, run_dir: str) -> None:
     viewer = viewer_from_args(args, mission=MISSION, process=role, recording_dir=Path(run_dir))
     counts = log_agent(viewer) if role == "agent_1" else log_shaper(viewer)
     viewer.close()
+    counts["pandas_imported"] = "pandas" in sys.modules  # 42 MB a process, never used
     Path(run_dir, f"{role}.json").write_text(json.dumps(counts))
 
 
@@ -127,6 +128,8 @@ def test_two_processes_one_recording(tmp_path: Path) -> None:
     assert merged == tmp_path / RECORDING_FILE
     rows = _rows(merged)
     agent = json.loads((tmp_path / "agent_1.json").read_text())
+    shaper = json.loads((tmp_path / "shaper.json").read_text())
+    assert not agent.pop("pandas_imported") and not shaper["pandas_imported"]
 
     tiles = {p: c for p, c in rows.items() if p.startswith(f"/robot_{ROBOT}/mosaic/")}
     images = {p: c["EncodedImage:blob"] for p, c in tiles.items() if c["EncodedImage:blob"]}

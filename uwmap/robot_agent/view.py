@@ -80,8 +80,7 @@ class AgentView:
 
     def start(self) -> None:
         """Say the agent is up; called while it waits for the first tick, because the first
-        log of a process pays a one-off set-up in rerun (~0.3 s: pyarrow imports pandas),
-        better spent idle than in step 0."""
+        log of a process pays a one-off set-up in rerun, better spent idle than in step 0."""
         if self.enabled:
             self.viewer.log_event(f"robot {self.robot}: agent up")
 

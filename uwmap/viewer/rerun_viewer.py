@@ -9,11 +9,13 @@ their transforms move.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 import cv2
 import numpy as np
+import pyarrow.lib
 import rerun as rr
 
 from uwmap.common.frames import wrap_angle
@@ -21,6 +23,35 @@ from uwmap.common.vertex import VertexRef
 from uwmap.viewer import blueprint as bp
 from uwmap.viewer.protocol import Edge, LogLevel, TilePose
 from uwmap.viewer.recording import APPLICATION_ID, DEFAULT_URL, rerun_executable
+
+
+class _NoPandas:
+    """A meta path finder for which pandas is not there."""
+
+    def find_spec(self, name: str, path: object = None, target: object = None) -> None:
+        if name == "pandas":
+            raise ModuleNotFoundError("pandas is kept out of pyarrow here", name=name)
+
+
+def _pyarrow_without_pandas() -> None:
+    """pyarrow imports pandas (42 MB resident in each logging process) the first time it
+    converts anything, only to ask whether it was handed a pandas object; a viewer never
+    hands it one. Its check is made here with pandas unimportable: pyarrow keeps the
+    answer, and pandas stays importable for anyone else."""
+    shim = getattr(pyarrow.lib, "_pandas_api", None)
+    if shim is None or "pandas" in sys.modules:
+        return
+    finder = _NoPandas()
+    sys.meta_path.insert(0, finder)
+    try:
+        shim.have_pandas  # noqa: B018 (the property runs the check)
+    except Exception:  # another pyarrow: it may import pandas after all
+        pass
+    finally:
+        sys.meta_path.remove(finder)
+
+
+_pyarrow_without_pandas()  # rerun's import does not convert anything yet
 
 SCENE_JPEG_QUALITY = 85
 POSE_ARROW_PX = 96.0
