@@ -57,7 +57,9 @@ class EstimateHistory:
     def __init__(self, agent: RobotAgent, every: int = HISTORY_EVERY_STEPS) -> None:
         self.agent = agent
         self.every = every
-        self._columns: list[np.ndarray] = []  # one (n, 5) block per snapshot
+        # one block per owner and snapshot: (step, owner, vertices, xy), kept in the dtypes
+        # the file has (12 bytes a row, not 40: a 1000-step mission of 16 takes 320k rows)
+        self._blocks: list[tuple[int, int, np.ndarray, np.ndarray]] = []
         self._last_step: int | None = None
         self._taken: int | None = None  # the step of the latest snapshot
 
@@ -79,20 +81,21 @@ class EstimateHistory:
             vertices, xy = state.graph.positions(owner)
             if not len(vertices):
                 continue
-            block = np.empty((len(vertices), 5))
-            block[:, 0], block[:, 1], block[:, 2] = step, owner, vertices
-            block[:, 3:] = xy
-            self._columns.append(block)
+            ids = np.asarray(vertices, dtype=np.int32)
+            self._blocks.append((step, owner, ids, np.asarray(xy, dtype=np.float32)))
         self._taken = step
 
     def arrays(self) -> dict[str, np.ndarray]:
-        table = np.concatenate(self._columns) if self._columns else np.zeros((0, 5))
+        none = (0, 0, np.zeros(0, np.int32), np.zeros((0, 2), np.float32))
+        blocks = self._blocks or [none]
+        sizes = [len(ids) for _, _, ids, _ in blocks]
+        xy = np.concatenate([b[3] for b in blocks])
         return {
-            "step": table[:, 0].astype(np.int32),
-            "owner": table[:, 1].astype(np.int32),
-            "vertex": table[:, 2].astype(np.int32),
-            "x_px": table[:, 3].astype(np.float32),
-            "y_px": table[:, 4].astype(np.float32),
+            "step": np.repeat(np.array([b[0] for b in blocks], np.int32), sizes),
+            "owner": np.repeat(np.array([b[1] for b in blocks], np.int32), sizes),
+            "vertex": np.concatenate([b[2] for b in blocks]),
+            "x_px": np.ascontiguousarray(xy[:, 0]),
+            "y_px": np.ascontiguousarray(xy[:, 1]),
         }
 
     def write(self, path: Path) -> None:
