@@ -36,7 +36,12 @@ class FakeWorld:
         return int(round(float(image.mean())))
 
     def register(
-        self, ref_id: int, mov_id: int, guess: object = None, min_ncc: object = None
+        self,
+        ref_id: int,
+        mov_id: int,
+        guess: object = None,
+        min_ncc: object = None,
+        search: bool = True,
     ) -> Registration:
         a, b = gtsam.Pose2(*self.poses[ref_id]), gtsam.Pose2(*self.poses[mov_id])
         rel = a.between(b)
@@ -173,7 +178,7 @@ class CornerWorld(FakeWorld):
     """Registration converges only from a rotation guess near the answer, as a polish
     started from a wrong turn may not; from elsewhere it keeps the (right) answer untrusted."""
 
-    def register(self, ref_id, mov_id, guess=None, min_ncc=None):
+    def register(self, ref_id, mov_id, guess=None, min_ncc=None, search=True):
         reg = super().register(ref_id, mov_id)
         if guess is None or abs(guess[0] - reg.rotation_rad) > 0.05:
             return dataclasses.replace(
@@ -202,10 +207,69 @@ def test_a_corner_the_turn_guess_misses_is_registered_not_bridged():
     assert error < 1e-3
 
 
+class SoftTextureWorld(FakeWorld):
+    """On ``soft`` pairs registration succeeds only from a turn guess within 0.02 rad of
+    the answer, the search finding nothing; ``false_at`` pairs register, from any guess, to
+    a trusted answer well away from the truth (an alias) from a guess polished alone."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.soft: set[tuple[int, int]] = set()
+        self.false_at: set[tuple[int, int]] = set()
+
+    def register(self, ref_id, mov_id, guess=None, min_ncc=None, search=True):
+        reg = super().register(ref_id, mov_id)
+        if (ref_id, mov_id) in self.false_at and not search:
+            return dataclasses.replace(reg, dx_px=reg.dx_px - 25.0)
+        soft = (ref_id, mov_id) in self.soft or not search
+        if soft and (guess is None or abs(guess[0] - reg.rotation_rad) > 0.02):
+            return dataclasses.replace(reg, trusted=False, reason="ncc 0.20 < 0.73", quality=0.2)
+        return reg
+
+
+def _turning_path(turns: list[float]) -> list[tuple[float, float, float]]:
+    pose, path = gtsam.Pose2(100, 100, 0.0), []
+    for turn in turns:
+        path.append((pose.x(), pose.y(), pose.theta()))
+        pose = pose.compose(gtsam.Pose2(30.0, 0.0, turn))
+    return path
+
+
+def _fly(world: FakeWorld, path: list[tuple[float, float, float]]) -> RobotAgent:
+    agent = make_agent(world, 1, path[0], strategy=NoExchange())
+    for k, truth in enumerate(path):
+        agent.step(k, frame=(k, float(k), world.frame(truth)), received=[], backlog=None)
+    return agent
+
+
+def test_a_turn_whose_rate_changes_is_found_near_the_last_turn():
+    world = SoftTextureWorld()
+    path = _turning_path([0.0, 0.2, 0.2, 0.32, 0.32, 0.0])
+    world.soft = {(3, 4), (2, 4)}  # from 0.2 to 0.32 rad a step on soft sand
+    agent = _fly(world, path)
+    counters = agent.state.frontend.counters
+    assert counters.turn_sweep_edges == 1 and counters.bridge_edges == 0
+    graph = agent.state.graph
+    error = max(
+        np.hypot(*(graph.estimate(VertexRef(1, v))[:2] - np.array(path[v][:2])))
+        for v in range(len(path))
+    )
+    assert error < 1e-3
+
+
+def test_a_sweep_answer_away_from_the_motion_is_refused():
+    world = SoftTextureWorld()
+    path = _turning_path([0.0, 0.2, 0.2, 0.32, 0.32])
+    world.soft = {(3, 4), (2, 4)}
+    world.false_at = {(3, 4)}  # the sweep would find one, 25 px off where the motion says
+    counters = _fly(world, path).state.frontend.counters
+    assert counters.turn_sweep_edges == 0 and counters.bridge_edges == 1
+
+
 class NeverConvergesWorld(FakeWorld):
     """One consecutive pair keeps its (right) answer unconverged whatever the start."""
 
-    def register(self, ref_id, mov_id, guess=None, min_ncc=None):
+    def register(self, ref_id, mov_id, guess=None, min_ncc=None, search=True):
         reg = super().register(ref_id, mov_id)
         if (ref_id, mov_id) == (4, 5):
             return dataclasses.replace(

@@ -378,6 +378,18 @@ def test_a_guess_half_a_turn_off_is_resolved_without_the_search() -> None:
     assert_close(r, dx, dy, rot, scale)
 
 
+def test_without_search_only_the_guess_is_polished() -> None:
+    dx, dy, rot, scale = -10.0, 4.0, np.radians(45.0), 1.15
+    ref, mov = (prepare_frame(x) for x in similar_pair(dx, dy, rot, scale))
+    wrong = register(ref, mov, guess=Guess(rot + np.radians(60.0), scale), search=False)
+    assert not wrong.trusted and "lp_spectrum" not in vars(ref)  # no rotation search ran
+    right = register(ref, mov, guess=Guess(rot + np.radians(1.0), scale), search=False)
+    assert right.search == "guess"
+    assert_close(right, dx, dy, rot, scale)
+    nothing = register(ref, mov, guess=Guess(rot, 3.0), search=False)  # a scale not tried
+    assert not nothing.trusted and nothing.reason == "no guess to polish"
+
+
 @pytest.mark.parametrize("scale", [1e-300, 0.5, 3.0, 1e300])
 def test_a_guessed_scale_out_of_range_is_not_tried(scale: float) -> None:
     dx, dy, rot = 5.5, 3.25, np.radians(30.0)

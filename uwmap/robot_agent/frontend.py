@@ -11,7 +11,9 @@ weak edge (the last good motion, or the pair's fit if it correlated well but its
 converge, with a large covariance), so the chain
 stays connected and loop or inter-robot edges can pull the vertex into place later.
 Before either, a consecutive pair that correlates well but whose polish did not converge
-(started from a turn guess the corner no longer takes) is polished again from its own answer.
+(started from a turn guess the corner no longer takes) is polished again from its own answer,
+and in a turn a pair that failed from the last turn is polished from turns near it (on soft
+sand a corner's turn rate changes by more than the polish's basin from one step to the next).
 
 Every registration is guided: the expected scale is the ratio of the altitudes (each own
 frame's as its DVL measured it; a peer's as its path plans it, the peer's altitude-hold
@@ -68,6 +70,9 @@ BACKBONE_RETRY_KINDS = ("incremental", "skip")
 UNCONVERGED = "refinement did not converge"  # registration.pair's reason
 RETRY_MIN_ROTATION_CHANGE_RAD = 0.01  # a retry from (nearly) the guess it had would repeat it
 UNCONVERGED_MAX_LOG_SCALE_ERROR = 0.05  # log; consecutive frames' altitudes are measured
+# turns tried about the last one when the pair fails from it: 0.03 rad apart, +-0.15 rad
+TURN_SWEEP_RAD = tuple(sign * 0.03 * k for k in range(1, 6) for sign in (-1, 1))
+TURN_SWEEP_MIN_TURN_RAD = 0.03  # ... only in a turn: on a straight leg a failure is the texture's
 PREPARED_CACHE = 96  # prepared frames kept (about 0.4 MB each)
 
 PrepareFn = Callable[[np.ndarray], Any]
@@ -118,6 +123,7 @@ class FrontendCounters:
     scale_inconsistent: int = 0
     motion_checked: int = 0  # trusted below the default gate, being where the motion said
     motion_disagrees: int = 0  # ... or not, and so refused
+    turn_sweep_edges: int = 0  # consecutive pairs trusted from a turn near the last one
     polished_again: int = 0  # consecutive pairs registered again from their unconverged fit
     skip_edges: int = 0
     bridge_edges: int = 0
@@ -206,11 +212,13 @@ class Frontend:
         kind: EdgeKind,
         rotation_guess: float | None = None,
         expected_motion: tuple[float, float, float] | None = None,
+        search: bool = True,
     ) -> Proposal:
         """Register ``moving`` onto ``reference``: an edge reference -> moving, or why not.
         ``rotation_guess`` (moving heading minus reference heading) guides the registration,
         with the scale the altitudes give. ``expected_motion`` (the edge's predicted
         measurement) lets a lower correlation be trusted where the answer agrees with it.
+        ``search=False`` polishes the guess only, with no rotation search after it.
         A vertex without a frame here yet (a robot's first vertex is placed by its start
         pose before its first frame) is no edge."""
         if reference not in self.frames or moving not in self.frames:
@@ -221,9 +229,12 @@ class Frontend:
         guess = None if rotation_guess is None else (rotation_guess, s_mov / s_ref)
         prepared = self.prepared(reference), self.prepared(moving)
         gate = self.min_ncc if expected_motion is None else MOTION_CHECKED_MIN_NCC
-        reg = self._register(*prepared, guess=guess, min_ncc=gate)  # None: the default
+        if search:
+            reg = self._register(*prepared, guess=guess, min_ncc=gate)  # None: the default
+        else:
+            reg = self._register(*prepared, guess=guess, min_ncc=gate, search=False)
         self.counters.guided += guess is not None
-        if kind in BACKBONE_RETRY_KINDS and _worth_polishing_again(reg, guess, gate):
+        if search and kind in BACKBONE_RETRY_KINDS and _worth_polishing_again(reg, guess, gate):
             # A wrong turn guess (a lane's corner ends sooner than the constant turn rate
             # says) can leave a well correlated answer unconverged; polished again from it,
             # the right one converges, where a bridge would carry the corner's turn on.
@@ -307,6 +318,11 @@ class Frontend:
             return proposal, failures
         failures.append(proposal.reason)
         unconverged = proposal.unconverged
+        if turn is not None:
+            swept = self._turn_sweep(prev, ref, turn)
+            if swept is not None:
+                self._last_motion = swept.edge.measurement
+                return swept, failures
         before = VertexRef(self.robot, vertex - 2)
         if before in self.frames:
             twice = None
@@ -323,6 +339,30 @@ class Frontend:
         self.counters.bridge_edges += 1
         self.counters.unconverged_bridges += unconverged is not None
         return self._bridge(prev, ref, motion=unconverged), failures
+
+    def _turn_sweep(self, prev: VertexRef, ref: VertexRef, turn: float) -> Proposal | None:
+        """The pair polished from turns near the last one, nearest first, until one is
+        trusted: on soft texture the polish's basin is a few hundredths of a radian wide,
+        narrower than a corner's change of turn rate from one step to the next."""
+        motion = self._last_motion
+        if motion is None or abs(turn) < TURN_SWEEP_MIN_TURN_RAD:
+            return None
+        for offset in TURN_SWEEP_RAD:
+            # many tries, so each must pass the default gate and land where the motion says
+            proposal = self.register_pair(prev, ref, "incremental", turn + offset, search=False)
+            edge = proposal.edge
+            if edge is None:
+                continue
+            x, y, theta = edge.measurement
+            off = math.hypot(x - motion[0], y - motion[1])
+            if (
+                off <= MOTION_AGREEMENT_PX + 0.2 * math.hypot(motion[0], motion[1])
+                and abs(wrap_angle(theta - turn)) <= 2 * max(TURN_SWEEP_RAD)
+            ):
+                self.counters.turn_sweep_edges += 1
+                return proposal
+            self.counters.motion_disagrees += 1
+        return None
 
     def _across_gap(self, last: int | None, ref: VertexRef) -> Proposal:
         """The edge to own frame ``ref`` when the frames before it are missing (the process

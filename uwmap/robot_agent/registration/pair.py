@@ -176,6 +176,7 @@ def register(
     *,
     guess: Guess | None = None,
     min_ncc: float | None = None,
+    search: bool = True,
 ) -> Registration:
     """Similarity mapping `moving` onto `reference`, with covariance, quality and trust.
 
@@ -184,7 +185,9 @@ def register(
     (with half a turn more), and the full search runs only if it does not lead to a trusted
     fit; a guessed scale outside SCALE_RANGE is not tried. `min_ncc` lowers (or raises) the
     correlation the trust gate asks for (default calibration.MIN_NCC): for a caller that
-    checks the answer against a prior of its own, as the agent does with its motion. Raises
+    checks the answer against a prior of its own, as the agent does with its motion.
+    `search=False` polishes the guess only, with no rotation search after it: for a caller
+    that tries several guesses near its own (a turn it knows only roughly). Raises
     RegistrationInputError only when the shapes differ or the guess is not a finite rotation
     and positive scale; any other pair gives a Registration, untrusted (with its reason) when
     it cannot be relied on.
@@ -205,7 +208,9 @@ def register(
         start = guided_start(reference, moving, *guessed)
         best = _attempt(refine(levels, start), "guess", gate)
 
-    if best is None or best[1]:
+    if best is None and not search:
+        return _rejected("no guess to polish")
+    if best is None or (best[1] and search):
         surface = rotation_scale_surface(reference, moving)
         # 1. Spectral start (log-polar peaks, 180-degree twins, phase correlation), polished.
         start = spectral_start(reference, moving, surface)
