@@ -46,7 +46,7 @@ from uwmap.robot_agent.odometry import PeerChain, backbone_parent
 from uwmap.robot_agent.outbox import GRAPH_SHARE, ChannelState, Outbox
 from uwmap.robot_agent.pose import camera_angle_from_heading
 from uwmap.robot_agent.state import AgentState
-from uwmap.robot_agent.strategy import ExchangeStrategy, note_sent
+from uwmap.robot_agent.strategy import ExchangeStrategy
 
 LOOP_MIN_GAP = 5  # frames this close along the own path are neighbours, not loops
 LOOP_CANDIDATES = 2  # registrations per new frame against older own frames
@@ -344,7 +344,7 @@ class RobotAgent:
                 xy = s.graph.estimate(ref)
                 for other in s.peers:
                     if other != peer and xy is not None:
-                        note_sent(s.strategy, other, pick.vertex, (float(xy[0]), float(xy[1])))
+                        s.strategy.note_sent(other, pick.vertex, (float(xy[0]), float(xy[1])))
         return payloads
 
     def _image_message(self, ref: VertexRef, reduction: int) -> ImageMessage:

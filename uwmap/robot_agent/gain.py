@@ -175,6 +175,11 @@ class InformationGain:
             self.counters.sent_half += 1
         return [ImagePick(vertex, reduction)]
 
+    def note_sent(self, peer: int, vertex: int, xy: tuple[float, float]) -> None:
+        """A broadcast image chosen for another peer: ``peer`` has it, and its place is tied."""
+        self.sent.setdefault(peer, set()).add(vertex)
+        self.sent_xy.setdefault(peer, []).append(xy)
+
     def _best(
         self, robot: int, peer: int, view: ExchangeView
     ) -> tuple[int, int, tuple[float, float]] | None:

@@ -77,18 +77,6 @@ class ExchangeView(GraphView, Protocol):
         ...
 
 
-def note_sent(strategy: ExchangeStrategy, peer: int, vertex: int, xy: tuple[float, float]) -> None:
-    """An own image chosen for another peer and broadcast: ``peer`` gets it too, so the
-    strategy counts it as sent to ``peer`` (its S_j, and for ``gain`` the place it ties)
-    and does not send it again. Every strategy here keeps ``sent`` per peer."""
-    sent = getattr(strategy, "sent", None)
-    if isinstance(sent, dict):
-        sent.setdefault(peer, set()).add(vertex)
-    sent_xy = getattr(strategy, "sent_xy", None)
-    if isinstance(sent_xy, dict):
-        sent_xy.setdefault(peer, []).append(xy)
-
-
 class ImagePick(NamedTuple):
     """An own image to send: its vertex, and its reduction (None: the mission's)."""
 
@@ -107,6 +95,11 @@ class ExchangeStrategy(Protocol):
         records them as sent."""
         ...
 
+    def note_sent(self, peer: int, vertex: int, xy: tuple[float, float]) -> None:
+        """An own image chosen for another peer went on a broadcast, at ``xy``: ``peer``
+        gets it too, so it is not to be sent to ``peer`` again."""
+        ...
+
 
 class NoExchange:
     """Sends nothing: no images and no Updates."""
@@ -116,6 +109,9 @@ class NoExchange:
 
     def choose(self, robot: int, peer: int, view: GraphView, max_images: int) -> list[ImagePick]:
         return []
+
+    def note_sent(self, peer: int, vertex: int, xy: tuple[float, float]) -> None:
+        pass
 
 
 class FullExchange:
@@ -133,6 +129,9 @@ class FullExchange:
         chosen = [v for v in own_ids if v not in sent][: max(max_images, 0)]
         sent.update(chosen)
         return [ImagePick(v) for v in chosen]
+
+    def note_sent(self, peer: int, vertex: int, xy: tuple[float, float]) -> None:
+        self.sent.setdefault(peer, set()).add(vertex)
 
 
 class NearestToPeer:
@@ -154,6 +153,9 @@ class NearestToPeer:
             return []
         sent.add(best)
         return [ImagePick(best)]
+
+    def note_sent(self, peer: int, vertex: int, xy: tuple[float, float]) -> None:
+        self.sent.setdefault(peer, set()).add(vertex)
 
 
 def select_nearest(
