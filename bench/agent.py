@@ -6,7 +6,9 @@ the frames the source's camera renders and linked by the link shaper's pure core
 ``{"ms_per_step_mean", "ms_per_step_p95", "registrations_per_step", "isam2_ms_mean",
 "loop_search_ms_mean"}`` plus robot 1's final position error against the truth, the CPU
 time of its steps (``cpu_ms_per_step_mean``: what a shared machine's other work does not
-inflate) and the means per quarter of the mission (the graph, and the cost, grow with it).
+inflate), the variables its iSAM2 re-eliminated per step (what an update costs, whatever
+the machine) and the means per quarter of the mission (the graph, and the cost, grow with
+it).
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/agent.py --json bench/results/agent.json
 
@@ -113,6 +115,7 @@ def time_team(mission: Mission, robot: int) -> dict:
         "ms_per_step_by_quarter": _quarters(timed),
         "isam2_ms_by_quarter": _quarters(times.isam2_ms),
         "loop_search_ms_mean": float(np.mean(times.loop_search_ms)),
+        "isam2_reeliminated_per_step": agent.state.graph.counters.reeliminated / len(timed),
         "steps": steps,
         "robot": robot,
         "vertices_held": len(estimate),
@@ -146,7 +149,8 @@ def main() -> int:
             row = by_size[str(size)]
             print(
                 f"{size} robots: {row['ms_per_step_mean']:.1f} ms a step "
-                f"({row['cpu_ms_per_step_mean']:.1f} ms CPU)"
+                f"({row['cpu_ms_per_step_mean']:.1f} ms CPU, iSAM2 re-eliminated "
+                f"{row['isam2_reeliminated_per_step']:.0f} variables a step)"
             )
         first = by_size[str(sizes[0])]["ms_per_step_mean"]
         first_quarters = by_size[str(sizes[0])]["ms_per_step_by_quarter"]

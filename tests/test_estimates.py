@@ -68,3 +68,49 @@ def test_few_rows_are_read_one_by_one_many_at_once():
     table.stale(read_one, read_all)
     table.get(refs[0])
     assert calls == {"one": 2, "all": 1}
+
+
+def test_a_robots_positions_include_the_vertices_placed_after_it_was_last_asked():
+    graph = _chain_with_loop(6)
+    assert graph.positions(1)[0] == list(range(6))
+    assert graph.positions(2)[0] == []
+    graph.set_prior(VertexRef(2, 0), (0.0, 50.0, 0.0))
+    cov = np.diag([1.0, 1.0, 1e-4])
+    graph.add_edge(Edge(VertexRef(1, 5), VertexRef(1, 6), "incremental", (10.0, 0.0, 0.0), cov))
+    graph.optimize()
+    ids, xy = graph.positions(1)
+    assert ids == list(range(7))
+    whole = gtsam.utilities.extractPose2(graph._isam.calculateEstimate())
+    assert np.array_equal(xy, whole[:7, :2])  # robot 1's keys sort before robot 2's
+    assert graph.positions(2)[0] == [0]
+
+
+def test_after_an_update_whose_spell_read_every_row_the_next_of_its_kind_reads_all_at_once():
+    refs = [VertexRef(r, v) for r in (1, 2, 3, 4) for v in range(4)]
+    table = EstimateTable()
+    table.add(refs, [(0.0, 0.0, 0.0)] * len(refs))
+    calls = {"one": 0, "all": 0}
+
+    def read_one(key: int) -> tuple[float, float, float]:
+        calls["one"] += 1
+        return (1.0, 2.0, 0.0)
+
+    def read_all() -> gtsam.Values:
+        calls["all"] += 1
+        values = gtsam.Values()
+        for ref in refs:
+            values.insert(ref.key, gtsam.Pose2(1.0, 2.0, 0.0))
+        return values
+
+    def spell(kind: str, robots: tuple[int, ...]) -> dict[str, int]:
+        calls.update(one=0, all=0)
+        table.stale(read_one, read_all, kind)
+        for robot in robots:
+            table.positions(robot)
+        return dict(calls)
+
+    assert spell("gating", (1, 2, 3, 4)) == {"one": 4, "all": 1}  # a quarter, then the rest
+    assert spell("placing", (1,)) == {"one": 4, "all": 0}
+    assert spell("gating", (1, 2, 3, 4)) == {"one": 0, "all": 1}  # all at once this time
+    assert spell("placing", (1,)) == {"one": 4, "all": 0}  # still few after this kind
+    assert table.positions(2)[1].tolist() == [[1.0, 2.0]] * 4

@@ -40,6 +40,16 @@ class EstimateTable:
         self._read_since = 0  # rows read one by one since the table went stale
         self._sorted_rows = np.zeros(0, dtype=np.int64)  # rows in gtsam's key order
         self._source: tuple[ReadOne, ReadAll] | None = None
+        # each robot's rows in vertex order: an agent asks for every robot's positions a
+        # step (the strategy, per peer), and a mask over all rows each time grew with the map
+        self._robot_rows: dict[int, np.ndarray] = {}
+        # whether the last stale spell after each kind of update ended in a whole read: an
+        # agent reads every row after its gating update (the strategy looks at every robot)
+        # and few after its placing one, so a whole read comes first where it came last time
+        self._whole_after: dict[str, bool] = {}
+        self._kind: str | None = None
+        self._read_whole = False
+        self._at_once = False
 
     def __contains__(self, ref: object) -> bool:
         return ref in self._row
@@ -69,9 +79,17 @@ class EstimateTable:
         self._poses = np.vstack([self._poses, np.array([p for _, p in new], dtype=float)])
         self._fresh = np.concatenate([self._fresh, np.zeros(len(new), dtype=bool)])
         self._sorted_rows = np.argsort(self._keys, kind="stable")
+        for robot in {r.robot for r, _ in new}:
+            self._robot_rows.pop(robot, None)
 
-    def stale(self, read_one: ReadOne, read_all: ReadAll) -> None:
-        """The solver changed: every row is re-read from it when next asked for."""
+    def stale(self, read_one: ReadOne, read_all: ReadAll, kind: str | None = None) -> None:
+        """The solver changed: every row is re-read from it when next asked for. ``kind``
+        names the update: if every row was read after the last update of that kind, the
+        first row asked for now brings every row at once."""
+        if self._kind is not None:
+            self._whole_after[self._kind] = self._read_whole
+        self._kind, self._read_whole = kind, False
+        self._at_once = kind is not None and self._whole_after.get(kind, False)
         self._source = (read_one, read_all)
         self._fresh[:] = False
         self._read_since = 0
@@ -90,8 +108,9 @@ class EstimateTable:
             return
         assert self._source is not None, "a stale row without a solver to read it from"
         read_one, read_all = self._source
-        if self._read_since + stale_rows.size > READ_ALL_SHARE * len(self._row):
+        if self._at_once or self._read_since + stale_rows.size > READ_ALL_SHARE * len(self._row):
             self.set_from_values(read_all())
+            self._read_whole = True
             return
         for row in stale_rows.tolist():
             self._poses[row] = read_one(int(self._keys[row]))
@@ -108,8 +127,11 @@ class EstimateTable:
 
     def positions(self, robot: int) -> tuple[list[int], np.ndarray]:
         """Indices (ascending) and (n, 2) positions of ``robot``'s vertices."""
-        rows = np.flatnonzero(self._robots == robot)
-        rows = rows[np.argsort(self._vertices[rows], kind="stable")]
+        rows = self._robot_rows.get(robot)
+        if rows is None:
+            rows = np.flatnonzero(self._robots == robot)
+            rows = rows[np.argsort(self._vertices[rows], kind="stable")]
+            self._robot_rows[robot] = rows
         self._read_rows(rows)
         return self._vertices[rows].tolist(), self._poses[rows, :2].copy()
 

@@ -37,6 +37,11 @@ PRIOR_SIGMAS = (0.5, 0.5, 0.005)  # known start pose: px, px, rad
 MIN_SIGMAS = (0.25, 0.25, 0.002)  # floor on edge noise: keeps long chains well-conditioned
 HEADING_ONLY_PX = 1e4  # a compass prior's position sigma: it says nothing of the position
 ROBUST_K = 3.0  # Cauchy kernel width in sigmas, for loop and inter-robot edges
+# iSAM2 relinearizes a vertex once its delta passes these (px, px, rad). Its one default
+# (0.1 on every axis) relinearized vertices that moved a tenth of a pixel, and each one
+# re-eliminates the Bayes tree from it to the root; a Pose2 edge's Jacobian depends on
+# position only through the heading, so position may drift much further than heading.
+RELINEARIZE_THRESHOLDS = (5.0, 5.0, 0.02)
 
 
 def classify(from_ref: VertexRef, to_ref: VertexRef) -> EdgeKind:
@@ -82,6 +87,8 @@ class GraphCounters:
     conflicts: int = 0  # same key, other values: the first one is kept
     optimizer_restarts: int = 0
     headings: int = 0  # compass headings in the graph
+    updates: int = 0  # iSAM2 updates
+    reeliminated: int = 0  # variables those updates re-eliminated (what they cost)
 
 
 class PoseGraph:
@@ -106,7 +113,7 @@ class PoseGraph:
         self.counters = GraphCounters()
         self._new_priors: list[VertexRef] = []
         self._headings: list[tuple[VertexRef, float, float]] = []  # waiting to be placed
-        self._isam = gtsam.ISAM2()
+        self._isam = gtsam.ISAM2(_isam2_params())
         self._factors = gtsam.NonlinearFactorGraph()  # every factor given to iSAM2
         self._initial: dict[VertexRef, gtsam.Pose2] = {}  # first estimate of every vertex
         self._marginals: dict[VertexRef, np.ndarray] = {}  # at insertion (conservative)
@@ -179,12 +186,13 @@ class PoseGraph:
         factors = gtsam.NonlinearFactorGraph()
         gated: list[Edge] = []
         for edge in to_gate:
-            reason = self._gate(edge)
+            noise_cov = self.noise_covariance(edge.covariance)  # once for the gate and factor
+            reason = self._gate(edge, noise_cov)
             if reason:
                 self.rejected[edge.key] = reason
                 self.counters.rejected[reason] += 1
             else:
-                factors.add(self._factor(edge))
+                factors.add(self._factor(edge, noise_cov=noise_cov))
                 gated.append(edge)
         if factors.size() and not self._update(factors, gtsam.Values()):
             self._unsolvable(gated)
@@ -280,11 +288,12 @@ class PoseGraph:
         cov[np.diag_indices(3)] = np.maximum(np.diag(cov), self.min_variances)
         return cov
 
-    def _noise(self, covariance: np.ndarray) -> gtsam.noiseModel.Base:
-        return gtsam.noiseModel.Gaussian.Covariance(self.noise_covariance(covariance))
-
-    def _factor(self, edge: Edge, robust: bool | None = None) -> gtsam.NonlinearFactor:
-        noise = self._noise(edge.covariance)
+    def _factor(
+        self, edge: Edge, robust: bool | None = None, noise_cov: np.ndarray | None = None
+    ) -> gtsam.NonlinearFactor:
+        if noise_cov is None:
+            noise_cov = self.noise_covariance(edge.covariance)
+        noise = gtsam.noiseModel.Gaussian.Covariance(noise_cov)
         if edge.gated if robust is None else robust:
             kernel = gtsam.noiseModel.mEstimator.Cauchy.Create(self.robust_k)
             noise = gtsam.noiseModel.Robust.Create(kernel, noise)
@@ -295,8 +304,9 @@ class PoseGraph:
             noise,
         )
 
-    def _gate(self, edge: Edge) -> str:
-        """'' if ``edge`` agrees with the current estimate, else the reason to reject it."""
+    def _gate(self, edge: Edge, noise_cov: np.ndarray) -> str:
+        """'' if ``edge`` (of optimizer covariance ``noise_cov``) agrees with the current
+        estimate, else the reason to reject it."""
         pose_a, pose_b = self._pose_of(edge.from_ref), self._pose_of(edge.to_ref)
         predicted = pose_a.between(pose_b)
         error = gtsam.Pose2.Logmap(gtsam.Pose2(*edge.measurement).between(predicted))
@@ -304,7 +314,7 @@ class PoseGraph:
         # was placed, so no smaller than now; their correlation is ignored: a looser gate).
         adj = predicted.inverse().AdjointMap()
         spread = adj @ self._marginals[edge.from_ref] @ adj.T + self._marginals[edge.to_ref]
-        innovation = self.noise_covariance(edge.covariance) + spread
+        innovation = noise_cov + spread
         d2 = float(error @ np.linalg.solve(innovation, error))
         return "" if d2 <= self.gate_chi2 else "mahalanobis"
 
@@ -316,7 +326,9 @@ class PoseGraph:
         for i in range(factors.size()):
             self._factors.add(factors.at(i))
         try:
-            self._isam.update(factors, values)
+            result = self._isam.update(factors, values)
+            self.counters.updates += 1
+            self.counters.reeliminated += result.getVariablesReeliminated()
         except RuntimeError:
             try:
                 self._restart()
@@ -325,7 +337,8 @@ class PoseGraph:
                 return False
         self._estimate.add(new_refs, [self._initial_xyt(ref) for ref in new_refs])
         # poses are read from iSAM2 when asked for, not all of them after every update
-        self._estimate.stale(self._read_pose, self._isam.calculateEstimate)
+        kind = "placing" if new_refs else "gating"
+        self._estimate.stale(self._read_pose, self._isam.calculateEstimate, kind)
         for ref in new_refs:
             self._marginals[ref] = self._marginal(ref)
         return True
@@ -405,10 +418,19 @@ class PoseGraph:
         return self._estimate.as_dict()
 
 
+def _isam2_params() -> gtsam.ISAM2Params:
+    params = gtsam.ISAM2Params()
+    thresholds = gtsam.ISAM2ThresholdMap()
+    # keyed by a gtsam Symbol's character: a VertexRef key's top byte, 0 for every robot
+    thresholds.insert(("\x00", np.array(RELINEARIZE_THRESHOLDS)))
+    params.setRelinearizeThreshold(thresholds)
+    return params
+
+
 def _robust_isam2() -> gtsam.ISAM2:
     """An iSAM2 that factorizes by QR: slower than Cholesky, but it solves the poorly
     conditioned systems (a weak bridge across a gap, then loops beyond it) that Cholesky
     calls indeterminate; the fallback once the default iSAM2 has failed."""
-    params = gtsam.ISAM2Params()
+    params = _isam2_params()
     params.setFactorization("QR")
     return gtsam.ISAM2(params)
