@@ -6,6 +6,14 @@ sent and the bytes the agents handed their modems. For comparing link settings q
 
     .venv/bin/python bench/team_figures.py --set link.topology=shared --set link.mac=tdma
     .venv/bin/python bench/team_figures.py --mission team8 --set link.topology=shared
+    .venv/bin/python bench/team_figures.py --set link.topology=shared --seeds 0,1,2
+
+One mission's figures move with any change to what goes when (an image sent a step
+earlier finds other edges): on the shared channel under TDMA, one ack envelope a step
+instead of three moved the error by 0.08 px one way on one seed and the other way on
+the next.
+``--seeds`` runs the mission once per seed (``link.seed`` and ``camera.seed``, as ``uwmap
+sweep`` does) and prints each seed's figures and their mean.
 """
 
 from __future__ import annotations
@@ -52,6 +60,11 @@ def team_figures(mission, out: Path) -> dict:
         "bytes_sent": sum(o.bytes_sent for o in outboxes.values()),
         "recovery_bytes": sum(o.recovery_bytes for o in outboxes.values()),
         "vertices_held_min": min(len(a.state.graph.vertices()) for a in run.agents.values()),
+        "composed_updates": sum(a.state.counters.composed_updates for a in run.agents.values()),
+        "graph_messages_sent": sum(o.graph_messages_sent for o in outboxes.values()),
+        "acks_sent": sum(o.acks_sent for o in outboxes.values()),
+        "resent_msgs": sum(o.resent_msgs for o in outboxes.values()),
+        "repaired_msgs": sum(o.repaired_msgs for o in outboxes.values()),
         "steps": run.steps,
         "wall_s": round(wall_s, 1),
     }
@@ -61,13 +74,27 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--mission", default=None, help="a built-in mission's name or a file")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--seeds", default=None, help="e.g. 0,1,2: one run per seed, and the mean")
     args = parser.parse_args()
     path = builtin_missions().get(args.mission, args.mission)
-    mission = load_mission(path, args.set)
-    with tempfile.TemporaryDirectory() as folder:
-        figures = team_figures(mission, Path(folder))
-    for key, value in figures.items():
-        print(f"{key}: {np.round(value, 6) if isinstance(value, float) else value}")
+    if args.seeds is None:
+        runs = {None: args.set}
+    else:
+        seeds = [int(seed) for seed in args.seeds.split(",")]
+        runs = {s: [*args.set, f"link.seed={s}", f"camera.seed={s}"] for s in seeds}
+    rows = {}
+    for seed, sets in runs.items():
+        with tempfile.TemporaryDirectory() as folder:
+            rows[seed] = team_figures(load_mission(path, sets), Path(folder))
+    if args.seeds is not None:
+        rows["mean"] = {
+            key: float(np.mean([r[key] for r in rows.values()])) for key in rows[seeds[0]]
+        }
+    for seed, figures in rows.items():
+        if seed is not None:
+            print(f"seed {seed}:" if seed != "mean" else "mean:")
+        for key, value in figures.items():
+            print(f"{key}: {np.round(value, 6) if isinstance(value, float) else value}")
     return 0
 
 
