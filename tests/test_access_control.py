@@ -84,6 +84,76 @@ def test_a_broadcast_goes_on_its_senders_own_key_and_only_from_it() -> None:
     assert sorted(dst for dst, _ in shaper.advance(1, 1.0).deliveries) == [1, 3]
 
 
+def test_a_team_ack_speaks_only_for_its_sender_and_only_as_a_broadcast() -> None:
+    """A team ack (the acks a robot owes several peers, in one broadcast) goes on its
+    sender's tx key like any broadcast; a receiver applies only the part that names it,
+    to its own streams to the sender; one in an envelope to one robot, one naming its own
+    sender, or one without the team's MAC, is refused."""
+    from uwmap.common.errors import WireError
+    from uwmap.common.wire import BROADCAST
+    from uwmap.link_shaper.factory import shaper_from_link_config
+    from uwmap.mission.model import LinkConfig
+    from uwmap.robot_agent import reliable as R
+    from uwmap.robot_agent.outbox import Outbox
+
+    def team(key: bytes | None) -> dict[int, Outbox]:
+        return {
+            r: Outbox(
+                r,
+                [p for p in ROBOTS if p != r],
+                default_capacity_bytes_per_step=100.0,
+                team_key=key,
+                broadcast=True,
+            )
+            for r in ROBOTS
+        }
+
+    boxes = team(b"t" * 16)
+    boxes[1].queue_graph(b"to everyone")
+    boxes[1].queue_graph(b"to 3 only", [3])
+    boxes[2].queue_graph(b"from 2 to everyone")
+    for sender in (1, 2):
+        for sent in boxes[sender].step(0, lambda peer, n: []):
+            for receiver in [sent.dst] if sent.dst != BROADCAST else [1, 2, 3]:
+                if receiver != sender:
+                    is_broadcast = sent.dst == BROADCAST
+                    boxes[receiver].take(sender, sent.payload, 1, broadcast=is_broadcast)
+    (envelope,) = boxes[3].step(1, lambda peer, n: [])  # robot 3 owes 1 and 2: one team ack
+    assert envelope.dst == BROADCAST and R.decode(envelope.payload[:-4]).team_acks
+    shaper = shaper_from_link_config(LinkConfig(topology="shared"), ROBOTS, 1.0)
+    shaper.advance(0, 0.0)
+    assert shaper.offer(2, envelope.encode()) == "src_mismatch"  # not in robot 3's name
+    assert shaper.offer(3, envelope.encode()) == "queued"
+    forged = envelope.payload[:-4] + b"\0" * 4
+    for payload, broadcast in ((forged, True), (envelope.payload, False)):
+        # forged, or taken as addressed to robot 1 alone (its MAC names every robot)
+        with pytest.raises(WireError) as refused:
+            boxes[1].take(3, payload, 2, broadcast=broadcast)
+        assert refused.value.reason == "bad_mac"
+    unsigned = team(None)[1]
+    for payload, broadcast, reason in (
+        (
+            R.team_ack(ROBOTS, {1: (R.Ack(1), None), 2: (None, R.Ack(1))}),
+            False,
+            "wrong_destination",
+        ),
+        (R.team_ack(ROBOTS, {1: (R.Ack(1), None), 3: (None, R.Ack(1))}), True, "bad_ack"),
+    ):
+        with pytest.raises(WireError) as refused:
+            unsigned.take(3, payload, 2, broadcast=broadcast)
+        assert refused.value.reason == reason
+    # robot 1 takes its part: robot 3 holds both of its messages (robot 2, owing robot 1
+    # alone, acknowledged it to robot 1 alone)
+    assert boxes[1].unacked(3) == 2 and boxes[1].unacked(2) == 0
+    boxes[1].take(3, envelope.payload, 2, broadcast=True)
+    assert boxes[1].unacked(3) == 0
+    # robot 2 takes its own part of the same broadcast; it speaks for robot 3 alone, not
+    # for robot 1, which has not acknowledged robot 2's broadcast yet
+    assert boxes[2].unacked(3) == 1 and boxes[2].unacked(1) == 1
+    boxes[2].take(3, envelope.payload, 2, broadcast=True)
+    assert boxes[2].unacked(3) == 0 and boxes[2].unacked(1) == 1
+
+
 def test_the_acl_denies_by_default_and_allows_per_user_on_ingress() -> None:
     acl = acl_config(KEYS, ROBOTS)
     assert acl["enabled"] is True and acl["default_permission"] == "deny"

@@ -43,24 +43,30 @@ def _run(
     messages: int = 30,
     steps: int = 3000,
     team_key: bytes | None = None,
+    senders: tuple[int, ...] = (1,),
 ) -> dict:
-    """Robot 1 broadcasts Updates and images to robots 2-4, who only acknowledge; each
-    copy of an envelope is lost on its own (a receiver's modem). ``deaf``: robots that
-    hear nothing robot 1 broadcasts (they still hear what is addressed to them)."""
+    """Robot 1 broadcasts Updates and images to robots 2-4, who only acknowledge (or, with
+    ``senders``, each of those broadcasts Updates too); each copy of an envelope is lost on
+    its own (a receiver's modem). ``deaf``: robots that hear nothing robot 1 broadcasts
+    (they still hear what is addressed to them)."""
     rng = random.Random(seed)
     boxes = _team(team_key)
     sent: list[bytes] = []
+    by: dict[int, list[bytes]] = {r: [] for r in ROBOTS}  # what each robot sent
     got: dict[int, list[bytes]] = {r: [] for r in ROBOTS}
+    acks_per_step: list[int] = []  # envelopes of acks alone a robot handed in one step
     in_flight: list[tuple[int, float, int, bytes]] = []  # (due, order, receiver, envelope)
     handed = {r: 0 for r in ROBOTS}
     envelopes: list[Envelope] = []
     images = [rng.randbytes(rng.randint(200, 700)) for _ in range(messages // 5)]
     for step in range(steps):
         for robot, box in boxes.items():
-            if robot == 1 and step < messages:
-                update = f"update {step} ".encode() + rng.randbytes(rng.randint(20, 100))
+            if robot in senders and step < messages:
+                update = f"update {robot} {step} ".encode() + rng.randbytes(rng.randint(20, 100))
                 box.queue_graph(update)  # to every peer: one broadcast
-                sent.append(update)
+                by[robot].append(update)
+                if robot == 1:
+                    sent.append(update)
 
             def pick(peer: int, count: int, robot: int = robot, step: int = step) -> list[bytes]:
                 if robot != 1 or step % 5 or not images:
@@ -68,7 +74,10 @@ def _run(
                 sent.append(images[-1])
                 return [images.pop()]
 
-            for envelope in box.step(step, pick):
+            handed_now = box.step(step, pick)
+            if team_key is None:  # (a MAC'd payload does not decode as it is)
+                acks_per_step.append(sum(R.decode(e.payload).segment is None for e in handed_now))
+            for envelope in handed_now:
                 raw = envelope.encode()
                 handed[robot] += len(raw)
                 if robot == 1:
@@ -93,10 +102,23 @@ def _run(
             )
             if message is not None:
                 got[receiver].append(message)
-        done = step >= messages and all(len(got[p]) == len(sent) for p in (2, 3, 4))
-        if done and not in_flight and all(boxes[1].unacked(p) == 0 for p in (2, 3, 4)):
+        expected = {r: sum(len(by[o]) for o in ROBOTS if o != r) for r in ROBOTS}
+        expected[2] += len(sent) - len(by[1])  # robot 1's images
+        expected[3] += len(sent) - len(by[1])
+        expected[4] += len(sent) - len(by[1])
+        done = step >= messages and all(len(got[r]) == expected[r] for r in ROBOTS)
+        settled = all(boxes[s].unacked(p) == 0 for s in ROBOTS for p in ROBOTS if p != s)
+        if done and not in_flight and settled:
             break
-    return {"sent": sent, "got": got, "boxes": boxes, "handed": handed, "envelopes": envelopes}
+    return {
+        "sent": sent,
+        "by": by,
+        "got": got,
+        "boxes": boxes,
+        "handed": handed,
+        "envelopes": envelopes,
+        "acks_per_step": acks_per_step,
+    }
 
 
 @settings(max_examples=15, deadline=None)
@@ -126,6 +148,45 @@ def test_without_loss_each_segment_is_on_the_air_once_for_all_peers() -> None:
         assert acks.bytes_by_peer[1] <= acks.acks_sent * (
             Envelope.HEADER_BYTES + 1 + R.MAX_ACK_BYTES
         )
+
+
+def test_acks_owed_to_several_peers_go_in_one_team_ack_a_step() -> None:
+    run = _run(5, 0.2, senders=ROBOTS, messages=40)
+    for robot in ROBOTS:  # every robot's Updates reached every other robot, once each
+        others = [m for o in ROBOTS if o != robot for m in run["by"][o]]
+        updates = [m for m in run["got"][robot] if m.startswith(b"update ")]
+        assert sorted(updates) == sorted(others)
+        assert all(run["boxes"][robot].unacked(p) == 0 for p in ROBOTS if p != robot)
+    assert max(run["acks_per_step"]) == 1  # a robot's acks alone: one envelope a step
+    team_acks = [
+        e for e in run["envelopes"] if R.decode(e.payload).team_acks and e.dst == BROADCAST
+    ]
+    assert team_acks  # robot 1 acknowledged the three others' broadcasts in one
+    entries = R.decode(team_acks[0].payload).team_acks
+    assert len(entries) >= 2 and all(heard is not None for _, _, heard in entries)
+
+
+def test_a_team_ack_round_trips_and_each_peer_takes_only_its_own_part() -> None:
+    acks = {2: (None, R.Ack(7, ((9, 11),))), 4: (R.Ack(3), R.Ack(70_000))}
+    payload = R.team_ack(ROBOTS, acks)
+    # type, width, two bitmaps of one byte, then 2's broadcast ack, 4's own-stream and broadcast
+    assert len(payload) == 4 + (3 + 4) + 3 + 3
+    decoded = R.decode(payload)
+    assert decoded.broadcast and decoded.segment is None
+    assert decoded.team_acks == (
+        (1, None, (7, ((2, 2),))),
+        (3, (3, ()), (70_000 % 65_536, ())),
+    )
+    # robot 3, who sent this team ack, applies nothing that names 2 or 4 to itself
+    boxes = _team()
+    boxes[4].queue_graph(b"for all")
+    boxes[4].queue_graph(b"for 3 only", [3])
+    boxes[4].step(0, lambda peer, n: [])
+    before = {p: boxes[4].unacked(p) for p in (1, 2, 3)}
+    boxes[4].take(3, R.team_ack(ROBOTS, {1: (R.Ack(5), R.Ack(5))}), 1, broadcast=True)
+    assert {p: boxes[4].unacked(p) for p in (1, 2, 3)} == before  # not for robot 4
+    boxes[4].take(3, R.team_ack(ROBOTS, {4: (R.Ack(1), R.Ack(1))}), 1, broadcast=True)
+    assert boxes[4].unacked(3) == 0 and boxes[4].unacked(2) == before[2] == 1
 
 
 def test_a_segment_lost_to_one_peer_goes_again_until_that_peer_has_it() -> None:

@@ -108,6 +108,7 @@ SAMPLES["link_payload"] = [
     R.Segment(4, 0, 1, R.repair(12, b"\x02update")).encode_broadcast(),
     R.acks_alone(R.Ack(2), R.Ack(8, ((10, 12), (14, 15)))),
     R.acks_alone(None, R.Ack(1)),
+    R.team_ack(range(1, 11), {2: (None, R.Ack(4, ((6, 9),))), 9: (R.Ack(1), R.Ack(70000))}),
 ]
 DECODERS = {
     "clock": ClockTick.decode,

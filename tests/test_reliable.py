@@ -182,6 +182,14 @@ def test_sequence_numbers_wrap_on_the_wire() -> None:
         (bytes([R.ACK, 0, 0, 1, 0, 0, 1, 0]), "bad_ack"),  # a range at offset 0
         (bytes([R.ACK, 0, 0, 2, 2, 0, 2, 0, 3, 0, 1, 0]), "bad_ack"),  # ranges overlap
         (bytes([R.ACK, 0, 0, 0, 7]), "bad_length"),
+        (bytes([R.TEAM_ACK]), "truncated"),
+        (bytes([R.TEAM_ACK, 0]), "bad_ack"),  # no bitmap
+        (bytes([R.TEAM_ACK, 33]) + bytes(66), "bad_ack"),  # wider than any team
+        (bytes([R.TEAM_ACK, 1, 0]), "truncated"),
+        (bytes([R.TEAM_ACK, 1, 0, 0]), "bad_ack"),  # for nobody
+        (bytes([R.TEAM_ACK, 1, 2, 0, 0, 0]), "truncated"),  # robot 1's block cut short
+        (bytes([R.TEAM_ACK, 1, 2, 0, 0, 0, 0, 9]), "bad_length"),
+        (bytes([R.TEAM_ACK, 1, 0, 2, 0, 0, 9]) + bytes(36), "bad_ack"),  # 9 ranges
     ],
 )
 def test_malformed_link_payloads_are_refused_by_reason(payload: bytes, reason: str) -> None:

@@ -215,6 +215,8 @@ ENVELOPE_VERSION = 1
 # An envelope's dst for every other robot at once: only on a channel the whole team hears
 # (the shared topology), where the shaper delivers one transmission to each robot. Robot
 # ids start at 1, so no robot is it. In a backlog report, the robot's whole airtime there.
+# What a broadcast carries (a segment of the sender's broadcast stream, or its team ack of
+# several peers' streams) is the reliable streams' wire (``robot_agent/reliable.py``).
 BROADCAST = 0
 
 

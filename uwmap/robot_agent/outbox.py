@@ -25,7 +25,9 @@ are gathered into one for all when the step's sending starts. All of it is paced
 line: the robot's airtime on the channel (the shaper's ``BROADCAST`` backlog entry),
 with the same policy, the broadcast stream's classes sharing it 2 : 1 and the strategy
 asked for one image a step for the team, for each peer in turn until one gives one.
-Acks owed to a peer (of its stream to us, of its broadcast) go alone to it, in one payload.
+Acks owed to a peer (of its stream to us, of its broadcast) go in one payload: to it alone
+when only that peer is owed any, else in one team ack (``reliable.team_ack``) broadcast to
+all, every peer taking its own part.
 
 With a team key, every payload ends in a ``MAC_BYTES`` HMAC-SHA256 of the sender, the
 receiver and the payload, truncated: a payload that does not carry it is refused
@@ -101,6 +103,7 @@ class Outbox:
         self.broadcast = broadcast  # the whole team hears each transmission
         self.team_key = team_key  # None: payloads go unauthenticated
         self.peers = sorted(peers)
+        self.team = sorted({robot, *self.peers})  # a team ack's bitmaps index it
         self.default_capacity = default_capacity_bytes_per_step
         self.horizon_steps = horizon_steps
         mac = MAC_BYTES if team_key else 0
@@ -251,14 +254,26 @@ class Outbox:
                 probe = probing.probe(step, min_age) if not out else None
                 if probe is not None:
                     self._hand(peer, probe, step, out)
+        owed: dict[int, tuple[R.Ack | None, R.Ack | None]] = {}
         for peer in self.peers:
             receive, heard = self.receive[peer], self.receive_broadcast[peer]
             if receive.ack_owed or heard.ack_owed:
-                ack = receive.ack() if receive.ack_owed else None
-                payload = R.acks_alone(ack, heard.ack() if heard.ack_owed else None)
-                self.counters.acks_sent += 1
-                self.counters.recovery_bytes += len(payload) + Envelope.HEADER_BYTES
-                out.append(self._envelope(peer, PRIORITY_GRAPH, payload))
+                owed[peer] = (
+                    receive.ack() if receive.ack_owed else None,
+                    heard.ack() if heard.ack_owed else None,
+                )
+        if owed:
+            # every robot hears the channel: the acks owed to several peers go in one
+            # envelope (one header, not one each); owed to one, it goes to that one alone
+            # (no bitmaps)
+            if len(owed) == 1:
+                ((dst, (ack, heard_ack)),) = owed.items()
+                payload = R.acks_alone(ack, heard_ack)
+            else:
+                dst, payload = BROADCAST, R.team_ack(self.team, owed)
+            self.counters.acks_sent += 1
+            self.counters.recovery_bytes += len(payload) + Envelope.HEADER_BYTES
+            out.append(self._envelope(dst, PRIORITY_GRAPH, payload))
         return out
 
     def _next_due_broadcast(self) -> tuple[R.Segment | None, int]:
@@ -482,6 +497,8 @@ class Outbox:
             if self.send_broadcast is None:
                 raise WireError("no_broadcast", f"an ack of a broadcast from {peer}")
             self.send_broadcast.on_peer_ack(peer, *received.broadcast_ack, step)
+        if received.team_acks:
+            self._take_team_ack(peer, received.team_acks, step)
         if received.segment is None:
             return None
         if broadcast:
@@ -497,6 +514,28 @@ class Outbox:
         if repaired is not None:
             return self.receive_broadcast[peer].on_repair(*repaired)
         return message
+
+    def _take_team_ack(
+        self, peer: int, entries: tuple[R.TeamAckEntry, ...], step: int | None
+    ) -> None:
+        """``peer``'s team ack: the entry for us, if any, applied as its acks alone would be.
+        Every entry must name one of the team other than ``peer``."""
+        ours = None
+        for index, own, heard in entries:
+            if index >= len(self.team) or self.team[index] == peer:
+                raise WireError("bad_ack", f"a team ack from {peer} for robot index {index}")
+            if self.team[index] == self.robot:
+                ours = (own, heard)
+        if ours is None:
+            return
+        own, heard = ours
+        if heard is not None and self.send_broadcast is None:
+            raise WireError("no_broadcast", f"an ack of a broadcast from {peer}")
+        if own is not None:
+            self.send[peer].on_ack(*own, step)
+        if heard is not None:
+            assert self.send_broadcast is not None
+            self.send_broadcast.on_peer_ack(peer, *heard, step)
 
     def confirmed_facts(self, peer: int) -> int:
         """Distinct own edges ``peer`` has confirmed it holds (in messages it acknowledged

@@ -44,6 +44,10 @@ number moves up to it.
     BROADCAST_ACK (to the broadcaster): type u8, ack block of its broadcast stream
     ACKS (to a peer): type u8, ack block of its own stream, ack block of its broadcast
     repair (a message of the peer's own stream): REPAIR u8, first broadcast seq u16, message
+    TEAM_ACK (a broadcast, for several peers at once): type u8, bitmap width w u8 (1..32),
+        w bytes: whose own stream to the sender it acknowledges, w bytes: whose broadcast,
+        then per robot in that order, its ack block of each kind set (own stream first);
+        bit i of a bitmap (byte i // 8, bit i % 8) is the team's i-th robot by id
 """
 
 from __future__ import annotations
@@ -51,7 +55,7 @@ from __future__ import annotations
 import math
 import struct
 from collections import deque
-from collections.abc import Hashable, Iterable
+from collections.abc import Hashable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -60,6 +64,8 @@ from uwmap.common.errors import WireError
 SEGMENT, SEGMENT_ACK, ACK = 0x10, 0x11, 0x12
 BROADCAST_SEGMENT, BROADCAST_ACK, ACKS, BROADCAST_SEGMENT_FLOOR = 0x13, 0x14, 0x15, 0x16
 REPAIR = 0x17  # first byte of a repaired broadcast message on a peer's own stream
+TEAM_ACK = 0x18  # the acks owed to several peers, in one broadcast envelope
+MAX_TEAM_BITMAP = 32  # bytes of a team ack's bitmap: teams of up to 256 robots
 _FLOOR = struct.Struct("<H")
 FLOOR_BYTES = _FLOOR.size
 _REPAIR = struct.Struct("<BH")
@@ -158,6 +164,13 @@ class Received:
     broadcast: bool = False
     floor16: int | None = None
     broadcast_ack: tuple[int, tuple[tuple[int, int], ...]] | None = None
+    team_acks: tuple[TeamAckEntry, ...] = ()
+
+
+# one robot's part of a team ack: its index in the team (by id), the ack of its own stream
+# to the sender and of its broadcast, each as (cumulative16, ranges) or None
+AckBlock = tuple[int, tuple[tuple[int, int], ...]]
+TeamAckEntry = tuple[int, AckBlock | None, AckBlock | None]
 
 
 def decode(payload: bytes) -> Received:
@@ -165,6 +178,8 @@ def decode(payload: bytes) -> Received:
     if not payload:
         raise WireError("truncated", "empty payload")
     kind = payload[0]
+    if kind == TEAM_ACK:
+        return Received(None, None, broadcast=True, team_acks=_decode_team_ack(payload))
     if kind in (ACK, BROADCAST_ACK, ACKS):
         cumulative, ranges, end = _decode_ack(payload, 1)
         received = Received(None, cumulative, ranges)
@@ -197,6 +212,35 @@ def decode(payload: bytes) -> Received:
         raise WireError("truncated", "segment without a body")
     broadcast = kind in (BROADCAST_SEGMENT, BROADCAST_SEGMENT_FLOOR)
     return Received(Segment(seq, index, count, body), cumulative, ranges, broadcast, floor)
+
+
+def _decode_team_ack(payload: bytes) -> tuple[TeamAckEntry, ...]:
+    if len(payload) < 2:
+        raise WireError("truncated", "team ack")
+    width = payload[1]
+    if not 1 <= width <= MAX_TEAM_BITMAP:
+        raise WireError("bad_ack", f"team ack bitmap of {width} B")
+    offset = 2 + 2 * width
+    if len(payload) < offset:
+        raise WireError("truncated", "team ack bitmaps")
+    own_bits = int.from_bytes(payload[2 : 2 + width], "little")
+    heard_bits = int.from_bytes(payload[2 + width : offset], "little")
+    if not own_bits | heard_bits:
+        raise WireError("bad_ack", "team ack for nobody")
+    entries = []
+    for index in range(8 * width):
+        blocks: list[AckBlock | None] = []
+        for bits in (own_bits, heard_bits):
+            block = None
+            if bits >> index & 1:
+                cumulative, ranges, offset = _decode_ack(payload, offset)
+                block = (cumulative, ranges)
+            blocks.append(block)
+        if blocks != [None, None]:
+            entries.append((index, blocks[0], blocks[1]))
+    if len(payload) != offset:
+        raise WireError("bad_length", f"team ack of {len(payload)} B")
+    return tuple(entries)
 
 
 def _decode_ack(payload: bytes, offset: int) -> tuple[int, tuple[tuple[int, int], ...], int]:
@@ -235,6 +279,29 @@ def acks_alone(ack: Ack | None, broadcast_ack: Ack | None) -> bytes:
     if ack is None:
         return bytes([BROADCAST_ACK]) + broadcast_ack.encode()
     return bytes([ACKS]) + ack.encode() + broadcast_ack.encode()
+
+
+def team_ack(team: Sequence[int], acks: dict[int, tuple[Ack | None, Ack | None]]) -> bytes:
+    """The payload of one broadcast carrying the acks owed to several peers: per peer (of
+    ``team``, every robot by id), the ack of its own stream to us and of its broadcast,
+    either None."""
+    index = {robot: i for i, robot in enumerate(sorted(team))}
+    width = max(1, (len(index) + 7) // 8)
+    if width > MAX_TEAM_BITMAP:
+        raise ValueError(f"a team of {len(index)} robots does not fit a team ack")
+    own_bits = heard_bits = 0
+    blocks = []
+    for robot in sorted(acks, key=index.__getitem__):
+        own, heard = acks[robot]
+        if own is not None:
+            own_bits |= 1 << index[robot]
+            blocks.append(own.encode())
+        if heard is not None:
+            heard_bits |= 1 << index[robot]
+            blocks.append(heard.encode())
+    head = bytes([TEAM_ACK, width])
+    bitmaps = own_bits.to_bytes(width, "little") + heard_bits.to_bytes(width, "little")
+    return head + bitmaps + b"".join(blocks)
 
 
 def repair(first_seq: int, message: bytes) -> bytes:
