@@ -114,3 +114,20 @@ def test_after_an_update_whose_spell_read_every_row_the_next_of_its_kind_reads_a
     assert spell("gating", (1, 2, 3, 4)) == {"one": 0, "all": 1}  # all at once this time
     assert spell("placing", (1,)) == {"one": 4, "all": 0}  # still few after this kind
     assert table.positions(2)[1].tolist() == [[1.0, 2.0]] * 4
+
+
+def test_a_whole_read_puts_each_pose_in_its_row_however_the_rows_came():
+    rng = np.random.default_rng(5)
+    table = EstimateTable()
+    refs: list[VertexRef] = []
+    for _ in range(40):  # batches of new rows, robots and indices out of key order
+        batch = {VertexRef(int(rng.integers(1, 9)), int(rng.integers(0, 10_000))) for _ in range(5)}
+        batch -= set(refs)
+        refs += sorted(batch, key=lambda r: -r.key)
+        table.add(sorted(batch, key=lambda r: -r.key), [(0.0, 0.0, 0.0)] * len(batch))
+    values = gtsam.Values()
+    for ref in refs:
+        values.insert(ref.key, gtsam.Pose2(float(ref.robot), float(ref.vertex), 0.25))
+    table.set_from_values(values)
+    held = table.held()
+    assert all(held[r].tolist() == [float(r.robot), float(r.vertex), 0.25] for r in refs)

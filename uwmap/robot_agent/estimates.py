@@ -39,6 +39,8 @@ class EstimateTable:
         self._fresh = np.zeros(0, dtype=bool)  # rows that hold the solver's current pose
         self._read_since = 0  # rows read one by one since the table went stale
         self._sorted_rows = np.zeros(0, dtype=np.int64)  # rows in gtsam's key order
+        self._sorted_keys = np.zeros(0, dtype=np.uint64)
+        self._buffers = (self._robots, self._vertices, self._keys, self._poses, self._fresh)
         self._source: tuple[ReadOne, ReadAll] | None = None
         # each robot's rows in vertex order: an agent asks for every robot's positions a
         # step (the strategy, per peer), and a mask over all rows each time grew with the map
@@ -70,17 +72,41 @@ class EstimateTable:
         new = [(r, p) for r, p in zip(refs, poses, strict=True) if r not in self._row]
         if not new:
             return
+        start = len(self._row)
         for ref, _ in new:
             self._row[ref] = len(self._row)
-        self._robots = np.concatenate([self._robots, [r.robot for r, _ in new]])
-        self._vertices = np.concatenate([self._vertices, [r.vertex for r, _ in new]])
+        self._grow(len(self._row))
+        rows = slice(start, len(self._row))
+        self._robots[rows] = [r.robot for r, _ in new]
+        self._vertices[rows] = [r.vertex for r, _ in new]
         keys = np.array([r.key for r, _ in new], dtype=np.uint64)
-        self._keys = np.concatenate([self._keys, keys])
-        self._poses = np.vstack([self._poses, np.array([p for _, p in new], dtype=float)])
-        self._fresh = np.concatenate([self._fresh, np.zeros(len(new), dtype=bool)])
-        self._sorted_rows = np.argsort(self._keys, kind="stable")
+        self._keys[rows] = keys
+        self._poses[rows] = [p for _, p in new]
+        self._fresh[rows] = False
+        # the new rows merged into gtsam's key order (keys are unique: as a full sort)
+        order = np.argsort(keys, kind="stable")
+        at = np.searchsorted(self._sorted_keys, keys[order])
+        self._sorted_rows = np.insert(
+            self._sorted_rows, at, np.arange(start, len(self._row))[order]
+        )
+        self._sorted_keys = np.insert(self._sorted_keys, at, keys[order])
         for robot in {r.robot for r, _ in new}:
             self._robot_rows.pop(robot, None)
+
+    def _grow(self, size: int) -> None:
+        """The row arrays as views of ``size`` rows into buffers that double when full (a
+        copy of every row for each update's few new ones cost more than the update)."""
+        if size > len(self._buffers[0]):
+            capacity = max(size, 2 * len(self._buffers[0]), 64)
+            grown = []
+            for buffer in self._buffers:
+                bigger = np.zeros((capacity, *buffer.shape[1:]), dtype=buffer.dtype)
+                bigger[: len(buffer)] = buffer
+                grown.append(bigger)
+            self._buffers = tuple(grown)
+        robots, vertices, keys, poses, fresh = self._buffers
+        self._robots, self._vertices, self._keys = robots[:size], vertices[:size], keys[:size]
+        self._poses, self._fresh = poses[:size], fresh[:size]
 
     def stale(self, read_one: ReadOne, read_all: ReadAll, kind: str | None = None) -> None:
         """The solver changed: every row is re-read from it when next asked for. ``kind``
