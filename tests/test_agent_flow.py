@@ -299,6 +299,46 @@ def test_a_bridge_carries_a_well_correlated_unconverged_fit_not_the_last_motion(
     assert error < 1e-3  # the last motion, carried on, misses the turn and all after it
 
 
+@pytest.mark.parametrize("capacity", [600.0, 3.0])  # every vertex told, or a few
+def test_a_peer_is_told_compass_headings_only_of_vertices_it_can_place(capacity):
+    from uwmap.robot_agent.agent import COMPASS_EVERY
+    from uwmap.robot_agent.messages import HeadingMessage
+
+    world = FakeWorld()
+    path = line(100, 100, 30, 0, 40)
+    agent = RobotAgent(
+        1,
+        robot_ids=[1, 2],
+        start_pose=path[0],
+        scales={1: 1.0, 2: 1.0},
+        frame_shape=FRAME,
+        strategy=NearestToPeer(128.0),
+        default_capacity_bytes_per_step=capacity,
+        compass_sigma_rad=0.035,
+        prepare=world.prepare,
+        register=world.register,
+    )
+    told: list[int] = []
+    queue_graph = agent.state.outbox.queue_graph
+
+    def spy(message, peers=None, facts=()):
+        decoded = agent.codec.decode(message)
+        if isinstance(decoded, HeadingMessage):
+            assert list(peers) == [2]  # one peer's own keys
+            told.append(decoded.ref.vertex)
+        return queue_graph(message, peers, facts=facts)
+
+    agent.state.outbox.queue_graph = spy
+    for k, pose in enumerate(path):
+        frame = (k, float(k), world.frame(pose), 1.0, 0.1)
+        agent.step(k, frame=frame, received=[], backlog=None)
+    keys = agent.state.chains[2].keys
+    assert told and set(told) <= keys  # none waits for a vertex the peer is never told
+    assert all(b - a >= COMPASS_EVERY for a, b in zip(told, told[1:], strict=False))
+    if capacity < 10:
+        assert len(keys) < len(path) // 2  # the slow link's keys thin out
+
+
 def test_bad_messages_are_counted_and_dropped():
     world = FakeWorld()
     agent = make_agent(world, 1, (100.0, 100.0, 0.0))

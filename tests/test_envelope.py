@@ -124,6 +124,24 @@ def test_a_peer_is_told_what_it_needs_to_place_a_vertex() -> None:
     assert chain.update_to(12, parents, reference_scale=1.0) is None  # not on the backbone
 
 
+def test_a_composed_update_carries_the_senders_estimate_with_the_chains_covariance() -> None:
+    _, edges, similarities = _chain(8)
+    parents = {e.to_ref.vertex: (e, s) for e, s in zip(edges, similarities, strict=True)}
+    (x, y, theta), covariance = compose(edges[:6])
+    # the sender's estimate, which its own loops moved off the chain's composition
+    estimates = {0: np.zeros(3), 6: np.array([x + 4.0, y - 3.0, theta + 0.02])}
+    chain = PeerChain(robot=1)
+    composed = chain.update_to(6, parents, reference_scale=1.0, estimate=estimates.get)
+    edge = U.edge_of(composed, reference_scale=1.0)
+    assert edge.measurement == pytest.approx((x + 4.0, y - 3.0, theta + 0.02), abs=1e-3)
+    assert np.allclose(edge.covariance, covariance, rtol=1e-3, atol=1e-6)
+    # an own vertex the sender has no estimate of yet: the composition itself
+    fallback = PeerChain(robot=1).update_to(6, parents, reference_scale=1.0, estimate={}.get)
+    assert U.edge_of(fallback, reference_scale=1.0).measurement == pytest.approx(
+        (x, y, theta), abs=1e-3
+    )
+
+
 def test_graph_completeness_counts_what_each_peer_confirmed() -> None:
     def holding(created: int, confirmed: dict[str, int]) -> dict:
         return {"edges_created": created, "edges_confirmed_by": confirmed}

@@ -53,8 +53,9 @@ LOOP_CANDIDATES = 2  # registrations per new frame against older own frames
 IMAGE_CANDIDATES = 3  # registrations of a received image against own frames
 PEER_IMAGE_CANDIDATES = 2  # registrations of a new own frame against held peer images
 UPDATE_RATE_MEMORY = 0.05  # weight of the newest step in the mean Update bytes per step
-# Each peer gets one compass heading in this many own vertices (10 bytes): the drift it
-# bounds builds up over tens of steps, and the link's bytes go to images and edges.
+# Each peer gets at most one compass heading in this many own vertices (10 bytes), on the
+# vertices it can place (elsewhere it would wait for a vertex the peer is never told): the
+# drift it bounds builds up over tens of steps, and the link's bytes go to images and edges.
 COMPASS_EVERY = 5
 IMAGE_MAX_WAIT_STEPS = 60  # a received image whose vertex is not placed by then is dropped
 
@@ -108,6 +109,7 @@ class RobotAgent:
         # own frames flattened and masked before anything else sees them (``conditioning``)
         self.conditioner = FrameConditioner(self.frame_shape) if condition_frames else None
         self.compass_sigma_rad = compass_sigma_rad  # None: no compass, or none to trust
+        self.compass_thetas: dict[int, float] = {}  # own vertex -> its compass heading
         self.state = AgentState(
             robot=robot,
             peers=peers,
@@ -303,7 +305,12 @@ class RobotAgent:
         """Queue what ``peer`` needs to place own ``vertex`` (nothing if it can already)."""
         s = self.state
         scale = s.frontend.scale_of(s.robot)
-        update = s.chains[peer].update_to(vertex, s.backbone, reference_scale=scale)
+        update = s.chains[peer].update_to(
+            vertex,
+            s.backbone,
+            reference_scale=scale,
+            estimate=lambda v: s.graph.estimate(VertexRef(s.robot, v)),
+        )
         if update is None:
             return
         chain = s.chains[peer].last_chain
@@ -311,6 +318,7 @@ class RobotAgent:
             s.counters.composed_updates += 1
         facts = tuple(edge.key for edge in chain)
         s.outbox.queue_graph(self.codec.encode(update), [peer], facts=facts)
+        self._tell_heading(peer, vertex)
 
     def _link_keeps_up(self, peer: int) -> bool:
         """Whether ``peer``'s link carries the own edges one by one: it does if its graph
@@ -439,17 +447,28 @@ class RobotAgent:
         return VertexRef(s.robot, vertex)
 
     def _compass(self, ref: VertexRef, compass_rad: float) -> None:
-        """The own compass heading into the graph, and every ``COMPASS_EVERY``-th one to
-        the peers (their copy of this robot's chain drifts in heading as this one would)."""
+        """The own compass heading into the graph, kept for the peers (``_tell_heading``:
+        their copy of this robot's chain drifts in heading as this one would)."""
         s = self.state
         theta = camera_angle_from_heading(compass_rad)
         sigma = self.compass_sigma_rad
         assert sigma is not None
         s.graph.add_heading(ref, theta, sigma)
-        if s.strategy.sends_updates and ref.vertex % COMPASS_EVERY == 0:
-            message = HeadingMessage(ref, theta, sigma)
-            s.outbox.queue_graph(self.codec.encode(message), s.peers, facts=())
-            s.counters.headings_sent += 1
+        self.compass_thetas[ref.vertex] = theta
+
+    def _tell_heading(self, peer: int, vertex: int) -> None:
+        """The compass heading of own ``vertex``, which ``peer`` can now place, unless it
+        was told one less than ``COMPASS_EVERY`` vertices before."""
+        s, theta = self.state, self.compass_thetas.get(vertex)
+        chain = s.chains[peer]
+        if theta is None or self.compass_sigma_rad is None:
+            return
+        if chain.heading_vertex is not None and vertex - chain.heading_vertex < COMPASS_EVERY:
+            return
+        chain.heading_vertex = vertex
+        message = HeadingMessage(VertexRef(s.robot, vertex), theta, self.compass_sigma_rad)
+        s.outbox.queue_graph(self.codec.encode(message), [peer], facts=())
+        s.counters.headings_sent += 1
 
     def _propose(self, proposal: Proposal) -> None:
         s = self.state

@@ -16,7 +16,7 @@ Sigma_T = Ad(B^-1) Sigma_A Ad(B^-1)^T + Sigma_B.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import gtsam
 import numpy as np
@@ -43,16 +43,25 @@ def compose(edges: Sequence[Edge]) -> tuple[tuple[float, float, float], np.ndarr
 
 
 def composed_update(
-    chain: Sequence[tuple[Edge, Similarity]], *, reference_scale: float
+    chain: Sequence[tuple[Edge, Similarity]],
+    *,
+    reference_scale: float,
+    estimated: gtsam.Pose2 | None = None,
 ) -> UpdateMessage:
     """One Update for a chain of own backbone edges (first to last): the registration as
     registered when the chain is one edge, else the composition in the first vertex's
-    pixels, its log-scale variance the sum of the chain's."""
+    pixels, its log-scale variance the sum of the chain's. ``estimated``, the sender's
+    estimate of the last vertex relative to the first, replaces the composition's mean:
+    the own loops have corrected it, and a peer told only the chain would carry its drift
+    (a 0.02 rad error over 25 steps turned the rest of a peer's map by as much). The
+    covariance stays the chain's, which does not count those loops."""
     if len(chain) == 1:
         edge, similarity = chain[0]
         return update_of(edge, similarity)
     edges = [edge for edge, _ in chain]
     (x, y, theta), covariance = compose(edges)
+    if estimated is not None:
+        x, y, theta = estimated.x(), estimated.y(), estimated.theta()
     dx, dy, rotation = P.similarity_from_relative_pose(
         gtsam.Pose2(x, y, theta), reference_scale=reference_scale
     )
@@ -78,6 +87,7 @@ class PeerChain:
     def __init__(self, robot: int) -> None:
         self.robot = robot
         self.keys: set[int] = {0}  # placed by the Start
+        self.heading_vertex: int | None = None  # the last key whose compass heading it got
         self.last_chain: list[Edge] = []  # the backbone edges of the last Update made
 
     def knows(self, vertex: int) -> bool:
@@ -89,9 +99,12 @@ class PeerChain:
         parents: dict[int, tuple[Edge, Similarity]],
         *,
         reference_scale: float,
+        estimate: Callable[[int], np.ndarray | None] | None = None,
     ) -> UpdateMessage | None:
         """The Update that lets the peer place ``vertex`` (from its nearest key ancestor),
-        or None if it already can, or the backbone does not reach it yet."""
+        or None if it already can, or the backbone does not reach it yet. ``estimate``
+        gives the sender's pose of an own vertex (x, y, theta), for a composed Update's
+        mean (``composed_update``)."""
         if vertex in self.keys:
             return None
         chain: list[tuple[Edge, Similarity]] = []
@@ -105,7 +118,12 @@ class PeerChain:
         chain.reverse()
         self.keys.add(vertex)
         self.last_chain = [edge for edge, _ in chain]
-        return composed_update(chain, reference_scale=reference_scale)
+        estimated = None
+        if estimate is not None and len(chain) > 1:
+            first, last = estimate(current), estimate(vertex)
+            if first is not None and last is not None:
+                estimated = gtsam.Pose2(*first).between(gtsam.Pose2(*last))
+        return composed_update(chain, reference_scale=reference_scale, estimated=estimated)
 
 
 def backbone_parent(edge: Edge, robot: int) -> int | None:
