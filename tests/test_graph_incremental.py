@@ -35,27 +35,6 @@ def test_gated_edges_wait_for_the_next_optimize_when_asked():
     assert not graph.pending
 
 
-def test_a_vertex_that_moved_by_a_pixel_is_not_relinearized_but_one_that_turned_is():
-    """Relinearizing re-eliminates the tree from the vertex to the root: a Pose2 edge's
-    linearization hardly changes with position, so only a turn is worth it."""
-
-    def relinearized_after_a_loop(shift: tuple[float, float, float]) -> int:
-        graph = PoseGraph(robust_k=1e9)
-        graph.set_prior(VertexRef(1, 0), (0.0, 0.0, 0.0))
-        for v in range(20):
-            edge = Edge(VertexRef(1, v), VertexRef(1, v + 1), "incremental", (30.0, 0.0, 0.0), COV)
-            graph.add_edge(edge)
-        graph.optimize()
-        x, y, t = shift
-        graph.add_edge(Edge(VertexRef(1, 0), VertexRef(1, 20), "loop", (600.0 + x, y, t), COV))
-        graph.optimize()
-        # iSAM2 checks for relinearization every few updates: empty ones get there
-        return sum(graph._isam.update().getVariablesRelinearized() for _ in range(12))
-
-    assert relinearized_after_a_loop((2.0, 2.0, 0.0)) == 0
-    assert relinearized_after_a_loop((0.0, 0.0, 0.05)) > 0
-
-
 def test_the_graph_counts_its_updates_and_what_they_re_eliminated():
     graph = PoseGraph()
     graph.set_prior(VertexRef(1, 0), (0.0, 0.0, 0.0))

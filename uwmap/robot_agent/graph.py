@@ -37,11 +37,6 @@ PRIOR_SIGMAS = (0.5, 0.5, 0.005)  # known start pose: px, px, rad
 MIN_SIGMAS = (0.25, 0.25, 0.002)  # floor on edge noise: keeps long chains well-conditioned
 HEADING_ONLY_PX = 1e4  # a compass prior's position sigma: it says nothing of the position
 ROBUST_K = 3.0  # Cauchy kernel width in sigmas, for loop and inter-robot edges
-# iSAM2 relinearizes a vertex once its delta passes these (px, px, rad). Its one default
-# (0.1 on every axis) relinearized vertices that moved a tenth of a pixel, and each one
-# re-eliminates the Bayes tree from it to the root; a Pose2 edge's Jacobian depends on
-# position only through the heading, so position may drift much further than heading.
-RELINEARIZE_THRESHOLDS = (5.0, 5.0, 0.02)
 
 
 def classify(from_ref: VertexRef, to_ref: VertexRef) -> EdgeKind:
@@ -113,7 +108,7 @@ class PoseGraph:
         self.counters = GraphCounters()
         self._new_priors: list[VertexRef] = []
         self._headings: list[tuple[VertexRef, float, float]] = []  # waiting to be placed
-        self._isam = gtsam.ISAM2(_isam2_params())
+        self._isam = gtsam.ISAM2()
         self._factors = gtsam.NonlinearFactorGraph()  # every factor given to iSAM2
         self._initial: dict[VertexRef, gtsam.Pose2] = {}  # first estimate of every vertex
         self._marginals: dict[VertexRef, np.ndarray] = {}  # at insertion (conservative)
@@ -418,19 +413,10 @@ class PoseGraph:
         return self._estimate.as_dict()
 
 
-def _isam2_params() -> gtsam.ISAM2Params:
-    params = gtsam.ISAM2Params()
-    thresholds = gtsam.ISAM2ThresholdMap()
-    # keyed by a gtsam Symbol's character: a VertexRef key's top byte, 0 for every robot
-    thresholds.insert(("\x00", np.array(RELINEARIZE_THRESHOLDS)))
-    params.setRelinearizeThreshold(thresholds)
-    return params
-
-
 def _robust_isam2() -> gtsam.ISAM2:
     """An iSAM2 that factorizes by QR: slower than Cholesky, but it solves the poorly
     conditioned systems (a weak bridge across a gap, then loops beyond it) that Cholesky
     calls indeterminate; the fallback once the default iSAM2 has failed."""
-    params = _isam2_params()
+    params = gtsam.ISAM2Params()
     params.setFactorization("QR")
     return gtsam.ISAM2(params)
