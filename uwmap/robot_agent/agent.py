@@ -305,11 +305,14 @@ class RobotAgent:
         """Queue what ``peer`` needs to place own ``vertex`` (nothing if it can already)."""
         s = self.state
         scale = s.frontend.scale_of(s.robot)
+        # Own loops that wait for this peer are in the estimate: a composition's mean from it
+        # tells the peer what they corrected. While none wait, the peer gets them as edges,
+        # and an estimate's mean would count them twice (under the chain's covariance).
+        estimate = None
+        if s.deferred[peer]:
+            estimate = lambda v: s.graph.estimate(VertexRef(s.robot, v))  # noqa: E731
         update = s.chains[peer].update_to(
-            vertex,
-            s.backbone,
-            reference_scale=scale,
-            estimate=lambda v: s.graph.estimate(VertexRef(s.robot, v)),
+            vertex, s.backbone, reference_scale=scale, estimate=estimate
         )
         if update is None:
             return
