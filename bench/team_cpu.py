@@ -10,7 +10,7 @@ inflate). Prints and saves, per window of ``--window`` steps, the agents' summed
 mission second (``cores_needed``: a machine keeps up in real time with more cores than
 this, the source and shaper aside), robot 1's CPU and iSAM2 time per step and the
 variables robot 1's iSAM2 re-eliminated per step; then the team's map error and
-inter-robot edges (as ``bench/accuracy.py`` gives them).
+inter-robot edges and the rest of ``bench/team_figures.py``'s figures.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # before numpy is imported: one core, as in a run
 
 import argparse  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 import tomllib  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -28,8 +29,8 @@ from pathlib import Path  # noqa: E402
 import cv2  # noqa: E402
 import gtsam  # noqa: E402
 import numpy as np  # noqa: E402
-from accuracy import team_figures  # noqa: E402
 from figures import emit  # noqa: E402
+from team_figures import run_figures  # noqa: E402
 
 from uwmap.launch.in_process import run_team  # noqa: E402
 from uwmap.mission.loading import mission_to_toml, validate_mission  # noqa: E402
@@ -115,6 +116,8 @@ def main() -> int:
     per_step = [team_cpu_s.get(i, 0.0) for i in range(run.steps)]
     times = run.agents[args.robot].state.times
     step_s = mission.clock.step_s
+    with tempfile.TemporaryDirectory() as folder:
+        team = run_figures(run, mission, Path(folder))
     figures = {
         "robots": len(mission.robots),
         "steps": run.steps,
@@ -125,7 +128,7 @@ def main() -> int:
         "robot_isam2_ms_by_window": _windows(times.isam2_ms, args.window),
         "robot_reeliminated_by_window": _windows(reeliminated, args.window),
         "robot": args.robot,
-        **team_figures(run),
+        **team,
         "wall_s": wall_s,
     }
     emit(figures, args.json)

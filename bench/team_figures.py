@@ -7,13 +7,17 @@ sent and the bytes the agents handed their modems. For comparing link settings q
     .venv/bin/python bench/team_figures.py --set link.topology=shared --set link.mac=tdma
     .venv/bin/python bench/team_figures.py --mission team8 --set link.topology=shared
     .venv/bin/python bench/team_figures.py --set link.topology=shared --seeds 0,1,2
+    .venv/bin/python bench/team_figures.py --mission realistic --strategy gain \
+        --set link.rate_bps=600 --seeds 0,1,2 --json bench/results/realistic_600_gain.json
 
 One mission's figures move with any change to what goes when (an image sent a step
 earlier finds other edges): on the shared channel under TDMA, one ack envelope a step
 instead of three moved the error by 0.08 px one way on one seed and the other way on
 the next.
 ``--seeds`` runs the mission once per seed (``link.seed`` and ``camera.seed``, as ``uwmap
-sweep`` does) and prints each seed's figures and their mean.
+sweep`` does) and prints each seed's figures and their mean. ``--strategy`` is applied as
+``uwmap run --strategy`` applies it (``full`` on an unlimited link). A change meant only to
+save time should leave these figures exactly as they were.
 """
 
 from __future__ import annotations
@@ -25,18 +29,27 @@ import time
 from pathlib import Path
 
 import numpy as np
+from figures import emit
 
 from uwmap.launch.evaluation import map_errors, team_errors
-from uwmap.launch.in_process import run_team
+from uwmap.launch.in_process import TeamRun, run_team
 from uwmap.launch.results import load_map
+from uwmap.launch.run import mission_for_strategy
 from uwmap.mission.loading import builtin_missions, load_mission
 from uwmap.robot_agent.outputs import write_outputs
 
 
 def team_figures(mission, out: Path) -> dict:
+    """Run ``mission`` in this process and score its final maps (outputs written to
+    ``out``)."""
     t0 = time.perf_counter()
     run = run_team(mission)
     wall_s = time.perf_counter() - t0
+    return {**run_figures(run, mission, out), "wall_s": round(wall_s, 1)}
+
+
+def run_figures(run: TeamRun, mission, out: Path) -> dict:
+    """The team's figures from the agents of a finished in-process ``run``."""
     starts = {r.id: r.path.start_step for r in mission.robots}
     truth = {}
     for path in run.paths:
@@ -66,7 +79,6 @@ def team_figures(mission, out: Path) -> dict:
         "resent_msgs": sum(o.resent_msgs for o in outboxes.values()),
         "repaired_msgs": sum(o.repaired_msgs for o in outboxes.values()),
         "steps": run.steps,
-        "wall_s": round(wall_s, 1),
     }
 
 
@@ -75,6 +87,8 @@ def main() -> int:
     parser.add_argument("--mission", default=None, help="a built-in mission's name or a file")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--seeds", default=None, help="e.g. 0,1,2: one run per seed, and the mean")
+    parser.add_argument("--strategy", default=None, help="none, full, multi or gain")
+    parser.add_argument("--json", type=Path, metavar="OUT", help="also write the figures here")
     args = parser.parse_args()
     path = builtin_missions().get(args.mission, args.mission)
     if args.seeds is None:
@@ -85,7 +99,8 @@ def main() -> int:
     rows = {}
     for seed, sets in runs.items():
         with tempfile.TemporaryDirectory() as folder:
-            rows[seed] = team_figures(load_mission(path, sets), Path(folder))
+            mission = mission_for_strategy(load_mission(path, sets), args.strategy)
+            rows[seed] = team_figures(mission, Path(folder))
     if args.seeds is not None:
         rows["mean"] = {
             key: float(np.mean([r[key] for r in rows.values()])) for key in rows[seeds[0]]
@@ -95,6 +110,10 @@ def main() -> int:
             print(f"seed {seed}:" if seed != "mean" else "mean:")
         for key, value in figures.items():
             print(f"{key}: {np.round(value, 6) if isinstance(value, float) else value}")
+    if args.json is not None:
+        emit(
+            {"mission": mission.name, **{str(k): v for k, v in rows.items()}}, args.json, show=False
+        )
     return 0
 
 
