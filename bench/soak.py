@@ -94,10 +94,9 @@ def _sample(
     return marks, peaks
 
 
-def soak_mission(path: Path, robots: int, draw_frames: int, seed: int, speed_factor: float) -> None:
-    """Write the soak's mission to ``path``: ``uwmap mission random --seed SEED --robots
-    ROBOTS --frames DRAW_FRAMES``, every robot flying ``speed_factor`` times as fast."""
-    from uwmap.mission.loading import mission_to_toml
+def slowed_mission(robots: int, draw_frames: int, seed: int, speed_factor: float):
+    """The soak's mission: ``uwmap mission random --seed SEED --robots ROBOTS --frames
+    DRAW_FRAMES``, every robot flying ``speed_factor`` times as fast."""
     from uwmap.mission.random_mission import random_mission
 
     mission = random_mission(seed, robots=robots, max_frames=draw_frames)
@@ -106,7 +105,14 @@ def soak_mission(path: Path, robots: int, draw_frames: int, seed: int, speed_fac
         speed = robot.path.speed_px_per_step * speed_factor
         updated = robot.path.model_copy(update={"speed_px_per_step": speed, "frames": None})
         changed.append(robot.model_copy(update={"path": updated}))
-    path.write_text(mission_to_toml(mission.model_copy(update={"robots": changed})))
+    return mission.model_copy(update={"robots": changed})
+
+
+def soak_mission(path: Path, robots: int, draw_frames: int, seed: int, speed_factor: float) -> None:
+    """Write the soak's mission (``slowed_mission``) to ``path``."""
+    from uwmap.mission.loading import mission_to_toml
+
+    path.write_text(mission_to_toml(slowed_mission(robots, draw_frames, seed, speed_factor)))
 
 
 def main() -> int:

@@ -30,12 +30,12 @@ import cv2  # noqa: E402
 import gtsam  # noqa: E402
 import numpy as np  # noqa: E402
 from figures import emit  # noqa: E402
+from soak import slowed_mission  # noqa: E402
 from team_figures import run_figures  # noqa: E402
 
 from uwmap.launch.in_process import run_team  # noqa: E402
 from uwmap.mission.loading import mission_to_toml, validate_mission  # noqa: E402
 from uwmap.mission.model import Mission  # noqa: E402
-from uwmap.mission.random_mission import random_mission  # noqa: E402
 from uwmap.robot_agent.agent import RobotAgent  # noqa: E402
 
 cv2.setNumThreads(1)
@@ -46,14 +46,9 @@ def soak_mission(
 ) -> Mission:
     """The mission ``bench/soak.py`` runs: random, every robot slowed, cut to ``steps``
     (drawn for ``draw_frames``: a shorter run flies the start of the same mission)."""
-    mission = random_mission(seed, robots=robots, max_frames=draw_frames)
-    slowed = []
-    for robot in mission.robots:
-        speed = robot.path.speed_px_per_step * speed_factor
-        path = robot.path.model_copy(update={"speed_px_per_step": speed, "frames": None})
-        slowed.append(robot.model_copy(update={"path": path}))
+    mission = slowed_mission(robots, draw_frames, seed, speed_factor)
     clock = mission.clock.model_copy(update={"max_steps": steps})
-    cut = mission.model_copy(update={"robots": slowed, "clock": clock})
+    cut = mission.model_copy(update={"clock": clock})
     return validate_mission(tomllib.loads(mission_to_toml(cut)))  # as the soak's file is read
 
 

@@ -174,6 +174,30 @@ def test_a_bad_consecutive_registration_does_not_break_the_chain(bad_pairs, kind
     assert error < 1e-3  # constant velocity bridges this straight path exactly
 
 
+def _turning_path(turns: list[float]) -> list[tuple[float, float, float]]:
+    pose, path = gtsam.Pose2(100, 100, 0.0), []
+    for turn in turns:
+        path.append((pose.x(), pose.y(), pose.theta()))
+        pose = pose.compose(gtsam.Pose2(30.0, 0.0, turn))
+    return path
+
+
+def _fly(world: FakeWorld, path: list[tuple[float, float, float]]) -> RobotAgent:
+    agent = make_agent(world, 1, path[0], strategy=NoExchange())
+    for k, truth in enumerate(path):
+        agent.step(k, frame=(k, float(k), world.frame(truth)), received=[], backlog=None)
+    return agent
+
+
+def _worst_error(agent: RobotAgent, path: list[tuple[float, float, float]]) -> float:
+    """The worst position error of the robot's own chain in its own map."""
+    graph = agent.state.graph
+    return max(
+        float(np.hypot(*(graph.estimate(VertexRef(1, v))[:2] - np.array(path[v][:2]))))
+        for v in range(len(path))
+    )
+
+
 class CornerWorld(FakeWorld):
     """Registration converges only from a rotation guess near the answer, as a polish
     started from a wrong turn may not; from elsewhere it keeps the (right) answer untrusted."""
@@ -189,21 +213,13 @@ class CornerWorld(FakeWorld):
 
 def test_a_corner_the_turn_guess_misses_is_registered_not_bridged():
     world = CornerWorld()
-    turns = [0.0] * 5 + [0.45, 0.45, 0.0, 0.0, 0.0, -0.3, 0.0]  # the last turn is a bad guess
-    pose, path = gtsam.Pose2(100, 100, 0.0), []
-    for turn in turns:
-        path.append((pose.x(), pose.y(), pose.theta()))
-        pose = pose.compose(gtsam.Pose2(30.0, 0.0, turn))
-    agent = make_agent(world, 1, path[0], strategy=NoExchange())
-    for k, truth in enumerate(path):
-        agent.step(k, frame=(k, float(k), world.frame(truth)), received=[], backlog=None)
-    graph, counters = agent.state.graph, agent.state.frontend.counters
+    # the last turn is a bad guess at every change of turn
+    path = _turning_path([0.0] * 5 + [0.45, 0.45, 0.0, 0.0, 0.0, -0.3, 0.0])
+    agent = _fly(world, path)
+    counters = agent.state.frontend.counters
     assert counters.bridge_edges == 0 and counters.skip_edges == 0
     assert counters.polished_again >= 4  # the first pair (no guess) and each change of turn
-    error = max(
-        np.hypot(*(graph.estimate(VertexRef(1, v))[:2] - np.array(path[v][:2])))
-        for v in range(len(path))
-    )
+    error = _worst_error(agent, path)
     assert error < 1e-3
 
 
@@ -227,21 +243,6 @@ class SoftTextureWorld(FakeWorld):
         return reg
 
 
-def _turning_path(turns: list[float]) -> list[tuple[float, float, float]]:
-    pose, path = gtsam.Pose2(100, 100, 0.0), []
-    for turn in turns:
-        path.append((pose.x(), pose.y(), pose.theta()))
-        pose = pose.compose(gtsam.Pose2(30.0, 0.0, turn))
-    return path
-
-
-def _fly(world: FakeWorld, path: list[tuple[float, float, float]]) -> RobotAgent:
-    agent = make_agent(world, 1, path[0], strategy=NoExchange())
-    for k, truth in enumerate(path):
-        agent.step(k, frame=(k, float(k), world.frame(truth)), received=[], backlog=None)
-    return agent
-
-
 def test_a_turn_whose_rate_changes_is_found_near_the_last_turn():
     world = SoftTextureWorld()
     path = _turning_path([0.0, 0.2, 0.2, 0.32, 0.32, 0.0])
@@ -249,11 +250,7 @@ def test_a_turn_whose_rate_changes_is_found_near_the_last_turn():
     agent = _fly(world, path)
     counters = agent.state.frontend.counters
     assert counters.turn_sweep_edges == 1 and counters.bridge_edges == 0
-    graph = agent.state.graph
-    error = max(
-        np.hypot(*(graph.estimate(VertexRef(1, v))[:2] - np.array(path[v][:2])))
-        for v in range(len(path))
-    )
+    error = _worst_error(agent, path)
     assert error < 1e-3
 
 
@@ -281,21 +278,11 @@ class NeverConvergesWorld(FakeWorld):
 def test_a_bridge_carries_a_well_correlated_unconverged_fit_not_the_last_motion():
     world = NeverConvergesWorld()
     world.bad = {(3, 5)}  # no skip either
-    turns = [0.0] * 4 + [0.4, 0.0, 0.0, 0.0]  # 4 -> 5 turns, the motion before it did not
-    pose, path = gtsam.Pose2(100, 100, 0.0), []
-    for turn in turns:
-        path.append((pose.x(), pose.y(), pose.theta()))
-        pose = pose.compose(gtsam.Pose2(30.0, 0.0, turn))
-    agent = make_agent(world, 1, path[0], strategy=NoExchange())
-    for k, truth in enumerate(path):
-        agent.step(k, frame=(k, float(k), world.frame(truth)), received=[], backlog=None)
+    path = _turning_path([0.0] * 4 + [0.4, 0.0, 0.0, 0.0])  # 4 -> 5 turns, 3 -> 4 did not
+    agent = _fly(world, path)
     counters = agent.state.frontend.counters
     assert counters.bridge_edges == 1 and counters.unconverged_bridges == 1
-    graph = agent.state.graph
-    error = max(
-        np.hypot(*(graph.estimate(VertexRef(1, v))[:2] - np.array(path[v][:2])))
-        for v in range(len(path))
-    )
+    error = _worst_error(agent, path)
     assert error < 1e-3  # the last motion, carried on, misses the turn and all after it
 
 
