@@ -73,7 +73,7 @@ UNCONVERGED_MAX_LOG_SCALE_ERROR = 0.05  # log; consecutive frames' altitudes are
 # turns tried about the last one when the pair fails from it: 0.03 rad apart, +-0.15 rad
 TURN_SWEEP_RAD = tuple(sign * 0.03 * k for k in range(1, 6) for sign in (-1, 1))
 TURN_SWEEP_MIN_TURN_RAD = 0.03  # ... only in a turn: on a straight leg a failure is the texture's
-PREPARED_CACHE = 96  # prepared frames kept (about 0.4 MB each)
+PREPARED_CACHE = 96  # prepared frames kept (about 124 KB each for 128 px frames)
 
 PrepareFn = Callable[[np.ndarray], Any]
 RegisterFn = Callable[..., Any]  # (reference, moving, *, guess=(rotation_rad, scale) | None)
@@ -355,10 +355,8 @@ class Frontend:
                 continue
             x, y, theta = edge.measurement
             off = math.hypot(x - motion[0], y - motion[1])
-            if (
-                off <= MOTION_AGREEMENT_PX + 0.2 * math.hypot(motion[0], motion[1])
-                and abs(wrap_angle(theta - turn)) <= 2 * max(TURN_SWEEP_RAD)
-            ):
+            near = off <= MOTION_AGREEMENT_PX + 0.2 * math.hypot(motion[0], motion[1])
+            if near and abs(wrap_angle(theta - turn)) <= 2 * max(TURN_SWEEP_RAD):
                 self.counters.turn_sweep_edges += 1
                 return proposal
             self.counters.motion_disagrees += 1
