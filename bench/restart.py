@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from uwmap.common.run_layout import COUNTERS_FILE, METRICS_FILE, input_log_file, logs_dir, robot_dir
+from uwmap.launch.children import agent_pid
 from uwmap.mission.loading import load_mission
 from uwmap.mission.paths import clock_steps, mission_paths
 from uwmap.robot_agent.input_log import last_logged_step
@@ -40,19 +41,6 @@ UWMAP = [sys.executable, "-m", "uwmap.cli"]
 ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 REPLAYED = re.compile(r"replayed (\d+) steps in ([\d.]+) s")
 CAUGHT_UP = re.compile(r"caught up (\d+) missed steps \((\d+) with their deliveries\)")
-
-
-def agent_pid(launcher: int, robot: int) -> int | None:
-    """The pid of robot ``robot``'s agent among the launcher's children."""
-    for task in Path(f"/proc/{launcher}/task").iterdir():
-        for kid in (task / "children").read_text().split():
-            try:
-                argv = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
-            except FileNotFoundError:
-                continue
-            if b"agent" in argv and argv[argv.index(b"--robot") + 1] == str(robot).encode():
-                return int(kid)
-    return None
 
 
 def run(out_dir: Path, overrides: list[str], *, kill: tuple[int, int, float] | None) -> dict:

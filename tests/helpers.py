@@ -27,6 +27,7 @@ from pathlib import Path
 
 from uwmap.common.connection import ConnectionOptions, free_tcp_port
 from uwmap.common.keys import MissionKeys
+from uwmap.launch.children import agent_pid  # noqa: F401 (the tests import it from here)
 
 UWMAP = (sys.executable, "-m", "uwmap.cli")
 # Several processes share two cores: one BLAS thread each, and logs as they are written.
@@ -54,20 +55,6 @@ def wait_until(
             break
         time.sleep(0.01)
     return bool(condition())
-
-
-def agent_pid(launcher: int, robot: int) -> int | None:
-    """The pid of robot ``robot``'s agent among the children of ``launcher`` (a ``uwmap
-    run``), or None while it has none."""
-    for task in Path(f"/proc/{launcher}/task").iterdir():
-        for kid in (task / "children").read_text().split():
-            try:
-                argv = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
-            except FileNotFoundError:
-                continue
-            if b"agent" in argv and argv[argv.index(b"--robot") + 1] == str(robot).encode():
-                return int(kid)
-    return None
 
 
 def child_env(extra: Mapping[str, str] | None = None) -> dict[str, str]:

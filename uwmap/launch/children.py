@@ -47,6 +47,21 @@ def interrupt_on_sigterm() -> None:
     signal.signal(signal.SIGTERM, interrupt)
 
 
+def agent_pid(launcher: int, robot: int) -> int | None:
+    """The pid of robot ``robot``'s agent among the children of ``launcher`` (a ``uwmap
+    run``), or None while it has none (Linux: read from /proc; for tools that watch a run,
+    such as the restart tests and ``bench/restart.py``)."""
+    for task in Path(f"/proc/{launcher}/task").iterdir():
+        for kid in (task / "children").read_text().split():
+            try:
+                argv = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
+            except FileNotFoundError:
+                continue
+            if b"agent" in argv and argv[argv.index(b"--robot") + 1] == str(robot).encode():
+                return int(kid)
+    return None
+
+
 def uwmap_argv(*args: str) -> list[str]:
     """The command line of a ``uwmap`` subcommand in this interpreter."""
     return [sys.executable, "-m", "uwmap.cli", *args]

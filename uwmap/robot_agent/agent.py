@@ -351,10 +351,10 @@ class RobotAgent:
             payloads.append(self.exchange_view.message(pick.vertex, reduction))
             self.step_images_sent.append((ref, peer))
             s.sent_images.add(ref)
-            if s.outbox.broadcast:  # every peer hears it: none is to be sent it again
-                xy = s.graph.estimate(ref)
+            xy = s.graph.estimate(ref) if s.outbox.broadcast else None
+            if xy is not None:  # every peer hears a broadcast: none is to be sent it again
                 for other in s.peers:
-                    if other != peer and xy is not None:
+                    if other != peer:
                         s.strategy.note_sent(other, pick.vertex, (float(xy[0]), float(xy[1])))
         return payloads
 

@@ -30,7 +30,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import Counter, OrderedDict
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -101,6 +101,12 @@ def edge_from_registration(
     )
     cov = P.tangent_covariance(reg.covariance, reference_scale=reference_scale)
     return (rel.x(), rel.y(), rel.theta()), cov, math.log(max(reg.scale, 1e-9))
+
+
+def lands_near(measurement: Sequence[float], motion: Sequence[float]) -> bool:
+    """Whether a registration's translation lies where the predicted ``motion`` puts it."""
+    off = math.hypot(measurement[0] - motion[0], measurement[1] - motion[1])
+    return off <= MOTION_AGREEMENT_PX + 0.2 * math.hypot(motion[0], motion[1])
 
 
 def _worth_polishing_again(reg: Any, guess: tuple[float, float] | None, gate: float | None) -> bool:
@@ -249,10 +255,7 @@ class Frontend:
             )
         measurement, cov, log_scale = edge_from_registration(reg, reference_scale=s_ref)
         if expected_motion is not None and reg.quality < (self.min_ncc or MIN_NCC):
-            off = math.hypot(
-                measurement[0] - expected_motion[0], measurement[1] - expected_motion[1]
-            )
-            if off > MOTION_AGREEMENT_PX + 0.2 * math.hypot(*expected_motion[:2]):
+            if not lands_near(measurement, expected_motion):
                 self.counters.motion_disagrees += 1
                 return Proposal(None, "motion_disagrees")
             self.counters.motion_checked += 1
@@ -353,10 +356,8 @@ class Frontend:
             edge = proposal.edge
             if edge is None:
                 continue
-            x, y, theta = edge.measurement
-            off = math.hypot(x - motion[0], y - motion[1])
-            near = off <= MOTION_AGREEMENT_PX + 0.2 * math.hypot(motion[0], motion[1])
-            if near and abs(wrap_angle(theta - turn)) <= 2 * max(TURN_SWEEP_RAD):
+            turned = abs(wrap_angle(edge.measurement[2] - turn)) <= 2 * max(TURN_SWEEP_RAD)
+            if turned and lands_near(edge.measurement, motion):
                 self.counters.turn_sweep_edges += 1
                 return proposal
             self.counters.motion_disagrees += 1
