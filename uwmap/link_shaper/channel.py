@@ -272,15 +272,12 @@ class Channel:
         for receiver in receivers:
             if self.loss.lost() or outage:
                 message.lost_to.add(receiver)
-        if not broadcast and message.lost_to:
-            message.lost = True
         message.next_fragment += 1
         if message.next_fragment < len(message.fragments):
             return
         self.queues[hop.sender].pop_head(message)
         heard = [r for r in receivers if r not in message.lost_to]
         if not heard:
-            message.lost = True
             self.counters.add("lost", message.size)
             result.lost.append(message)
             return

@@ -31,7 +31,7 @@ def fragment_sizes(size: int, frame_bytes: int) -> list[int]:
 @dataclass(eq=False, slots=True)
 class Message:
     """One envelope on its way: the bytes to deliver, where to, and its progress on the
-    current hop (fragments sent so far, whether one of them was lost)."""
+    current hop (fragments sent so far, the receivers that missed one)."""
 
     envelope: bytes
     src: int
@@ -42,7 +42,6 @@ class Message:
     hop_index: int = 0
     fragments: list[int] = field(default_factory=list)
     next_fragment: int = 0
-    lost: bool = False
     on_air: bool = False  # one of its fragments is being transmitted
     lost_to: set[int] = field(default_factory=set)  # a broadcast: receivers that missed it
 
@@ -59,7 +58,6 @@ class Message:
         self.hop_index = index
         self.fragments = fragment_sizes(self.size, frame_bytes)
         self.next_fragment = 0
-        self.lost = False
         self.on_air = False
         self.lost_to = set()
 

@@ -250,10 +250,12 @@ class Outbox:
                     self._hand(BROADCAST, probe, step, out)
                     break
                 self._repair(probe)
-            for peer, probing in self.send.items():
-                probe = probing.probe(step, min_age) if not out else None
-                if probe is not None:
-                    self._hand(peer, probe, step, out)
+            if not out:  # or a per-peer stream's oldest overdue segment, one at the most
+                for peer, probing in self.send.items():
+                    probe = probing.probe(step, min_age)
+                    if probe is not None:
+                        self._hand(peer, probe, step, out)
+                        break
         owed: dict[int, tuple[R.Ack | None, R.Ack | None]] = {}
         for peer in self.peers:
             receive, heard = self.receive[peer], self.receive_broadcast[peer]
@@ -428,9 +430,7 @@ class Outbox:
                 sent[other] = max(sent[other], level)
         else:
             return None
-        if isinstance(stream, R.BroadcastSendStream):
-            return stream.next_new(cls)  # passing over messages all peers got as repairs
-        return queues[cls].popleft()
+        return stream.next_new(cls)  # a broadcast passes over what every peer got as repairs
 
     def _allowance_steps(self, peer: int, size: int) -> int:
         """Steps to wait for the ack of a segment handed now: through our queue to the

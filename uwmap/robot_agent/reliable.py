@@ -382,6 +382,10 @@ class SendStream:
     ) -> MessageTracker | BroadcastMessage:
         return MessageTracker(count, facts)
 
+    def next_new(self, cls: SegmentClass) -> Segment | None:
+        """The next queued segment of ``cls`` (the caller saw the queue is not empty)."""
+        return self.queues[cls].popleft()
+
     def queued_bytes(self, cls: SegmentClass) -> int:
         return sum(len(s.body) + SEGMENT_HEADER_BYTES for s in self.queues[cls])
 
@@ -517,7 +521,6 @@ class BroadcastMessage:
 
 @dataclass
 class BroadcastCounters:
-    repairs: int = 0  # (message, peer) pairs handed to the peer's own stream instead
     confirmed_facts: dict[int, set[Hashable]] = field(default_factory=dict)
 
 
@@ -614,7 +617,6 @@ class BroadcastSendStream(SendStream):
         for peer in peers:
             tracker.recipients.discard(peer)
             tracker.missing.pop(peer, None)
-            self.bcounters.repairs += 1
         for seq in range(tracker.first, tracker.first + tracker.count):
             other = self.outstanding.get(seq)
             if other is None:
