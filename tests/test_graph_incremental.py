@@ -42,3 +42,55 @@ def test_the_graph_counts_its_updates_and_what_they_re_eliminated():
     graph.optimize()
     assert graph.counters.updates == 1
     assert graph.counters.reeliminated == 2  # both vertices, first time
+
+
+def test_a_vertex_placed_before_the_solve_has_the_pose_and_marginal_the_solve_gives():
+    graph = PoseGraph()
+    graph.set_prior(VertexRef(1, 0), (0.0, 0.0, 0.0))
+    turn = (30.0, 2.0, 0.05)
+    for v in range(3):
+        graph.add_edge(Edge(VertexRef(1, v), VertexRef(1, v + 1), "incremental", turn, COV))
+    graph.optimize()
+    graph.add_edge(Edge(VertexRef(1, 3), VertexRef(1, 4), "incremental", turn, COV))
+    backwards = Edge(VertexRef(1, 6), VertexRef(1, 5), "skip", (-30.0, -2.0, -0.05), COV)
+    graph.add_edge(Edge(VertexRef(1, 4), VertexRef(1, 6), "skip", (60.0, 0.0, 0.1), COV))
+    graph.add_edge(backwards)
+    updates = graph.counters.updates
+    graph.optimize(gate=False)
+    assert graph.counters.updates == updates  # placed, not solved
+    placed = {v: graph.estimate(VertexRef(1, v)) for v in (4, 5, 6)}
+    marginals = {v: graph.covariance(VertexRef(1, v)) for v in (4, 5, 6)}
+    assert graph.optimize() == []  # nothing new to accept: the placed edges came before
+    assert graph.counters.updates == updates + 1
+    for v in (4, 6):  # held by one edge each: the solve leaves them where they were placed
+        assert np.allclose(graph.estimate(VertexRef(1, v)), placed[v], atol=1e-9)
+        assert np.allclose(graph.covariance(VertexRef(1, v)), marginals[v], rtol=1e-6)
+    # and vertex 5, placed back from 6 by the inverse of its edge
+    assert np.allclose(graph.estimate(VertexRef(1, 5)), placed[5], atol=1e-9)
+    assert np.allclose(graph.covariance(VertexRef(1, 5)), marginals[5], rtol=1e-6)
+    assert set(graph.accepted) >= {backwards.key}
+
+
+def test_when_the_solve_fails_the_vertices_placed_for_it_are_unplaced_again(monkeypatch):
+    graph = PoseGraph()
+    graph.set_prior(VertexRef(1, 0), (0.0, 0.0, 0.0))
+    graph.optimize()
+
+    class NothingSolves:
+        def update(self, factors, values):
+            raise RuntimeError("indeterminate")
+
+    def batch_fails_too() -> None:
+        raise RuntimeError("indeterminate")
+
+    edge = Edge(VertexRef(1, 0), VertexRef(1, 1), "incremental", (30.0, 0.0, 0.0), COV)
+    graph.add_edge(edge)
+    graph.optimize(gate=False)
+    assert graph.has_vertex(VertexRef(1, 1))
+    graph._isam = NothingSolves()  # the graph starts a fresh one from what it keeps
+    monkeypatch.setattr(graph, "_restart", batch_fails_too)
+    assert graph.optimize() == []
+    assert not graph.has_vertex(VertexRef(1, 1))
+    assert graph.rejected == {edge.key: "unsolvable"}
+    assert graph.vertices() == [VertexRef(1, 0)]
+    assert graph.positions(1)[0] == [0]

@@ -8,6 +8,10 @@ once a step, and copying the whole estimate after every update cost more than th
 itself once there were a few thousand vertices. A row read later holds exactly what the
 whole estimate would have held: both read the solver's current linearization point and
 delta.
+
+Rows added since the last update are not in the solver yet: they hold the pose they were
+added with (the graph places a new vertex where the edge that reaches it puts it, and
+solves once a step) until the next update makes them solver rows like the others.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ class EstimateTable:
         self._keys = np.zeros(0, dtype=np.uint64)
         self._poses = np.zeros((0, 3))
         self._fresh = np.zeros(0, dtype=bool)  # rows that hold the solver's current pose
+        self._solved = 0  # rows below this are in the solver; the rest were added since
         self._read_since = 0  # rows read one by one since the table went stale
         self._sorted_rows = np.zeros(0, dtype=np.int64)  # rows in gtsam's key order
         self._sorted_keys = np.zeros(0, dtype=np.uint64)
@@ -68,7 +73,7 @@ class EstimateTable:
         return self._poses[row].copy()
 
     def add(self, refs: list[VertexRef], poses: list[tuple[float, float, float]]) -> None:
-        """New vertices with a first guess of their poses (held until they are read)."""
+        """New vertices with their poses, held until the solver changes (``stale``)."""
         new = [(r, p) for r, p in zip(refs, poses, strict=True) if r not in self._row]
         if not new:
             return
@@ -82,7 +87,7 @@ class EstimateTable:
         keys = np.array([r.key for r, _ in new], dtype=np.uint64)
         self._keys[rows] = keys
         self._poses[rows] = [p for _, p in new]
-        self._fresh[rows] = False
+        self._fresh[rows] = True
         # the new rows merged into gtsam's key order (keys are unique: as a full sort)
         order = np.argsort(keys, kind="stable")
         at = np.searchsorted(self._sorted_keys, keys[order])
@@ -119,13 +124,32 @@ class EstimateTable:
         self._source = (read_one, read_all)
         self._fresh[:] = False
         self._read_since = 0
+        self._solved = len(self._row)
+
+    def drop_unsolved(self) -> None:
+        """Forget the rows added since the last update (the update that was to place
+        them failed)."""
+        solved = self._solved
+        if len(self._row) == solved:
+            return
+        for ref in [ref for ref, row in self._row.items() if row >= solved]:
+            del self._row[ref]
+        kept = self._sorted_rows < solved
+        self._sorted_rows, self._sorted_keys = self._sorted_rows[kept], self._sorted_keys[kept]
+        self._robot_rows.clear()
+        self._grow(solved)
 
     def set_from_values(self, values: gtsam.Values) -> None:
-        """Every pose from a gtsam solution holding exactly these vertices."""
+        """Every pose from a gtsam solution holding exactly these vertices, or exactly
+        the solver's (the rows added since keep theirs)."""
         poses = gtsam.utilities.extractPose2(values)
-        if len(poses) != len(self._row):
+        if len(poses) == len(self._row):
+            self._poses[self._sorted_rows] = poses
+            self._solved = len(self._row)
+        elif len(poses) == self._solved:
+            self._poses[self._sorted_rows[self._sorted_rows < self._solved]] = poses
+        else:
             raise ValueError(f"{len(poses)} poses for {len(self._row)} vertices")
-        self._poses[self._sorted_rows] = poses
         self._fresh[:] = True
 
     def _read_rows(self, rows: np.ndarray) -> None:

@@ -14,9 +14,12 @@ its vertex; a repeat changes nothing) and arrival order does not matter: an edge
   distance between its measurement and the current estimate, and given a robust (Cauchy)
   kernel in the optimizer, so that a wrong edge that passes the gate cannot bend the map.
 
-Optimization is incremental: each call hands iSAM2 only the new factors. If iSAM2 fails on
-an ill-conditioned system, the graph is re-solved in batch (Levenberg-Marquardt) and iSAM2
-restarted from that solution.
+Optimization is incremental: each solve hands iSAM2 only the new factors. A new vertex is
+placed where the edge that reaches it puts it, with the marginal that edge carries from its
+parent (what a solve would give a vertex held by that one edge), so an agent can place a
+step's vertices, search and register against them, and then gate and solve once. If iSAM2
+fails on an ill-conditioned system, the graph is re-solved in batch (Levenberg-Marquardt)
+and iSAM2 restarted from that solution.
 """
 
 from __future__ import annotations
@@ -113,6 +116,11 @@ class PoseGraph:
         self._initial: dict[VertexRef, gtsam.Pose2] = {}  # first estimate of every vertex
         self._marginals: dict[VertexRef, np.ndarray] = {}  # at insertion (conservative)
         self._estimate = EstimateTable()
+        # placed since the last solve: their factors, first poses, edges and vertices
+        self._staged_factors = gtsam.NonlinearFactorGraph()
+        self._staged_values = gtsam.Values()
+        self._staged_edges: list[Edge] = []
+        self._staged_refs: list[VertexRef] = []
 
     # --- insertion ------------------------------------------------------------------
 
@@ -166,19 +174,21 @@ class PoseGraph:
     # --- optimization ---------------------------------------------------------------
 
     def optimize(self, *, gate: bool = True) -> list[Edge]:
-        """Place what can be placed, gate, and run one incremental update.
-        Returns the edges accepted in this call. ``gate`` False: loop and inter-robot
-        edges stay pending for a later call (only what places vertices goes in now: cheap,
-        where a gated edge re-solves the graph back to its older end)."""
-        factors, values, accepted, to_gate = self._place()
-        if factors.size() and not self._update(factors, values):
-            self._unsolvable(accepted)
-            accepted = []
+        """Place what can be placed, gate, and solve. Returns the edges accepted in this
+        call. ``gate`` False: the new vertices are placed but nothing is solved, and loop
+        and inter-robot edges wait for the next call, which gates them against those
+        vertices and solves once for both (one iSAM2 update a step, where a solve to place
+        the vertices and another to gate cost two). The edges placed then are returned
+        then; should that solve fail they are counted unsolvable with the rest."""
+        factors, values, placed, to_gate = self._place()
+        self._staged_factors.push_back(factors)
+        self._staged_values.insert(values)
+        self._staged_edges += placed
         if not gate:
             for edge in to_gate:
                 self.pending[edge.key] = edge
-            to_gate = []
-        factors = gtsam.NonlinearFactorGraph()
+            return placed
+        gated_factors = gtsam.NonlinearFactorGraph()
         gated: list[Edge] = []
         for edge in to_gate:
             noise_cov = self.noise_covariance(edge.covariance)  # once for the gate and factor
@@ -187,16 +197,36 @@ class PoseGraph:
                 self.rejected[edge.key] = reason
                 self.counters.rejected[reason] += 1
             else:
-                factors.add(self._factor(edge, noise_cov=noise_cov))
+                gated_factors.add(self._factor(edge, noise_cov=noise_cov))
                 gated.append(edge)
-        if factors.size() and not self._update(factors, gtsam.Values()):
-            self._unsolvable(gated)
-            gated = []
-        accepted += gated
-        for edge in accepted:
+        solved = self._solve(gated_factors, gated)
+        for edge in solved:
             self.accepted[edge.key] = edge
             self.counters.accepted[edge.kind] += 1
-        return accepted
+        return [edge for edge in placed + gated if edge in solved]
+
+    def _solve(self, gated_factors: gtsam.NonlinearFactorGraph, gated: list[Edge]) -> list[Edge]:
+        """One update with what was placed since the last and the gated edges; the edges
+        it took (if the gated edges leave the system unsolvable, without them)."""
+        factors, values = self._staged_factors, self._staged_values
+        edges, refs = self._staged_edges, self._staged_refs
+        poses = [self._initial_xyt(ref) for ref in refs]
+        self._staged_factors, self._staged_values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        self._staged_edges, self._staged_refs = [], []
+        everything = gtsam.NonlinearFactorGraph(factors)
+        everything.push_back(gated_factors)
+        if not everything.size() or self._update(everything, values):
+            return edges + gated
+        if gated_factors.size() and factors.size():
+            self._estimate.add(refs, poses)  # placed again, for a solve without the gated
+            if self._update(factors, values):
+                self._unsolvable(gated)
+                return edges
+        self._unsolvable(edges + gated)
+        for ref in refs:  # unplaced again
+            self._initial.pop(ref, None)
+            self._marginals.pop(ref, None)
+        return []
 
     def _unsolvable(self, edges: list[Edge]) -> None:
         """``edges`` left the system unsolvable even by a batch solve: they are rejected
@@ -213,9 +243,11 @@ class PoseGraph:
         def known(ref: VertexRef) -> bool:
             return ref in self._estimate or ref in placed
 
-        def place(ref: VertexRef, pose: gtsam.Pose2) -> None:
+        def place(ref: VertexRef, pose: gtsam.Pose2, marginal: np.ndarray) -> None:
             placed.add(ref)
             self._initial[ref] = pose
+            self._marginals[ref] = marginal
+            self._staged_refs.append(ref)
             values.insert(ref.key, pose)
 
         for ref in self._new_priors:
@@ -223,7 +255,7 @@ class PoseGraph:
             noise = gtsam.noiseModel.Diagonal.Sigmas(np.array(self.prior_sigmas))
             factors.add(gtsam.PriorFactorPose2(ref.key, pose, noise))
             if not known(ref):
-                place(ref, pose)
+                place(ref, pose, np.diag(np.square(self.prior_sigmas)))
         self._new_priors.clear()
 
         accepted: list[Edge] = []
@@ -235,20 +267,26 @@ class PoseGraph:
                 edge = self.pending[key]
                 a, b = edge.from_ref, edge.to_ref
                 a_known, b_known = known(a), known(b)
+                noise_cov = None
                 if a_known and b_known:
                     if edge.gated:
                         to_gate.append(edge)
                         del self.pending[key]
                         continue
                 elif a.robot == b.robot and (a_known or b_known):
+                    noise_cov = self.noise_covariance(edge.covariance)
                     rel = gtsam.Pose2(*edge.measurement)
                     if a_known:
-                        place(b, self._pose_of(a).compose(rel))
-                    else:
-                        place(a, self._pose_of(b).compose(rel.inverse()))
+                        parent, child, step, step_cov = a, b, rel, noise_cov
+                    else:  # placed backwards: the inverse edge, its covariance carried over
+                        forward = rel.AdjointMap()
+                        parent, child, step = b, a, rel.inverse()
+                        step_cov = forward @ noise_cov @ forward.T
+                    pose = self._pose_of(parent).compose(step)
+                    place(child, pose, self._carried(parent, step, step_cov))
                 else:
                     continue
-                factors.add(self._factor(edge))
+                factors.add(self._factor(edge, noise_cov=noise_cov))
                 accepted.append(edge)
                 del self.pending[key]
                 progress = True
@@ -266,7 +304,18 @@ class PoseGraph:
             )
             self.counters.headings += 1
         self._headings = waiting
+        new = [ref for ref in self._staged_refs if ref in placed]
+        self._estimate.add(new, [self._initial_xyt(ref) for ref in new])
         return factors, values, accepted, to_gate
+
+    def _carried(self, parent: VertexRef, step: gtsam.Pose2, step_cov: np.ndarray) -> np.ndarray:
+        """The marginal of ``parent`` composed with ``step`` (of covariance ``step_cov``):
+        from the parent's marginal now, or as it was placed if it is not solved yet."""
+        unsolved = parent in self._staged_refs
+        before = self._marginals[parent] if unsolved else self._marginal(parent)
+        adj = step.inverse().AdjointMap()
+        carried = adj @ before @ adj.T + step_cov
+        return 0.5 * (carried + carried.T)
 
     def _pose_of(self, ref: VertexRef) -> gtsam.Pose2:
         if ref in self._estimate:
@@ -316,7 +365,6 @@ class PoseGraph:
     def _update(self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> bool:
         """Add ``factors`` (and the new vertices' ``values``) and solve; False if even a
         batch solve fails, the factors then taken out again."""
-        new_refs = [VertexRef.from_key(k) for k in values.keys()]  # noqa: SIM118 (gtsam.Values)
         before = self._factors.size()
         for i in range(factors.size()):
             self._factors.add(factors.at(i))
@@ -328,14 +376,11 @@ class PoseGraph:
             try:
                 self._restart()
             except RuntimeError:
+                self._estimate.drop_unsolved()
                 self._keep_factors(before)
                 return False
-        self._estimate.add(new_refs, [self._initial_xyt(ref) for ref in new_refs])
         # poses are read from iSAM2 when asked for, not all of them after every update
-        kind = "placing" if new_refs else "gating"
-        self._estimate.stale(self._read_pose, self._isam.calculateEstimate, kind)
-        for ref in new_refs:
-            self._marginals[ref] = self._marginal(ref)
+        self._estimate.stale(self._read_pose, self._isam.calculateEstimate, "solve")
         return True
 
     def _keep_factors(self, count: int) -> None:
@@ -391,6 +436,8 @@ class PoseGraph:
         gtsam gives it), or None if it is not placed (for the exchange strategy)."""
         if ref not in self._estimate:
             return None
+        if ref in self._staged_refs:
+            return self._marginals[ref]
         try:
             return np.asarray(self._isam.marginalCovariance(ref.key))
         except RuntimeError:
@@ -401,6 +448,8 @@ class PoseGraph:
         a converged answer that does not depend on the order the edges came in)."""
         if not len(self._estimate):
             return {}
+        if self._staged_refs:
+            self.optimize()
         initial = self._estimate_values()
         params = gtsam.LevenbergMarquardtParams()
         params.setRelativeErrorTol(1e-10)
