@@ -204,7 +204,7 @@ def main() -> int:
                     if args.viewer:
                         viewer = BackgroundViewer(
                             RerunViewer("memory", process=f"agent_{robot}",
-                                        save_paths=[Path(tmp) / f"agent_{robot}.rrd"])
+                                        part_paths=[Path(tmp) / f"agent_{robot}.rrd"])
                         )  # fmt: skip
                     side[robot] = (EstimateHistory(agent), AgentView(viewer, agent))
             for agent in agents.values():

@@ -8,9 +8,11 @@ mission's paths fill a few hundred steps), cuts it to ``--steps`` steps (it is d
 ``--draw-frames`` frames a robot, so a shorter soak flies the start of the same mission),
 runs it with ``uwmap run`` and samples every child's resident memory (VmRSS from /proc)
 as the mission goes. Prints and saves, per process, the resident
-memory at 25%, 50% and 100% of the mission and its peak (VmHWM), the ratio of the end to
-the half-way mark (what memory that grows with the map only keeps near 1-2), the run's
-figures and its real-time factor.
+memory at 25%, 50% and 100% of the mission and its peak (VmHWM), what the resident memory
+at the end is made of (anonymous: heaps, Python's objects; file-backed: the libraries;
+shared: Zenoh's shared-memory pools), the ratio of the end to the half-way mark (what
+memory that grows with the map only keeps near 1-2), the run's figures and its real-time
+factor.
 """
 
 from __future__ import annotations
@@ -57,41 +59,47 @@ def _children(pid: int) -> dict[int, str]:
     return out
 
 
-def _memory_mb(pid: int) -> tuple[float, float] | None:
-    """(VmRSS, VmHWM) of ``pid`` in MB, or None once it is gone."""
+SPLIT = ("RssAnon", "RssFile", "RssShmem")  # what VmRSS is the sum of
+
+
+def _memory_mb(pid: int) -> dict[str, float] | None:
+    """VmRSS, VmHWM and the parts of VmRSS (``SPLIT``) of ``pid`` in MB, or None once it
+    is gone."""
     try:
         status = Path(f"/proc/{pid}/status").read_text()
     except OSError:
         return None
-    values = dict(re.findall(r"^(VmRSS|VmHWM):\s+(\d+) kB", status, re.M))
+    values = dict(re.findall(r"^(VmRSS|VmHWM|RssAnon|RssFile|RssShmem):\s+(\d+) kB", status, re.M))
     if "VmRSS" not in values:
         return None
-    return int(values["VmRSS"]) / 1024, int(values["VmHWM"]) / 1024
+    return {key: int(value) / 1024 for key, value in values.items()}
 
 
 def _sample(
     run: subprocess.Popen, progress: dict, start: float
-) -> tuple[dict[str, dict[str, float]], dict[str, float]]:
-    """Every child's resident memory at the marks of the mission, and its peak, until
-    ``run`` ends."""
+) -> tuple[dict[str, dict[str, float]], dict[str, float], dict[str, dict[str, float]]]:
+    """Every child's resident memory at the marks of the mission, its peak, and the parts
+    of its resident memory at the end (``SPLIT``), until ``run`` ends."""
     marks: dict[str, dict[str, float]] = {}
     peaks: dict[str, float] = {}
+    split: dict[str, dict[str, float]] = {}
     while run.poll() is None:
         fraction = progress["step"] / progress["of"] if progress["of"] else 0.0
         for pid, name in _children(run.pid).items():
             memory = _memory_mb(pid)
             if memory is None:
                 continue
-            rss, hwm = memory
-            peaks[name] = max(peaks.get(name, 0.0), hwm)
+            peaks[name] = max(peaks.get(name, 0.0), memory["VmHWM"])
             for mark in MARKS:
                 key = f"{int(mark * 100)}%"
                 if fraction >= mark and key not in marks.setdefault(name, {}):
-                    marks[name][key] = round(rss, 1)
+                    marks[name][key] = round(memory["VmRSS"], 1)
+                    if mark == 1.0:
+                        split[name] = {k: round(memory.get(k, 0.0), 1) for k in SPLIT}
         print(f"\r{progress['step']}/{progress['of']}  {time.monotonic() - start:.0f} s",
               end="", file=sys.stderr, flush=True)  # fmt: skip
         time.sleep(SAMPLE_S)
-    return marks, peaks
+    return marks, peaks, split
 
 
 def slowed_mission(robots: int, draw_frames: int, seed: int, speed_factor: float):
@@ -151,7 +159,7 @@ def main() -> int:
         reader.start()
         start = time.monotonic()
         try:
-            marks, peaks = _sample(run, progress, start)
+            marks, peaks, split = _sample(run, progress, start)
         finally:
             if run.poll() is None:  # interrupted: uwmap run stops its children
                 run.terminate()
@@ -179,6 +187,7 @@ def main() -> int:
         "inter_robot_edges": metrics.get("inter_robot_edges"),
         "rss_mb_at": marks,
         "peak_rss_mb": {n: round(v, 1) for n, v in peaks.items()},
+        "rss_split_mb_at_end": split,
         "agent_rss_end_over_half": ratios,
         "agent_rss_end_over_half_max": max(ratios.values()) if ratios else None,
         "agent_peak_rss_mb_max": max((peaks[n] for n in agents), default=None),

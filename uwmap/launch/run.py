@@ -180,18 +180,31 @@ def launcher_connection(endpoint: str, access: AccessFolder | None) -> Connectio
     )
 
 
+# Zenoh's shared memory, on by default, gives every process that publishes more than 3 kB
+# at a time a 16 MB pool, and every process it reaches maps that pool: an agent ended with
+# 17-34 MB of pools resident for frames of 16 kB and envelopes of a few, which the loopback
+# copies for less than a pool costs (bench/soak.py)
+CHILD_ZENOH_CONFIG = (("transport/shared_memory/enabled", "false"),)
+
+
 def child_connection(endpoint: str, access: AccessFolder | None, user: str) -> ConnectionOptions:
     """A child's connection to the launcher's session. With ``access``, a client with the
     credentials of ``user`` (a client talks only through the router, so every message it
-    sends or gets passes the ACL); else a peer listening on a port of its own."""
+    sends or gets passes the ACL); else a peer listening on a port of its own. Neither
+    uses Zenoh's shared memory (``CHILD_ZENOH_CONFIG``)."""
     if access is None:
         return ConnectionOptions(
-            mode="peer", connect=(endpoint,), listen=("tcp/127.0.0.1:0",), multicast_scouting=False
+            mode="peer",
+            connect=(endpoint,),
+            listen=("tcp/127.0.0.1:0",),
+            multicast_scouting=False,
+            config=CHILD_ZENOH_CONFIG,
         )
     return ConnectionOptions(
         mode="client",
         connect=(endpoint,),
         multicast_scouting=False,
+        config=CHILD_ZENOH_CONFIG,
         config_file=str(access.credentials(user).resolve()),
     )
 
@@ -207,9 +220,9 @@ class _Children:
     access: AccessFolder | None
 
     def start(self, name: str, command: str, *args: str, user: str) -> None:
-        save = []  # the child's part of the recording, in the run folder
+        save = []  # the child's part of the recording: <name>.rrd in the run folder
         if self.recording_dir is not None:
-            save = ["--viewer-save", str(self.recording_dir / f"{name}.rrd")]
+            save = ["--viewer-save-dir", str(self.recording_dir)]
         connection = child_connection(self.endpoint, self.access, user).to_args()
         self.group.start(name, uwmap_argv(command, *self.common, *connection, *save, *args))
 

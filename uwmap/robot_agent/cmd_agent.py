@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         from uwmap.common.logs import set_log_label
 
         set_log_label(f"agent {robot}")
-        # the launcher names each part file (--viewer-save); by hand, nothing unless asked
+        # the launcher gives the folder of the part files (--viewer-save-dir); by hand, none
         made.append(
             viewer_from_args(
                 args,

@@ -211,6 +211,11 @@ class Frontend:
             self._prepared.popitem(last=False)
         return prepared
 
+    def drop_prepared(self) -> None:
+        """Empty the prepared-frame cache (``PREPARED_CACHE`` frames), e.g. once no more
+        registrations are to come; a later registration prepares its frames again."""
+        self._prepared.clear()
+
     def register_pair(
         self,
         reference: VertexRef,

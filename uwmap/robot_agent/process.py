@@ -15,6 +15,7 @@ and dropped.
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import threading
 import time
@@ -71,6 +72,35 @@ log = logging.getLogger("uwmap.agent")
 POLL_S = 0.05
 LATE_REPORT_STEPS = 16  # how many steps back a late backlog report is still matched
 MISSED_QUERY_S = 10.0  # how long a restarted agent waits for the source's and shaper's word
+# glibc keeps the pages of freed C memory (gtsam's re-eliminations and its final batch
+# solve, numpy's temporaries) resident until it is told to give them back: the agent does
+# every TRIM_EVERY steps and once the outputs are written (docs/results.md)
+TRIM_EVERY = 50
+
+
+def _libc_malloc_trim() -> Callable[[int], int] | None:
+    """glibc's ``malloc_trim``, or None where the C library has none (musl, macOS)."""
+    try:
+        trim = ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError):
+        return None
+    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+    return trim
+
+
+_MALLOC_TRIM = _libc_malloc_trim()
+
+
+def release_free_memory() -> bool:
+    """Hand the C heap's free pages back to the OS (``malloc_trim(0)``); True if it gave
+    any back, False if none or without glibc."""
+    return bool(_MALLOC_TRIM(0)) if _MALLOC_TRIM is not None else False
+
+
+def trim_after_step(step: int) -> bool:
+    """After every ``TRIM_EVERY``-th step (49, 99, ...): ``release_free_memory``. True
+    if it was its turn and memory went back."""
+    return step % TRIM_EVERY == TRIM_EVERY - 1 and release_free_memory()
 
 
 @dataclass
@@ -257,6 +287,7 @@ def main(
         def after_step(k: int, time_s: float) -> None:
             history.after_step(k)
             view.after_step(k, time_s)
+            trim_after_step(k)
 
         contents, journal = _open_log(mission, robot, out_dir, fresh)
         keys = link.keys
@@ -300,6 +331,11 @@ def main(
         write_outputs(
             out_dir, agent, start_steps=start_steps, step_s=mission.clock.step_s, history=history
         )
+        # the final map needs the estimate and the graph's edges only: the registration
+        # cache goes, and the final solve's scratch memory goes back to the OS before the
+        # viewer's last refresh adds its own
+        agent.state.frontend.drop_prepared()
+        release_free_memory()
         if loop.finished:
             journal.end()  # a later start of this command begins afresh
         journal.close()

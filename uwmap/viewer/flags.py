@@ -52,18 +52,18 @@ def viewer_from_args(
 
     Sinks: a spawned viewer (``--viewer``), a running one (``--viewer-url``), a file
     (``--viewer-save``) and, when ``recording_dir`` is given, ``<recording_dir>/<process>.rrd``
-    (headless runs are merged into one recording afterwards). No sink, or ``--viewer-off``,
-    gives a ``NullViewer``.
+    (headless runs are merged into one recording afterwards, so this part is written
+    without the footer the merge writes). No sink, or ``--viewer-off``, gives a
+    ``NullViewer``.
     """
     if getattr(args, "viewer_off", False):
         return NullViewer()
     save_paths = [Path(args.viewer_save)] if getattr(args, "viewer_save", None) else []
     recording_dir = recording_dir or getattr(args, "viewer_save_dir", None)
-    if recording_dir is not None:
-        save_paths.append(Path(recording_dir) / f"{process}.rrd")
+    part_paths = [Path(recording_dir) / f"{process}.rrd"] if recording_dir is not None else []
     spawn = bool(getattr(args, "viewer", False))
     url = getattr(args, "viewer_url", None)
-    if not (spawn or url or save_paths):
+    if not (spawn or url or save_paths or part_paths):
         return NullViewer()
     from uwmap.viewer.background import BackgroundViewer
     from uwmap.viewer.rerun_viewer import RerunViewer  # rerun is heavy: only when used
@@ -75,6 +75,7 @@ def viewer_from_args(
             spawn=spawn,
             url=url,
             save_paths=save_paths,
+            part_paths=part_paths,
             recording_name=f"{mission} {args.run_id}" if getattr(args, "run_id", None) else mission,
         )
     )

@@ -109,6 +109,7 @@ class RerunViewer:
         spawn: bool = False,
         url: str | None = None,
         save_paths: Sequence[Path] = (),
+        part_paths: Sequence[Path] = (),
         recording_name: str | None = None,
     ) -> None:
         self.process = process
@@ -121,9 +122,14 @@ class RerunViewer:
             url = DEFAULT_URL
         if url is not None:
             sinks.append(rr.GrpcSink(url))
-        for path in save_paths:
+        # A file's footer is a manifest with a row per chunk (every tile's every move is a
+        # chunk), which Rerun keeps in memory until the file closes and then builds in one
+        # go: 1-3 KB a chunk. A run's part files go without one (``part_paths``); `rerun
+        # rrd merge` writes the merged recording's (launch.recording.merge_recordings).
+        files = [(path, True) for path in save_paths] + [(path, False) for path in part_paths]
+        for path, footer in files:
             Path(path).parent.mkdir(parents=True, exist_ok=True)
-            sinks.append(rr.FileSink(str(path)))
+            sinks.append(rr.FileSink(str(path), write_footer=footer))
         self._rec.set_sinks(*sinks)
         if recording_name:
             self._rec.send_recording_name(recording_name)
