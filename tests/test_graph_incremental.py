@@ -94,24 +94,3 @@ def test_when_the_solve_fails_the_vertices_placed_for_it_are_unplaced_again(monk
     assert graph.rejected == {edge.key: "unsolvable"}
     assert graph.vertices() == [VertexRef(1, 0)]
     assert graph.positions(1)[0] == [0]
-
-
-def test_the_marginals_a_step_places_from_are_read_in_one_joint_read():
-    graph = PoseGraph()
-    for robot in (1, 2, 3):
-        graph.set_prior(VertexRef(robot, 0), (0.0, 40.0 * robot, 0.0))
-        graph.add_edge(
-            Edge(VertexRef(robot, 0), VertexRef(robot, 1), "incremental", (30.0, 0.0, 0.0), COV)
-        )
-    graph.optimize()
-    one_by_one = {r: graph._marginal(VertexRef(r, 1)) for r in (1, 2, 3)}
-    calls = []
-    graph._marginal = lambda ref: calls.append(ref)  # type: ignore[method-assign]
-    for robot in (1, 2, 3):
-        graph.add_edge(
-            Edge(VertexRef(robot, 1), VertexRef(robot, 2), "incremental", (30.0, 0.0, 0.0), COV)
-        )
-    graph.optimize(gate=False)
-    assert calls == []
-    for robot in (1, 2, 3):
-        assert np.allclose(graph._parent_marginals[VertexRef(robot, 1)], one_by_one[robot])

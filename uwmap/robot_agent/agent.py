@@ -185,8 +185,8 @@ class RobotAgent:
             compass = sensors[1] if len(sensors) > 1 else None
             new_vertex = self._own_frame(vertex, image, altitude, compass)
         t = time.perf_counter()
-        # the step's new vertices placed, not solved: the peers' loop and inter-robot edges
-        # are gated with the own ones below, and all of it solved in one iSAM2 update
+        # the peers' loop and inter-robot edges are gated with the own ones below: one
+        # update that reaches deep into the graph a step, not two
         accepted = s.graph.optimize(gate=False)
         isam_ms += (time.perf_counter() - t) * 1e3
         self.exchange_view.note_accepted(accepted)

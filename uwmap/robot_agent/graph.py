@@ -121,7 +121,6 @@ class PoseGraph:
         self._staged_values = gtsam.Values()
         self._staged_edges: list[Edge] = []
         self._staged_refs: list[VertexRef] = []
-        self._parent_marginals: dict[VertexRef, np.ndarray] = {}  # solved, read for _place
 
     # --- insertion ------------------------------------------------------------------
 
@@ -261,7 +260,6 @@ class PoseGraph:
 
         accepted: list[Edge] = []
         to_gate: list[Edge] = []
-        self._parent_marginals = self._joint_marginals(self._solved_parents())
         progress = True
         while progress:  # a placed vertex may release edges that waited for it
             progress = False
@@ -310,36 +308,11 @@ class PoseGraph:
         self._estimate.add(new, [self._initial_xyt(ref) for ref in new])
         return factors, values, accepted, to_gate
 
-    def _solved_parents(self) -> list[VertexRef]:
-        """The solved vertices that waiting same-robot edges would place a vertex from."""
-        staged = set(self._staged_refs)
-        parents = set()
-        for a, b in self.pending:
-            if a.robot == b.robot and (a in self._estimate) != (b in self._estimate):
-                parent = a if a in self._estimate else b
-                if parent not in staged:
-                    parents.add(parent)
-        return sorted(parents)
-
-    def _joint_marginals(self, refs: list[VertexRef]) -> dict[VertexRef, np.ndarray]:
-        """The marginals of ``refs`` from one joint marginal (a step places from each
-        robot's last vertex: all in iSAM2's root clique, where one joint read costs a tenth
-        of reading them one by one); empty if iSAM2 cannot give it."""
-        if not refs:
-            return {}
-        try:
-            joint = self._isam.jointMarginalCovariance([ref.key for ref in refs])
-            return {ref: np.asarray(joint.at(ref.key, ref.key)) for ref in refs}
-        except RuntimeError:
-            return {}
-
     def _carried(self, parent: VertexRef, step: gtsam.Pose2, step_cov: np.ndarray) -> np.ndarray:
         """The marginal of ``parent`` composed with ``step`` (of covariance ``step_cov``):
         from the parent's marginal now, or as it was placed if it is not solved yet."""
-        before = self._parent_marginals.get(parent)
-        if before is None:
-            unsolved = parent in self._staged_refs
-            before = self._marginals[parent] if unsolved else self._marginal(parent)
+        unsolved = parent in self._staged_refs
+        before = self._marginals[parent] if unsolved else self._marginal(parent)
         adj = step.inverse().AdjointMap()
         carried = adj @ before @ adj.T + step_cov
         return 0.5 * (carried + carried.T)
