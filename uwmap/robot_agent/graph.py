@@ -216,10 +216,12 @@ class PoseGraph:
         everything = gtsam.NonlinearFactorGraph(factors)
         everything.push_back(gated_factors)
         if not everything.size() or self._update(everything, values):
+            self._solved_marginals(refs)
             return edges + gated
         if gated_factors.size() and factors.size():
             self._estimate.add(refs, poses)  # placed again, for a solve without the gated
             if self._update(factors, values):
+                self._solved_marginals(refs)
                 self._unsolvable(gated)
                 return edges
         self._unsolvable(edges + gated)
@@ -308,11 +310,21 @@ class PoseGraph:
         self._estimate.add(new, [self._initial_xyt(ref) for ref in new])
         return factors, values, accepted, to_gate
 
+    def _solved_marginals(self, refs: list[VertexRef]) -> None:
+        """The marginals of the vertices a solve placed, from iSAM2 right after it (new
+        variables sit at the top of its tree: cheap to read), in place of those carried."""
+        for ref in refs:
+            self._marginals[ref] = self._marginal(ref)
+
     def _carried(self, parent: VertexRef, step: gtsam.Pose2, step_cov: np.ndarray) -> np.ndarray:
-        """The marginal of ``parent`` composed with ``step`` (of covariance ``step_cov``):
-        from the parent's marginal now, or as it was placed if it is not solved yet."""
-        unsolved = parent in self._staged_refs
-        before = self._marginals[parent] if unsolved else self._marginal(parent)
+        """The marginal of ``parent`` composed with ``step`` (of covariance ``step_cov``),
+        from the parent's as it was placed: taken after the solve that placed it, which
+        for the last vertex of each robot (what a step places from) is the last solve, so
+        it is the marginal now; iSAM2 is not asked, where asking cost a quarter of a
+        16-robot agent's step (the last vertices are no longer at the top of its tree)."""
+        before = self._marginals.get(parent)
+        if before is None:
+            before = self._marginal(parent)
         adj = step.inverse().AdjointMap()
         carried = adj @ before @ adj.T + step_cov
         return 0.5 * (carried + carried.T)
