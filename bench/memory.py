@@ -26,7 +26,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # before numpy is imported: one core, as in a run
 
 import argparse  # noqa: E402
-import contextlib  # noqa: E402
 import ctypes  # noqa: E402
 import gc  # noqa: E402
 import re  # noqa: E402
@@ -40,6 +39,8 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from figures import emit  # noqa: E402
 from soak import soak_mission  # noqa: E402
+
+from uwmap.robot_agent.process import release_free_memory  # noqa: E402
 
 MB = 1 << 20
 
@@ -72,8 +73,7 @@ def _malloc_in_use_mb() -> float | None:
 def _trim() -> float:
     """Collect, give freed heap back to the OS, and the resident MB after."""
     gc.collect()
-    with contextlib.suppress(OSError):
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    release_free_memory()
     return _smaps()["rss"]
 
 

@@ -30,6 +30,8 @@ from pathlib import Path
 
 from figures import emit
 
+from uwmap.launch.children import child_commands
+
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE_S = 1.0
 MARKS = (0.25, 0.5, 1.0)
@@ -39,16 +41,7 @@ STEP_LINE = re.compile(rb"step (\d+)/(\d+)")
 def _children(pid: int) -> dict[int, str]:
     """pid -> name (``agent_3``, ``shaper``...) of the uwmap processes under ``pid``."""
     out = {}
-    try:
-        tasks = Path(f"/proc/{pid}/task").iterdir()
-        kids = [int(c) for t in tasks for c in (t / "children").read_text().split()]
-    except OSError:
-        return out
-    for kid in kids:
-        try:
-            argv = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
+    for kid, argv in child_commands(pid).items():
         words = [a.decode(errors="replace") for a in argv]
         if "agent" in words and "--robot" in words:
             out[kid] = f"agent_{words[words.index('--robot') + 1]}"

@@ -47,18 +47,30 @@ def interrupt_on_sigterm() -> None:
     signal.signal(signal.SIGTERM, interrupt)
 
 
+def child_commands(launcher: int) -> dict[int, list[bytes]]:
+    """pid -> command line (its argv) of each child of ``launcher`` (Linux: read from /proc);
+    empty once the launcher is gone, and a child that ended meanwhile left out."""
+    commands: dict[int, list[bytes]] = {}
+    try:
+        tasks = list(Path(f"/proc/{launcher}/task").iterdir())
+        kids = [int(kid) for task in tasks for kid in (task / "children").read_text().split()]
+    except OSError:
+        return commands
+    for kid in kids:
+        try:
+            commands[kid] = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+    return commands
+
+
 def agent_pid(launcher: int, robot: int) -> int | None:
     """The pid of robot ``robot``'s agent among the children of ``launcher`` (a ``uwmap
-    run``), or None while it has none (Linux: read from /proc; for tools that watch a run,
-    such as the restart tests and ``bench/restart.py``)."""
-    for task in Path(f"/proc/{launcher}/task").iterdir():
-        for kid in (task / "children").read_text().split():
-            try:
-                argv = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
-            except FileNotFoundError:
-                continue
-            if b"agent" in argv and argv[argv.index(b"--robot") + 1] == str(robot).encode():
-                return int(kid)
+    run``), or None while it has none (for tools that watch a run, such as the restart
+    tests and ``bench/restart.py``)."""
+    for kid, argv in child_commands(launcher).items():
+        if b"agent" in argv and argv[argv.index(b"--robot") + 1] == str(robot).encode():
+            return kid
     return None
 
 

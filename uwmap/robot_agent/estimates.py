@@ -72,6 +72,10 @@ class EstimateTable:
             self._read_rows(np.array([row]))
         return self._poses[row].copy()
 
+    def solved(self, ref: VertexRef) -> bool:
+        """Whether ``ref``'s row is in the solver (not added since the last update)."""
+        return self._row[ref] < self._solved
+
     def add(self, refs: list[VertexRef], poses: list[tuple[float, float, float]]) -> None:
         """New vertices with their poses, held until the solver changes (``stale``)."""
         new = [(r, p) for r, p in zip(refs, poses, strict=True) if r not in self._row]

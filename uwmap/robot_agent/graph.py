@@ -210,7 +210,6 @@ class PoseGraph:
         it took (if the gated edges leave the system unsolvable, without them)."""
         factors, values = self._staged_factors, self._staged_values
         edges, refs = self._staged_edges, self._staged_refs
-        poses = [self._initial_xyt(ref) for ref in refs]
         self._staged_factors, self._staged_values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         self._staged_edges, self._staged_refs = [], []
         everything = gtsam.NonlinearFactorGraph(factors)
@@ -219,7 +218,8 @@ class PoseGraph:
             self._solved_marginals(refs)
             return edges + gated
         if gated_factors.size() and factors.size():
-            self._estimate.add(refs, poses)  # placed again, for a solve without the gated
+            # placed again, for a solve without the gated
+            self._estimate.add(refs, [self._initial_xyt(ref) for ref in refs])
             if self._update(factors, values):
                 self._solved_marginals(refs)
                 self._unsolvable(gated)
@@ -241,6 +241,7 @@ class PoseGraph:
         """Priors, tree edges and consecutive edges into factors; gated edges set aside."""
         factors, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         placed: set[VertexRef] = set()  # in this call, not yet in the estimate
+        first_new = len(self._staged_refs)  # this call's vertices follow
 
         def known(ref: VertexRef) -> bool:
             return ref in self._estimate or ref in placed
@@ -306,7 +307,7 @@ class PoseGraph:
             )
             self.counters.headings += 1
         self._headings = waiting
-        new = [ref for ref in self._staged_refs if ref in placed]
+        new = self._staged_refs[first_new:]
         self._estimate.add(new, [self._initial_xyt(ref) for ref in new])
         return factors, values, accepted, to_gate
 
@@ -318,15 +319,12 @@ class PoseGraph:
 
     def _carried(self, parent: VertexRef, step: gtsam.Pose2, step_cov: np.ndarray) -> np.ndarray:
         """The marginal of ``parent`` composed with ``step`` (of covariance ``step_cov``),
-        from the parent's as it was placed: taken after the solve that placed it, which
-        for the last vertex of each robot (what a step places from) is the last solve, so
-        it is the marginal now; iSAM2 is not asked, where asking cost a quarter of a
-        16-robot agent's step (the last vertices are no longer at the top of its tree)."""
-        before = self._marginals.get(parent)
-        if before is None:
-            before = self._marginal(parent)
+        from the parent's as stored after the solve that placed it: for each robot's last
+        vertex (what a step places from) that is the last solve, so the marginal now.
+        iSAM2 is not asked: the parents are no longer at the top of its tree, and asking
+        cost a quarter of a 16-robot agent's step."""
         adj = step.inverse().AdjointMap()
-        carried = adj @ before @ adj.T + step_cov
+        carried = adj @ self._marginals[parent] @ adj.T + step_cov
         return 0.5 * (carried + carried.T)
 
     def _pose_of(self, ref: VertexRef) -> gtsam.Pose2:
@@ -448,7 +446,7 @@ class PoseGraph:
         gtsam gives it), or None if it is not placed (for the exchange strategy)."""
         if ref not in self._estimate:
             return None
-        if ref in self._staged_refs:
+        if not self._estimate.solved(ref):
             return self._marginals[ref]
         try:
             return np.asarray(self._isam.marginalCovariance(ref.key))
