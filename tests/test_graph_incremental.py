@@ -77,7 +77,7 @@ def test_when_the_solve_fails_the_vertices_placed_for_it_are_unplaced_again(monk
     graph.optimize()
 
     class NothingSolves:
-        def update(self, factors, values):
+        def update(self, factors, values, params=None):
             raise RuntimeError("indeterminate")
 
     def batch_fails_too() -> None:
@@ -94,3 +94,71 @@ def test_when_the_solve_fails_the_vertices_placed_for_it_are_unplaced_again(monk
     assert graph.rejected == {edge.key: "unsolvable"}
     assert graph.vertices() == [VertexRef(1, 0)]
     assert graph.positions(1)[0] == [0]
+
+
+def _step_with_deep_edges() -> PoseGraph:
+    """Two robots' chains, then a step that moves both on with a loop and an inter-robot
+    edge far back (each a little off what the odometry says)."""
+    import gtsam
+
+    graph = PoseGraph()
+    step = gtsam.Pose2(20.0, 0.3, 0.01)
+    chain = [gtsam.Pose2()]
+    for _ in range(12):
+        chain.append(chain[-1].compose(step))
+    for robot, y in ((1, 0.0), (2, 60.0)):
+        graph.set_prior(VertexRef(robot, 0), (0.0, y, 0.0))
+        for v in range(12):
+            graph.add_edge(
+                Edge(
+                    VertexRef(robot, v),
+                    VertexRef(robot, v + 1),
+                    "incremental",
+                    (20.0, 0.3, 0.01),
+                    COV,
+                )
+            )
+    graph.optimize()
+    for robot in (1, 2):
+        graph.add_edge(
+            Edge(VertexRef(robot, 12), VertexRef(robot, 13), "incremental", (20.0, 0.0, 0.0), COV)
+        )
+    loop = chain[2].between(chain[11])
+    graph.add_edge(
+        Edge(
+            VertexRef(1, 2), VertexRef(1, 11), "loop", (loop.x() + 1.0, loop.y(), loop.theta()), COV
+        )
+    )
+    inter = chain[3].between(gtsam.Pose2(0.0, 60.0, 0.0).compose(chain[4]))
+    graph.add_edge(
+        Edge(
+            VertexRef(1, 3),
+            VertexRef(2, 4),
+            "inter_robot",
+            (inter.x(), inter.y() - 1.0, inter.theta()),
+            COV,
+        )
+    )
+    assert [e.kind for e in graph.optimize(gate=False)] == ["incremental", "incremental"]
+    assert sorted(e.kind for e in graph.optimize()) == ["inter_robot", "loop"]
+    return graph
+
+
+def test_only_a_steps_new_vertices_go_on_top_and_the_solution_is_iSAM2s_own(monkeypatch):
+    """The step's update orders only its new vertices last, not the old ones its loop and
+    inter-robot edges reach (iSAM2's default): the estimate and the marginals are the same."""
+    import gtsam
+
+    from uwmap.robot_agent import graph as graph_module
+
+    ours = _step_with_deep_edges()
+    monkeypatch.setattr(graph_module, "_new_on_top", lambda values: gtsam.ISAM2UpdateParams())
+    default = _step_with_deep_edges()
+    for ref in ours.vertices():
+        assert np.allclose(ours.estimate(ref), default.estimate(ref), atol=1e-9)
+    for robot in (1, 2):
+        new = VertexRef(robot, 13)
+        assert np.allclose(ours._marginals[new], default._marginals[new], rtol=1e-9, atol=1e-12)
+        assert np.allclose(ours.covariance(new), default.covariance(new), rtol=1e-9, atol=1e-12)
+    old = VertexRef(1, 3)
+    assert np.allclose(ours.covariance(old), default.covariance(old), rtol=1e-9, atol=1e-12)

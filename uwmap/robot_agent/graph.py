@@ -379,7 +379,7 @@ class PoseGraph:
         for i in range(factors.size()):
             self._factors.add(factors.at(i))
         try:
-            result = self._isam.update(factors, values)
+            result = self._isam.update(factors, values, _new_on_top(values))
             self.counters.updates += 1
             self.counters.reeliminated += result.getVariablesReeliminated()
         except RuntimeError:
@@ -470,6 +470,21 @@ class PoseGraph:
             return self._estimate.as_dict()
         self._store(solution)
         return self._estimate.as_dict()
+
+
+def _new_on_top(values: gtsam.Values) -> gtsam.ISAM2UpdateParams:
+    """An update's parameters that order only its new vertices last (the top of the tree),
+    not every vertex its factors touch, as iSAM2 does by default: with a step's loop and
+    inter-robot edges the old vertices they reach made the top clique several times larger,
+    and reading each new vertex's marginal from it cost a sixth of a 16-robot agent's step.
+    The solution is the same; only the elimination order changes."""
+    params = gtsam.ISAM2UpdateParams()
+    if values.size():
+        constrained = gtsam.KeyGroupMap()
+        for key in values.keys():  # noqa: SIM118 (gtsam Values: no iteration)
+            constrained.insert2(key, 1)
+        params.constrainedKeys = constrained
+    return params
 
 
 def _robust_isam2() -> gtsam.ISAM2:
