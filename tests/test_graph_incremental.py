@@ -160,5 +160,8 @@ def test_only_a_steps_new_vertices_go_on_top_and_the_solution_is_iSAM2s_own(monk
         new = VertexRef(robot, 13)
         assert np.allclose(ours._marginals[new], default._marginals[new], rtol=1e-9, atol=1e-12)
         assert np.allclose(ours.covariance(new), default.covariance(new), rtol=1e-9, atol=1e-12)
+        # read jointly after the solve, as iSAM2 gives each alone
+        alone = ours._isam.marginalCovariance(new.key)
+        assert np.allclose(ours._marginals[new], alone, rtol=1e-9, atol=1e-12)
     old = VertexRef(1, 3)
     assert np.allclose(ours.covariance(old), default.covariance(old), rtol=1e-9, atol=1e-12)

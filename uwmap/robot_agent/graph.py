@@ -312,8 +312,18 @@ class PoseGraph:
         return factors, values, accepted, to_gate
 
     def _solved_marginals(self, refs: list[VertexRef]) -> None:
-        """The marginals of the vertices a solve placed, from iSAM2 right after it (new
-        variables sit at the top of its tree: cheap to read), in place of those carried."""
+        """The marginals of the vertices a solve placed, from iSAM2 right after it, in place
+        of those carried: in one joint read, as the update ordered them all last (the top of
+        its tree, ``_new_on_top``); read one at a time each re-eliminated that top clique."""
+        if len(refs) > 1:
+            try:
+                joint = self._isam.jointMarginalCovariance([ref.key for ref in refs])
+            except RuntimeError:
+                joint = None
+            if joint is not None:
+                for ref in refs:
+                    self._marginals[ref] = np.asarray(joint.at(ref.key, ref.key))
+                return
         for ref in refs:
             self._marginals[ref] = self._marginal(ref)
 
