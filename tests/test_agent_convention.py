@@ -66,3 +66,22 @@ def test_a_frame_at_its_measured_altitude_gives_world_pixels_and_updates_at_the_
     peer_edge = U.edge_of(U.update_of(proposal.edge, proposal.measurement), reference_scale=1.0)
     assert peer_edge.measurement == pytest.approx(proposal.edge.measurement, abs=1e-4)
     assert np.allclose(peer_edge.covariance, proposal.edge.covariance, rtol=1e-4)
+
+
+def test_own_loops_skip_the_every_rotation_search_and_inter_robot_pairs_keep_it():
+    from uwmap.common.vertex import VertexRef
+    from uwmap.robot_agent.frontend import Frontend
+
+    asked: list[tuple[str, dict]] = []
+
+    def register(reference, moving, **options):
+        asked.append(options)
+        return registration.Registration(0.0, 0.0, 0.0, 1.0, np.eye(4), 0.0, False, "fake")
+
+    front = Frontend(1, prepare=lambda image: image, register=register)
+    for ref in (VertexRef(1, 0), VertexRef(1, 40), VertexRef(2, 7)):
+        front.add_frame(ref, np.zeros((8, 8), np.uint8))
+    front.register_pair(VertexRef(1, 0), VertexRef(1, 40), "loop", 0.1)
+    front.register_pair(VertexRef(1, 40), VertexRef(2, 7), "inter_robot", 0.1)
+    assert asked[0].get("every_rotation") is False
+    assert asked[1].get("every_rotation", True) is True

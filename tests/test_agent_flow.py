@@ -42,6 +42,7 @@ class FakeWorld:
         guess: object = None,
         min_ncc: object = None,
         search: bool = True,
+        every_rotation: bool = True,
     ) -> Registration:
         a, b = gtsam.Pose2(*self.poses[ref_id]), gtsam.Pose2(*self.poses[mov_id])
         rel = a.between(b)
@@ -202,7 +203,7 @@ class CornerWorld(FakeWorld):
     """Registration converges only from a rotation guess near the answer, as a polish
     started from a wrong turn may not; from elsewhere it keeps the (right) answer untrusted."""
 
-    def register(self, ref_id, mov_id, guess=None, min_ncc=None, search=True):
+    def register(self, ref_id, mov_id, guess=None, min_ncc=None, search=True, every_rotation=True):
         reg = super().register(ref_id, mov_id)
         if guess is None or abs(guess[0] - reg.rotation_rad) > 0.05:
             return dataclasses.replace(
@@ -233,7 +234,7 @@ class SoftTextureWorld(FakeWorld):
         self.soft: set[tuple[int, int]] = set()
         self.false_at: set[tuple[int, int]] = set()
 
-    def register(self, ref_id, mov_id, guess=None, min_ncc=None, search=True):
+    def register(self, ref_id, mov_id, guess=None, min_ncc=None, search=True, every_rotation=True):
         reg = super().register(ref_id, mov_id)
         if (ref_id, mov_id) in self.false_at and not search:
             return dataclasses.replace(reg, dx_px=reg.dx_px - 25.0)
@@ -266,7 +267,7 @@ def test_a_sweep_answer_away_from_the_motion_is_refused():
 class NeverConvergesWorld(FakeWorld):
     """One consecutive pair keeps its (right) answer unconverged whatever the start."""
 
-    def register(self, ref_id, mov_id, guess=None, min_ncc=None, search=True):
+    def register(self, ref_id, mov_id, guess=None, min_ncc=None, search=True, every_rotation=True):
         reg = super().register(ref_id, mov_id)
         if (ref_id, mov_id) == (4, 5):
             return dataclasses.replace(

@@ -390,6 +390,25 @@ def test_without_search_only_the_guess_is_polished() -> None:
     assert not nothing.trusted and nothing.reason == "no guess to polish"
 
 
+def test_without_the_every_rotation_search_a_wrong_guess_still_gets_the_spectral_start(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from uwmap.robot_agent.registration import pair
+
+    def not_searched(*args: object) -> None:
+        raise AssertionError("the every-rotation search ran")
+
+    monkeypatch.setattr(pair, "exhaustive_start", not_searched)
+    dx, dy, rot, scale = -10.0, 4.0, np.radians(45.0), 1.15
+    ref, mov = (prepare_frame(x) for x in similar_pair(dx, dy, rot, scale))
+    r = register(ref, mov, guess=Guess(rot + np.radians(60.0), scale), every_rotation=False)
+    assert r.search == "spectral"
+    assert_close(r, dx, dy, rot, scale)
+    a = prepare_frame(render(TEXTURE, (110.0, 110.0), 0.4, 1.0).astype(np.uint8))
+    b = prepare_frame(render(TEXTURE, (400.0, 400.0), -1.9, 1.0).astype(np.uint8))
+    assert not register(a, b, guess=Guess(0.4, 1.0), every_rotation=False).trusted
+
+
 @pytest.mark.parametrize("scale", [1e-300, 0.5, 3.0, 1e300])
 def test_a_guessed_scale_out_of_range_is_not_tried(scale: float) -> None:
     dx, dy, rot = 5.5, 3.25, np.radians(30.0)

@@ -67,6 +67,11 @@ UNKNOWN_MOTION_PX_PER_STEP = 64.0  # a bridge with no motion known yet: this sig
 GAP_MAX_SIGMA_PX = 500.0
 GAP_ROTATION_SIGMA_RAD = 1.0
 BACKBONE_RETRY_KINDS = ("incremental", "skip")
+# Registered without the every-rotation search after a failed guess and spectral start: an
+# own loop's turn comes from the robot's own chain. On paper and realistic 8 and 29 loop
+# pairs reached that search and none came out trusted; in a 16-robot soak it was three
+# quarters of the loop closures' time. (Inter-robot pairs keep it: 11 and 13 edges.)
+GUESS_ENOUGH_KINDS = ("loop",)
 UNCONVERGED = "refinement did not converge"  # registration.pair's reason
 RETRY_MIN_ROTATION_CHANGE_RAD = 0.01  # a retry from (nearly) the guess it had would repeat it
 UNCONVERGED_MAX_LOG_SCALE_ERROR = 0.05  # log; consecutive frames' altitudes are measured
@@ -240,10 +245,10 @@ class Frontend:
         guess = None if rotation_guess is None else (rotation_guess, s_mov / s_ref)
         prepared = self.prepared(reference), self.prepared(moving)
         gate = self.min_ncc if expected_motion is None else MOTION_CHECKED_MIN_NCC
-        if search:
-            reg = self._register(*prepared, guess=guess, min_ncc=gate)  # None: the default
-        else:
-            reg = self._register(*prepared, guess=guess, min_ncc=gate, search=False)
+        options: dict[str, bool] = {} if search else {"search": False}
+        if kind in GUESS_ENOUGH_KINDS:
+            options["every_rotation"] = False
+        reg = self._register(*prepared, guess=guess, min_ncc=gate, **options)  # None: default
         self.counters.guided += guess is not None
         if search and kind in BACKBONE_RETRY_KINDS and _worth_polishing_again(reg, guess, gate):
             # A wrong turn guess (a lane's corner ends sooner than the constant turn rate

@@ -177,6 +177,7 @@ def register(
     guess: Guess | None = None,
     min_ncc: float | None = None,
     search: bool = True,
+    every_rotation: bool = True,
 ) -> Registration:
     """Similarity mapping `moving` onto `reference`, with covariance, quality and trust.
 
@@ -187,7 +188,9 @@ def register(
     correlation the trust gate asks for (default calibration.MIN_NCC): for a caller that
     checks the answer against a prior of its own, as the agent does with its motion.
     `search=False` polishes the guess only, with no rotation search after it: for a caller
-    that tries several guesses near its own (a turn it knows only roughly). Raises
+    that tries several guesses near its own (a turn it knows only roughly).
+    `every_rotation=False` stops the search after its spectral start: for a caller whose
+    guess is good enough that the every-rotation search never pays (an own loop). Raises
     RegistrationInputError only when the shapes differ or the guess is not a finite rotation
     and positive scale; any other pair gives a Registration, untrusted (with its reason) when
     it cannot be relied on.
@@ -218,7 +221,7 @@ def register(
         best = found if best is None else _better(best, found)
         # 2. Soft texture and JPEG can hide the true rotation among the log-polar side
         #    lobes: if no answer is trusted yet, search every rotation before giving up.
-        if best[1]:
+        if best[1] and every_rotation:
             fit = refine(
                 levels, exhaustive_start(reference, moving, surface), ITERATIONS_FROM_COARSE
             )
