@@ -72,7 +72,7 @@ def test_own_loops_skip_the_every_rotation_search_and_inter_robot_pairs_keep_it(
     from uwmap.common.vertex import VertexRef
     from uwmap.robot_agent.frontend import Frontend
 
-    asked: list[tuple[str, dict]] = []
+    asked: list[dict] = []
 
     def register(reference, moving, **options):
         asked.append(options)

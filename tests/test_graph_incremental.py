@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import gtsam
 import numpy as np
 
 from uwmap.common.vertex import VertexRef
+from uwmap.robot_agent import graph as graph_module
 from uwmap.robot_agent.graph import Edge, PoseGraph
 
 COV = np.diag([0.1, 0.1, 1e-4])
@@ -99,8 +101,6 @@ def test_when_the_solve_fails_the_vertices_placed_for_it_are_unplaced_again(monk
 def _step_with_deep_edges() -> PoseGraph:
     """Two robots' chains, then a step that moves both on with a loop and an inter-robot
     edge far back (each a little off what the odometry says)."""
-    import gtsam
-
     graph = PoseGraph()
     step = gtsam.Pose2(20.0, 0.3, 0.01)
     chain = [gtsam.Pose2()]
@@ -147,9 +147,6 @@ def _step_with_deep_edges() -> PoseGraph:
 def test_only_a_steps_new_vertices_go_on_top_and_the_solution_is_iSAM2s_own(monkeypatch):
     """The step's update orders only its new vertices last, not the old ones its loop and
     inter-robot edges reach (iSAM2's default): the estimate and the marginals are the same."""
-    import gtsam
-
-    from uwmap.robot_agent import graph as graph_module
 
     ours = _step_with_deep_edges()
     monkeypatch.setattr(graph_module, "_new_on_top", lambda values: gtsam.ISAM2UpdateParams())

@@ -319,8 +319,8 @@ class PoseGraph:
             try:
                 joint = self._isam.jointMarginalCovariance([ref.key for ref in refs])
             except RuntimeError:
-                joint = None
-            if joint is not None:
+                pass  # one at a time, each with its own fallback
+            else:
                 for ref in refs:
                     self._marginals[ref] = np.asarray(joint.at(ref.key, ref.key))
                 return
