@@ -10,6 +10,7 @@ import gtsam
 import numpy as np
 import pytest
 
+from uwmap.common.errors import WireError
 from uwmap.common.vertex import VertexRef
 from uwmap.common.wire import Envelope
 from uwmap.robot_agent.agent import RobotAgent
@@ -460,3 +461,71 @@ def test_edges_no_solver_can_take_are_rejected_not_fatal(monkeypatch):
     graph = agent.state.graph
     assert graph.counters.rejected["unsolvable"] > 0  # taken out again, and counted
     assert graph.has_vertex(VertexRef(1, 25))  # what came before stays
+
+
+class DriftingWorld(FakeWorld):
+    """Consecutive frames register with a small turn too many (odometry drifts); every
+    other pair, a loop, registers exactly and corrects it."""
+
+    def register(self, ref_id, mov_id, guess=None, min_ncc=None, search=True, every_rotation=True):
+        reg = super().register(ref_id, mov_id)
+        if mov_id == ref_id + 1:
+            return dataclasses.replace(reg, rotation_rad=reg.rotation_rad + 0.004)
+        return reg
+
+
+def _two_lanes(n: int) -> list[tuple[float, float, float]]:
+    """East along y = 100, then back west along y = 160: the second lane closes loops."""
+    return line(100, 100, 30, 0, n) + line(100 + 30 * (n - 1), 160, -30, 0, n)
+
+
+def test_a_slow_link_gets_anchors_of_the_vertices_it_holds_that_loops_moved():
+    from uwmap.robot_agent.messages import AnchorMessage
+
+    world = DriftingWorld()
+    path = _two_lanes(20)
+    agent = RobotAgent(
+        1,
+        robot_ids=[1, 2],
+        start_pose=path[0],
+        scales={1: 1.0, 2: 1.0},
+        frame_shape=FRAME,
+        strategy=NearestToPeer(128.0),
+        default_capacity_bytes_per_step=20.0,  # a few Updates a step: compositions, anchors
+        anchors=True,
+        prepare=world.prepare,
+        register=world.register,
+    )
+    anchors: list[tuple[int, AnchorMessage]] = []
+    queue_graph = agent.state.outbox.queue_graph
+
+    def spy(message, peers=None, facts=()):
+        decoded = agent.codec.decode(message)
+        if isinstance(decoded, AnchorMessage):  # the estimate and marginal as they are
+            anchors.append((agent.state.step, decoded))
+            graph = agent.state.graph
+            assert np.allclose(decoded.pose_xyt, graph.estimate(decoded.ref), atol=1e-3)
+            assert np.allclose(decoded.covariance, graph.covariance(decoded.ref), rtol=1e-2)
+        return queue_graph(message, peers, facts=facts)
+
+    agent.state.outbox.queue_graph = spy
+    for k, pose in enumerate(path):
+        agent.step(k, frame=(k, float(k), world.frame(pose)), received=[], backlog=None)
+    assert agent.state.counters.found_edges["loop"] > 0
+    assert anchors and agent.state.counters.anchors_sent == len(anchors)
+    keys = agent.state.chains[2].keys
+    for step, anchor in anchors:
+        assert anchor.ref.robot == 1 and anchor.ref.vertex in keys and anchor.made_step == step
+    assert all(step > 20 for step, _ in anchors)  # once the second lane's loops move the first
+
+
+def test_an_anchor_of_another_robots_vertex_is_refused():
+    from uwmap.robot_agent.messages import AnchorMessage
+
+    world = FakeWorld()
+    agent = make_agent(world, 1, (100.0, 100.0, 0.0))
+    forged = AnchorMessage(VertexRef(3, 4), 1, (0.0, 0.0, 0.0), np.eye(3))
+    with pytest.raises(WireError, match="anchor of robot 3 from 2"):
+        agent._handle(2, forged)
+    agent._handle(3, forged)
+    assert agent.state.counters.anchors_received == 1

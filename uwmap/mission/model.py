@@ -409,6 +409,13 @@ class StrategyConfig(_Section):
         "the receiver enlarges them for registration), or auto: half below 1200 bit/s",
     )
     half_image_quality: int = Field(50, ge=1, le=100, description="JPEG quality of half images")
+    anchors: Literal["on", "off", "auto"] = Field(
+        "auto",
+        description="while own loops wait for a peer's slow link, send it the own estimate "
+        "of the vertex it holds that moved most since it was told (35 B, a fifth of the "
+        "link at most), so that the loops' corrections reach its copy of the trajectory; "
+        "auto: on with the gain strategy",
+    )
     image_encoding: Literal["full", "lean"] = Field(
         "lean",
         description="images as whole JPEG files (full), or without the JPEG header that the "

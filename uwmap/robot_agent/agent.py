@@ -4,14 +4,15 @@ Pure: the process feeds it a step's frame, the envelopes delivered and the shape
 and gets back the envelopes to hand the modem. Order within a step (repeatable in lockstep):
 
 1. received messages, sorted by (sender, sequence number): Start places a peer's first
-   vertex, Update adds an edge, Image is kept until its vertex is placed;
+   vertex, Update adds an edge, Heading and Anchor a prior on a peer's vertex, Image is
+   kept until its vertex is placed;
 2. the own frame: incremental edge (or skip / bridge, see ``frontend``), then one iSAM2
    update so that the new vertex (and the peers' new vertices) has an estimate;
 3. loop search for the new vertex and registration of the candidates;
 4. received images whose vertex is placed, registered against nearby own frames;
 5. one iSAM2 update (gating the loop and inter-robot edges, received and own), Updates for
-   the own edges that were accepted, broadcast to every peer; then the outbox: graph
-   first, images after.
+   the own edges that were accepted, broadcast to every peer (and an anchor to a peer
+   that lacks own loops, ``anchors``); then the outbox: graph first, images after.
 """
 
 from __future__ import annotations
@@ -30,13 +31,15 @@ from uwmap.common.vertex import VertexRef
 from uwmap.common.wire import BROADCAST, BacklogReport, Envelope
 from uwmap.robot_agent import reliable as R
 from uwmap.robot_agent import updates as U
-from uwmap.robot_agent.codec import MessageCodec, encode_jpeg
+from uwmap.robot_agent.anchors import AnchorLedger
+from uwmap.robot_agent.codec import ANCHOR_BYTES, MessageCodec, encode_jpeg
 from uwmap.robot_agent.conditioning import FrameConditioner
 from uwmap.robot_agent.exchange_view import AgentExchangeView
 from uwmap.robot_agent.frontend import Frontend, PrepareFn, Proposal, RegisterFn
 from uwmap.robot_agent.graph import Edge, PoseGraph
 from uwmap.robot_agent.loop_search import search_radius_px
 from uwmap.robot_agent.messages import (
+    AnchorMessage,
     HeadingMessage,
     ImageMessage,
     StartMessage,
@@ -86,6 +89,7 @@ class RobotAgent:
         compass_sigma_rad: float | None = None,
         team_key: bytes | None = None,
         broadcast: bool = False,
+        anchors: bool = False,
         prepare: PrepareFn | None = None,
         register: RegisterFn | None = None,
     ) -> None:
@@ -110,6 +114,7 @@ class RobotAgent:
         self.conditioner = FrameConditioner(self.frame_shape) if condition_frames else None
         self.compass_sigma_rad = compass_sigma_rad  # None: no compass, or none to trust
         self.compass_thetas: dict[int, float] = {}  # own vertex -> its compass heading
+        self.anchors = anchors  # anchors to peers that lack own loops (``anchors``)
         self.state = AgentState(
             robot=robot,
             peers=peers,
@@ -145,6 +150,7 @@ class RobotAgent:
         )
         self.state.chains = {peer: PeerChain(robot) for peer in peers}
         self.state.deferred = {peer: deque() for peer in peers}
+        self.state.anchor_ledgers = {peer: AnchorLedger(self.footprint_px) for peer in peers}
 
     # --- one step -----------------------------------------------------------------
 
@@ -271,6 +277,7 @@ class RobotAgent:
                 if self._link_keeps_up(peer):
                     self._tell_chain(peer, s.last_backbone_vertex)
                 self._send_deferred(peer)
+                self._send_anchor(peer)
 
     def _send_edge(self, edge: Edge, message: bytes) -> None:
         """A loop or inter-robot edge to every peer, with what the peer needs to place its
@@ -301,6 +308,35 @@ class RobotAgent:
             edge, message = waiting.popleft()
             self._queue_edge(peer, edge, message)
 
+    def _send_anchor(self, peer: int) -> None:
+        """An anchor (``anchors``) to ``peer`` while its link does not keep up: of the
+        vertex it holds whose estimate moved most since it was told, within the link's
+        anchor share."""
+        s = self.state
+        if not self.anchors or self._link_keeps_up(peer):
+            return
+        ledger = s.anchor_ledgers[peer]
+        cost = ANCHOR_BYTES + R.SEGMENT_HEADER_BYTES
+        if not ledger.earn(s.outbox.capacity_bytes_per_step(peer), cost):
+            return
+        ids, xy = s.graph.positions(s.robot)
+        vertex = ledger.most_moved(ids, xy)
+        if vertex is None:
+            return
+        ref = VertexRef(s.robot, vertex)
+        pose, covariance = s.graph.estimate(ref), s.graph.covariance(ref)
+        if pose is None or covariance is None:
+            return
+        anchor = AnchorMessage(ref, s.step, tuple(float(v) for v in pose), covariance)
+        try:
+            message = self.codec.encode(anchor)
+        except ValueError:  # a marginal the wire cannot carry (singular, or huge)
+            s.counters.anchors_unsent += 1
+            return
+        s.outbox.queue_graph(message, [peer], facts=())
+        ledger.note_anchor(vertex, ids, xy, cost)
+        s.counters.anchors_sent += 1
+
     def _tell_chain(self, peer: int, vertex: int) -> None:
         """Queue what ``peer`` needs to place own ``vertex`` (nothing if it can already)."""
         s = self.state
@@ -321,6 +357,7 @@ class RobotAgent:
             s.counters.composed_updates += 1
         facts = tuple(edge.key for edge in chain)
         s.outbox.queue_graph(self.codec.encode(update), [peer], facts=facts)
+        s.anchor_ledgers[peer].note_told(vertex, s.graph.estimate(VertexRef(s.robot, vertex)))
         self._tell_heading(peer, vertex)
 
     def _link_keeps_up(self, peer: int) -> bool:
@@ -415,6 +452,11 @@ class RobotAgent:
                 raise WireError("not_sender", f"heading of robot {message.ref.robot} from {sender}")
             s.counters.headings_received += 1
             s.graph.add_heading(message.ref, message.theta_rad, message.sigma_rad)
+        elif isinstance(message, AnchorMessage):
+            if message.ref.robot != sender:
+                raise WireError("not_sender", f"anchor of robot {message.ref.robot} from {sender}")
+            s.counters.anchors_received += 1
+            s.graph.set_anchor(message.ref, message.pose_xyt, message.covariance, message.made_step)
         elif isinstance(message, ImageMessage):
             if message.ref.robot != sender:
                 raise WireError("not_sender", f"image of robot {message.ref.robot} from {sender}")

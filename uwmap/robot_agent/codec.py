@@ -17,6 +17,9 @@ Sizes, type byte included (docs/design.md, "Wire format"):
 - Compact Update (``compact`` module): a registration edge in 34 or 38 bytes.
 - Heading: type u8, robot u16, vertex u32, heading i16 (2 pi / 65536 rad), its standard
   deviation u8 (0.1 degree) = 10 bytes.
+- Anchor: type u8, robot u16, vertex u32, made at step u32, pose x, y (px), theta (rad) 3 x
+  f32, the 3x3 covariance as its float16 lower Cholesky factor (px, px, mrad; as the
+  compact Update packs its own) = 35 bytes.
 
 Decoding validates everything and raises ``WireError`` with a reason tag to count by.
 """
@@ -35,6 +38,7 @@ from uwmap.common.errors import WireError
 from uwmap.robot_agent import compact, lean_jpeg
 from uwmap.robot_agent.messages import (
     POSE_DIM,
+    AnchorMessage,
     HeadingMessage,
     ImageMessage,
     Message,
@@ -44,6 +48,7 @@ from uwmap.robot_agent.messages import (
 )
 
 START, UPDATE, IMAGE, UPDATE_COMPACT, IMAGE_LEAN, IMAGE_LEAN_HALF, HEADING = 1, 2, 3, 4, 5, 6, 7
+ANCHOR = 8
 DENSE = 0xFF
 QUAT_NORM_TOLERANCE = 1e-3
 PSD_TOLERANCE = 1e-6  # relative to the largest eigenvalue
@@ -55,6 +60,9 @@ _DENSE_BODY = struct.Struct(f"<{POSE_DIM * POSE_DIM}f")
 _IMAGE_HEAD = struct.Struct("<BHII")
 _LEAN_HEAD = struct.Struct("<BHIB")
 _HEADING = struct.Struct("<BHIhB")
+_ANCHOR_HEAD = struct.Struct("<BHII3f")
+ANCHOR_UNITS = np.array([1.0, 1.0, 1e3])  # px, px, mrad: normal float16 factors
+ANCHOR_BYTES = _ANCHOR_HEAD.size + compact.cholesky_bytes(3)
 HEADING_QUANTUM_RAD = 2 * math.pi / 65536
 HEADING_SIGMA_QUANTUM_RAD = math.radians(0.1)
 _UPPER = np.triu_indices(POSE_DIM)
@@ -100,6 +108,8 @@ class MessageCodec:
             sigma = round(message.sigma_rad / HEADING_SIGMA_QUANTUM_RAD)
             heading = max(-32768, min(32767, round(turns)))
             return _HEADING.pack(HEADING, ref.robot, ref.vertex, heading, max(1, min(255, sigma)))
+        if isinstance(message, AnchorMessage):
+            return _encode_anchor(message)
         if isinstance(message, ImageMessage):
             ref = message.ref
             if message.reduction not in (1, 2):
@@ -141,6 +151,8 @@ class MessageCodec:
             return self._decode_lean_image(data, reduction=1 if kind == IMAGE_LEAN else 2)
         if kind == HEADING:
             return self._decode_heading(data)
+        if kind == ANCHOR:
+            return self._decode_anchor(data)
         raise WireError("unknown_type", f"message type {kind}")
 
     def _decode_start(self, data: bytes) -> StartMessage:
@@ -191,6 +203,15 @@ class MessageCodec:
             heading * HEADING_QUANTUM_RAD,
             sigma * HEADING_SIGMA_QUANTUM_RAD,
         )
+
+    def _decode_anchor(self, data: bytes) -> AnchorMessage:
+        if len(data) != ANCHOR_BYTES:
+            raise WireError("bad_length", f"anchor message of {len(data)} bytes")
+        _, robot, vertex, made_step, *pose = _ANCHOR_HEAD.unpack_from(data)
+        self._check_robot(robot)
+        _check_finite(pose, "anchor pose")
+        covariance = compact.unpack_cholesky(data, _ANCHOR_HEAD.size, ANCHOR_UNITS)
+        return AnchorMessage(VertexRef(robot, vertex), made_step, tuple(pose), covariance)
 
     def image_shape(self, reduction: int) -> tuple[int, int]:
         """The shape of an image ``reduction`` times smaller than a frame."""
@@ -251,6 +272,18 @@ def _encode_update(message: UpdateMessage, *, dense: bool) -> bytes:
         _SPARSE_ENTRY.pack((rows[k] << 4) | cols[k], covariance[rows[k], cols[k]]) for k in nonzero
     )
     return head + bytes([len(nonzero)]) + entries
+
+
+def _encode_anchor(message: AnchorMessage) -> bytes:
+    ref = message.ref
+    if not (0 <= message.made_step < 2**32 and 0 <= ref.vertex < 2**32):
+        raise ValueError(f"anchor of {ref} at step {message.made_step}: out of the wire's range")
+    covariance = np.asarray(message.covariance, dtype=np.float64)
+    packed = compact.pack_cholesky(0.5 * (covariance + covariance.T), ANCHOR_UNITS)
+    if packed is None:
+        raise ValueError(f"anchor of {ref}: covariance not positive definite or too large")
+    head = _ANCHOR_HEAD.pack(ANCHOR, ref.robot, ref.vertex, message.made_step, *message.pose_xyt)
+    return head + packed
 
 
 def _decode_dense(body: memoryview) -> np.ndarray:

@@ -34,12 +34,11 @@ ROTATION_QUANTUM_RAD = math.pi / 32768.0
 LOG_SCALE_QUANTUM = 2.0**-16
 # Covariance units: px, px, mrad, 1e-3 of log-scale: keeps float16 entries normal.
 _UNITS = np.array([1.0, 1.0, 1e3, 1e3])
-_LOWER = np.tril_indices(4)
 
 _HEAD = struct.Struct("<BB")
 _REF = struct.Struct("<BHB")  # robot u8, vertex as u16 low + u8 high (u24)
 _POSE = struct.Struct("<4h")
-_CHOLESKY_BYTES = 2 * len(_LOWER[0])
+_CHOLESKY_BYTES = 2 * (4 * 5 // 2)  # the 4x4 lower triangle in float16
 CONSECUTIVE_BYTES = _HEAD.size + _REF.size + _POSE.size + _CHOLESKY_BYTES
 EXPLICIT_BYTES = CONSECUTIVE_BYTES + _REF.size
 
@@ -77,12 +76,8 @@ def encode(message: UpdateMessage, type_byte: int) -> bytes | None:
     ]
     if any(step is None for step in steps):
         return None
-    try:
-        cholesky = np.linalg.cholesky(covariance * np.outer(_UNITS, _UNITS))
-    except np.linalg.LinAlgError:
-        return None
-    packed = cholesky[_LOWER].astype("<f2")
-    if not np.all(np.isfinite(packed)):
+    packed = pack_cholesky(covariance, _UNITS)
+    if packed is None:
         return None
     to_ref = message.to_ref
     consecutive = to_ref == VertexRef(message.from_ref.robot, message.from_ref.vertex + 1)
@@ -91,7 +86,7 @@ def encode(message: UpdateMessage, type_byte: int) -> bytes | None:
     if not consecutive:
         parts.append(_pack_ref(to_ref))
     parts.append(_POSE.pack(*steps))
-    parts.append(packed.tobytes())
+    parts.append(packed)
     return b"".join(parts)
 
 
@@ -116,12 +111,7 @@ def decode(data: bytes) -> UpdateMessage:
         offset += _REF.size
     dx, dy, rotation, log_scale = _POSE.unpack_from(data, offset)
     offset += _POSE.size
-    lower = np.frombuffer(data, dtype="<f2", count=len(_LOWER[0]), offset=offset)
-    if not np.all(np.isfinite(lower)):
-        raise WireError("non_finite", "compact covariance holds NaN or infinity")
-    cholesky = np.zeros((4, 4))
-    cholesky[_LOWER] = lower
-    covariance = (cholesky @ cholesky.T) / np.outer(_UNITS, _UNITS)
+    covariance = unpack_cholesky(data, offset, _UNITS)
     return similarity_update(
         from_ref,
         to_ref,
@@ -131,3 +121,34 @@ def decode(data: bytes) -> UpdateMessage:
         log_scale=log_scale * LOG_SCALE_QUANTUM,
         covariance=covariance,
     )
+
+
+def cholesky_bytes(dim: int) -> int:
+    """The bytes of a ``dim`` x ``dim`` covariance packed by ``pack_cholesky``."""
+    return 2 * dim * (dim + 1) // 2
+
+
+def pack_cholesky(covariance: np.ndarray, units: np.ndarray) -> bytes | None:
+    """A covariance as its lower Cholesky factor in float16, each axis first multiplied by
+    its ``units`` (so that every entry is a normal float16); None if it is singular or an
+    entry overflows."""
+    try:
+        cholesky = np.linalg.cholesky(covariance * np.outer(units, units))
+    except np.linalg.LinAlgError:
+        return None
+    packed = cholesky[np.tril_indices(len(units))].astype("<f2")
+    if not np.all(np.isfinite(packed)):
+        return None
+    return packed.tobytes()
+
+
+def unpack_cholesky(data: bytes, offset: int, units: np.ndarray) -> np.ndarray:
+    """The covariance ``pack_cholesky`` packed at ``offset``: positive semi-definite by
+    construction; ``WireError`` if an entry is not finite."""
+    dim = len(units)
+    lower = np.frombuffer(data, dtype="<f2", count=dim * (dim + 1) // 2, offset=offset)
+    if not np.all(np.isfinite(lower)):
+        raise WireError("non_finite", "packed covariance holds NaN or infinity")
+    cholesky = np.zeros((dim, dim))
+    cholesky[np.tril_indices(dim)] = lower
+    return (cholesky @ cholesky.T) / np.outer(units, units)

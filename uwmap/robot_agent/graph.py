@@ -14,6 +14,10 @@ its vertex; a repeat changes nothing) and arrival order does not matter: an edge
   distance between its measurement and the current estimate, and given a robust (Cauchy)
   kernel in the optimizer, so that a wrong edge that passes the gate cannot bend the map.
 
+A peer's anchor (the owner's own estimate of one of its vertices, with its marginal) is a
+prior on that vertex, replaced by the owner's next anchor of the vertex: iSAM2 removes the
+old factor as it adds the new. It joins the graph once the vertex is placed.
+
 Optimization is incremental: each solve hands iSAM2 only the new factors. A new vertex is
 placed where the edge that reaches it puts it, with the marginal that edge carries from its
 parent (what a solve would give a vertex held by that one edge), so an agent can place a
@@ -40,6 +44,9 @@ PRIOR_SIGMAS = (0.5, 0.5, 0.005)  # known start pose: px, px, rad
 MIN_SIGMAS = (0.25, 0.25, 0.002)  # floor on edge noise: keeps long chains well-conditioned
 HEADING_ONLY_PX = 1e4  # a compass prior's position sigma: it says nothing of the position
 ROBUST_K = 3.0  # Cauchy kernel width in sigmas, for loop and inter-robot edges
+# An owner's marginal counts again the chain its peer already holds: an anchor's covariance
+# is doubled, what that chain alone would be counted twice by
+ANCHOR_INFLATION = 2.0
 
 
 def classify(from_ref: VertexRef, to_ref: VertexRef) -> EdgeKind:
@@ -85,6 +92,7 @@ class GraphCounters:
     conflicts: int = 0  # same key, other values: the first one is kept
     optimizer_restarts: int = 0
     headings: int = 0  # compass headings in the graph
+    anchors: int = 0  # peers' anchors put in the graph (each replacing any older one)
     updates: int = 0  # iSAM2 updates
     reeliminated: int = 0  # variables those updates re-eliminated (what they cost)
 
@@ -111,6 +119,11 @@ class PoseGraph:
         self.counters = GraphCounters()
         self._new_priors: list[VertexRef] = []
         self._headings: list[tuple[VertexRef, float, float]] = []  # waiting to be placed
+        # the newest anchor of each vertex: waiting for the next update, and in the graph
+        # (its factor and its index among iSAM2's factors)
+        self._anchors_waiting: dict[VertexRef, tuple[int, gtsam.NonlinearFactor]] = {}
+        self._anchors: dict[VertexRef, tuple[int, gtsam.NonlinearFactor]] = {}
+        self._anchor_slots: dict[VertexRef, int] = {}
         self._isam = gtsam.ISAM2()
         self._factors = gtsam.NonlinearFactorGraph()  # every factor given to iSAM2
         self._initial: dict[VertexRef, gtsam.Pose2] = {}  # first estimate of every vertex
@@ -137,6 +150,26 @@ class PoseGraph:
         """A measured heading of ``ref`` (a compass), with its standard deviation; it
         joins the graph once ``ref`` is placed."""
         self._headings.append((ref, float(theta_rad), float(sigma_rad)))
+
+    def set_anchor(
+        self,
+        ref: VertexRef,
+        pose_xyt: tuple[float, float, float],
+        covariance: np.ndarray,
+        made_step: int,
+    ) -> bool:
+        """The owner's estimate of ``ref`` as of its step ``made_step``, in place of any
+        older anchor of ``ref`` from the next update on; False (nothing changes) if one as
+        new or newer is held."""
+        held = self._anchors_waiting.get(ref) or self._anchors.get(ref)
+        if held is not None and held[0] >= made_step:
+            self.counters.duplicates += 1
+            return False
+        noise_cov = self.noise_covariance(np.asarray(covariance, dtype=np.float64))
+        noise = gtsam.noiseModel.Gaussian.Covariance(ANCHOR_INFLATION * noise_cov)
+        factor = gtsam.PriorFactorPose2(ref.key, gtsam.Pose2(*pose_xyt), noise)
+        self._anchors_waiting[ref] = (int(made_step), factor)
+        return True
 
     def add_edge(self, edge: Edge) -> bool:
         """Queue ``edge`` for the next ``optimize``; False if its key is already known."""
@@ -214,7 +247,7 @@ class PoseGraph:
         self._staged_edges, self._staged_refs = [], []
         everything = gtsam.NonlinearFactorGraph(factors)
         everything.push_back(gated_factors)
-        if not everything.size() or self._update(everything, values):
+        if not (everything.size() or self._anchors_placed()) or self._update(everything, values):
             self._solved_marginals(refs)
             return edges + gated
         if gated_factors.size() and factors.size():
@@ -382,16 +415,33 @@ class PoseGraph:
         d2 = float(error @ np.linalg.solve(innovation, error))
         return "" if d2 <= self.gate_chi2 else "mahalanobis"
 
+    def _anchors_placed(self) -> list[VertexRef]:
+        """The waiting anchors whose vertices are placed (the next update takes them)."""
+        return [ref for ref in self._anchors_waiting if ref in self._estimate]
+
     def _update(self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> bool:
-        """Add ``factors`` (and the new vertices' ``values``) and solve; False if even a
-        batch solve fails, the factors then taken out again."""
+        """Add ``factors`` (and the new vertices' ``values``) and the anchors that can be
+        placed, and solve; False if even a batch solve fails, the factors then taken out
+        again (an anchor stays: a prior cannot make the system unsolvable)."""
         before = self._factors.size()
         for i in range(factors.size()):
             self._factors.add(factors.at(i))
+        params = _new_on_top(values)
+        anchored = self._anchors_placed()
+        if anchored:
+            factors = gtsam.NonlinearFactorGraph(factors)
+            removed = [self._anchor_slots.pop(ref) for ref in anchored if ref in self._anchor_slots]
+            params.removeFactorIndices = removed
+            for ref in anchored:
+                self._anchors[ref] = self._anchors_waiting.pop(ref)
+                factors.add(self._anchors[ref][1])
+            self.counters.anchors += len(anchored)
         try:
-            result = self._isam.update(factors, values, _new_on_top(values))
+            result = self._isam.update(factors, values, params)
             self.counters.updates += 1
             self.counters.reeliminated += result.getVariablesReeliminated()
+            slots = list(result.getNewFactorsIndices())[factors.size() - len(anchored) :]
+            self._anchor_slots.update(zip(anchored, slots, strict=True))
         except RuntimeError:
             try:
                 self._restart()
@@ -410,8 +460,18 @@ class PoseGraph:
             kept.add(self._factors.at(i))
         self._factors = kept
         self._isam = _robust_isam2()
-        self._isam.update(kept, self._estimate_values(held=True))
+        self._isam.update(self._with_anchors(renumber=True), self._estimate_values(held=True))
         self._estimate.stale(self._read_pose, self._isam.calculateEstimate)
+
+    def _with_anchors(self, *, renumber: bool = False) -> gtsam.NonlinearFactorGraph:
+        """Every factor and then every anchor in the graph, for a batch solve or (with
+        ``renumber``) a fresh iSAM2, whose factor indices the anchors' slots then are."""
+        everything = gtsam.NonlinearFactorGraph(self._factors)
+        for slot, (ref, (_, factor)) in enumerate(self._anchors.items(), self._factors.size()):
+            everything.add(factor)
+            if renumber:
+                self._anchor_slots[ref] = slot
+        return everything
 
     def _marginal(self, ref: VertexRef) -> np.ndarray:
         try:
@@ -426,10 +486,11 @@ class PoseGraph:
         initial = gtsam.Values()
         for ref, pose in self._initial.items():
             initial.insert(ref.key, gtsam.Pose2(*held[ref]) if ref in held else pose)
+        everything = self._with_anchors(renumber=True)
         params = gtsam.LevenbergMarquardtParams()
-        solution = gtsam.LevenbergMarquardtOptimizer(self._factors, initial, params).optimize()
+        solution = gtsam.LevenbergMarquardtOptimizer(everything, initial, params).optimize()
         self._isam = _robust_isam2()
-        self._isam.update(self._factors, solution)
+        self._isam.update(everything, solution)
 
     def _initial_xyt(self, ref: VertexRef) -> tuple[float, float, float]:
         pose = self._initial[ref]
@@ -475,7 +536,8 @@ class PoseGraph:
         params.setRelativeErrorTol(1e-10)
         params.setAbsoluteErrorTol(1e-10)
         try:
-            solution = gtsam.LevenbergMarquardtOptimizer(self._factors, initial, params).optimize()
+            everything = self._with_anchors()
+            solution = gtsam.LevenbergMarquardtOptimizer(everything, initial, params).optimize()
         except RuntimeError:
             return self._estimate.as_dict()
         self._store(solution)

@@ -1,4 +1,5 @@
-"""What robots tell each other over the acoustic link: Start, Update, Image and Heading.
+"""What robots tell each other over the acoustic link: Start, Update, Image, Heading and
+Anchor.
 
 Values only; the bytes are in ``codec``. Conventions, written once here:
 
@@ -160,4 +161,20 @@ class HeadingMessage:
     sigma_rad: float
 
 
-Message = Union[StartMessage, UpdateMessage, ImageMessage, HeadingMessage]  # noqa: UP007
+@dataclass(frozen=True)
+class AnchorMessage:
+    """The owner's current estimate of one of its own vertices, world frame (graph
+    convention: x_px, y_px, theta_rad) with its marginal covariance over Pose2's tangent,
+    as of the owner's step ``made_step``. A peer holds the newest anchor per vertex, in
+    place of any older one: it carries the owner's later loop corrections to a peer that
+    was told the chain before them."""
+
+    ref: VertexRef
+    made_step: int
+    pose_xyt: tuple[float, float, float]
+    covariance: np.ndarray  # (3, 3)
+
+
+Message = Union[  # noqa: UP007
+    StartMessage, UpdateMessage, ImageMessage, HeadingMessage, AnchorMessage
+]

@@ -1,0 +1,174 @@
+"""Anchors: the owner's current estimate of a vertex its peer holds, on the wire, in the
+peer's graph (replacing the vertex's older anchor) and chosen by what moved most."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+from uwmap.common.errors import WireError
+from uwmap.common.vertex import VertexRef
+from uwmap.robot_agent import anchors as A
+from uwmap.robot_agent.codec import ANCHOR_BYTES, MessageCodec
+from uwmap.robot_agent.graph import ANCHOR_INFLATION, Edge, PoseGraph
+from uwmap.robot_agent.messages import AnchorMessage
+
+COV = np.diag([0.5, 0.5, 1e-4])
+ANCHOR_COV = np.array([[4.0, 1.0, 1e-3], [1.0, 9.0, 2e-3], [1e-3, 2e-3, 1e-5]])
+
+
+@pytest.fixture(scope="module")
+def codec() -> MessageCodec:
+    return MessageCodec(robot_ids=[1, 2, 3], frame_shape=(128, 128))
+
+
+def test_an_anchor_round_trips_in_35_bytes(codec):
+    anchor = AnchorMessage(VertexRef(2, 70_000), 123_456, (1234.5, -33.25, 3.1), ANCHOR_COV)
+    data = codec.encode(anchor)
+    assert len(data) == ANCHOR_BYTES == 35
+    back = codec.decode(data)
+    assert isinstance(back, AnchorMessage)
+    assert (back.ref, back.made_step) == (anchor.ref, anchor.made_step)
+    assert np.allclose(back.pose_xyt, anchor.pose_xyt, atol=1e-4)
+    assert np.allclose(back.covariance, ANCHOR_COV, rtol=3e-3, atol=1e-8)  # float16 factor
+    assert np.linalg.eigvalsh(back.covariance).min() > 0
+
+
+def test_bad_anchors_are_refused_with_a_reason(codec):
+    good = codec.encode(AnchorMessage(VertexRef(2, 7), 9, (1.0, 2.0, 0.5), ANCHOR_COV))
+    for cut in range(len(good)):
+        with pytest.raises(WireError):
+            codec.decode(good[:cut])
+    with pytest.raises(WireError, match="bad_length"):
+        codec.decode(good + b"\x00")
+    with pytest.raises(WireError, match="robot 9"):
+        codec.decode(good[:1] + (9).to_bytes(2, "little") + good[3:])
+    nan = np.array([np.nan], dtype="<f4").tobytes()
+    with pytest.raises(WireError) as error:
+        codec.decode(good[:11] + nan + good[15:])
+    assert error.value.reason == "non_finite"
+    with pytest.raises(ValueError, match="covariance"):
+        codec.encode(AnchorMessage(VertexRef(2, 7), 9, (1.0, 2.0, 0.5), np.zeros((3, 3))))
+
+
+def _chain(graph: PoseGraph, robot: int, n: int, step=(30.0, 0.0, 0.0)) -> None:
+    graph.set_prior(VertexRef(robot, 0), (0.0, 0.0, 0.0))
+    for v in range(n - 1):
+        graph.add_edge(Edge(VertexRef(robot, v), VertexRef(robot, v + 1), "incremental", step, COV))
+    graph.optimize()
+
+
+def _alone(anchor_xyt, covariance, n=6) -> np.ndarray:
+    """Vertex n-1 of the chain ``_chain`` builds with one prior on it, solved in batch."""
+    graph = gtsam.NonlinearFactorGraph()
+    floor = PoseGraph().noise_covariance
+    graph.add(
+        gtsam.PriorFactorPose2(
+            0, gtsam.Pose2(), gtsam.noiseModel.Diagonal.Sigmas(np.array([0.5, 0.5, 0.005]))
+        )
+    )
+    values = gtsam.Values()
+    values.insert(0, gtsam.Pose2())
+    for v in range(n - 1):
+        noise = gtsam.noiseModel.Gaussian.Covariance(floor(COV))
+        graph.add(gtsam.BetweenFactorPose2(v, v + 1, gtsam.Pose2(30.0, 0.0, 0.0), noise))
+        values.insert(v + 1, gtsam.Pose2(30.0 * (v + 1), 0.0, 0.0))
+    noise = gtsam.noiseModel.Gaussian.Covariance(ANCHOR_INFLATION * floor(covariance))
+    graph.add(gtsam.PriorFactorPose2(n - 1, gtsam.Pose2(*anchor_xyt), noise))
+    result = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize()
+    pose = result.atPose2(n - 1)
+    return np.array([pose.x(), pose.y(), pose.theta()])
+
+
+def test_a_newer_anchor_replaces_the_older_and_an_older_changes_nothing():
+    graph = PoseGraph()
+    _chain(graph, 2, 6)
+    ref = VertexRef(2, 5)
+    assert graph.set_anchor(ref, (150.0, 20.0, 0.0), ANCHOR_COV, made_step=10)
+    graph.optimize()
+    first = graph.estimate(ref)
+    assert first[1] > 2.0  # pulled toward the owner's estimate
+    assert graph.set_anchor(ref, (150.0, -20.0, 0.0), ANCHOR_COV, made_step=12)
+    assert not graph.set_anchor(ref, (150.0, 90.0, 0.0), ANCHOR_COV, made_step=11)
+    graph.optimize()
+    # as if only the newest had ever been there: the older one's factor is gone
+    assert np.allclose(graph.estimate(ref), _alone((150.0, -20.0, 0.0), ANCHOR_COV), atol=0.1)
+    final = graph.final_estimate()
+    assert np.allclose(final[ref], _alone((150.0, -20.0, 0.0), ANCHOR_COV), atol=1e-3)
+    assert graph.counters.anchors == 2
+
+
+def test_an_anchor_waits_for_its_vertex_and_survives_a_restart():
+    graph = PoseGraph()
+    _chain(graph, 2, 3)
+    ref = VertexRef(2, 5)
+    graph.set_anchor(ref, (150.0, 20.0, 0.0), ANCHOR_COV, made_step=3)
+    graph.optimize()
+    assert not graph.has_vertex(ref) and graph.counters.anchors == 0
+    for v in range(2, 5):
+        graph.add_edge(
+            Edge(VertexRef(2, v), VertexRef(2, v + 1), "incremental", (30.0, 0.0, 0.0), COV)
+        )
+    graph.optimize()
+    expected = _alone((150.0, 20.0, 0.0), ANCHOR_COV)
+    assert graph.counters.anchors == 1
+    assert np.allclose(graph.estimate(ref), expected, atol=0.1)
+    graph._restart()  # a batch solve and a fresh iSAM2 keep the anchor, and can replace it
+    pose = graph._isam.calculateEstimatePose2(ref.key)
+    assert np.allclose((pose.x(), pose.y(), pose.theta()), expected, atol=1e-3)
+    graph.set_anchor(ref, (150.0, -20.0, 0.0), ANCHOR_COV, made_step=4)
+    graph.optimize()
+    assert np.allclose(graph.estimate(ref), _alone((150.0, -20.0, 0.0), ANCHOR_COV), atol=0.1)
+
+
+def test_the_ledger_picks_what_moved_most_and_counts_its_neighbours_dragged_along():
+    ledger = A.AnchorLedger(footprint_px=128.0)
+    assert ledger.min_move_px == 128.0 * A.MIN_MOVE_FOOTPRINTS
+    ids = list(range(0, 40))
+    xy = np.column_stack([np.arange(40) * 30.0, np.zeros(40)])
+    for v in (0, 10, 15, 20, 35):
+        ledger.note_told(v, xy[v])
+    assert ledger.most_moved(ids, xy) is None  # nothing moved
+    moved = xy.copy()
+    moved[10:25, 1] = 3.0 * ledger.min_move_px  # a loop moved a stretch of the trajectory
+    moved[35, 1] = 0.5 * ledger.min_move_px  # too little to be worth an anchor
+    first = ledger.most_moved(ids, moved)
+    assert first in (10, 15, 20)
+    ledger.note_anchor(first, ids, moved, cost_bytes=0.0)
+    second = ledger.most_moved(ids, moved)
+    assert second in (10, 15, 20) and second != first
+    assert abs(second - first) >= A.REACH // 2  # a neighbour counts as mostly told
+    for vertex in (10, 15, 20):
+        ledger.note_anchor(vertex, ids, moved, cost_bytes=0.0)
+    assert ledger.most_moved(ids, moved) is None
+    assert ledger.most_moved([], np.zeros((0, 2))) is None
+
+
+def test_the_ledger_spends_at_most_its_share_of_the_link():
+    ledger = A.AnchorLedger(footprint_px=128.0)
+    capacity, cost = 40.0, 40.0
+    affordable = 0
+    for _ in range(100):
+        if ledger.earn(capacity, cost):
+            ledger.note_anchor(-100, [], np.zeros((0, 2)), cost)
+            affordable += 1
+    assert affordable == pytest.approx(100 * A.SHARE, abs=1)
+
+
+@pytest.mark.parametrize(
+    ("strategy", "anchors", "sent"),
+    [
+        ("gain", "auto", True),
+        ("multi", "auto", False),
+        ("multi", "on", True),
+        ("gain", "off", False),
+    ],
+)
+def test_the_mission_says_who_anchors(strategy, anchors, sent):
+    from uwmap.mission.loading import load_mission
+    from uwmap.robot_agent.build import build_agent, sends_anchors
+
+    mission = load_mission(overrides=[f"strategy.name={strategy}", f"strategy.anchors={anchors}"])
+    assert sends_anchors(mission) is sent
+    assert build_agent(mission, mission.robot_ids[0]).anchors is sent
