@@ -13,6 +13,7 @@ import pytest
 from uwmap.common.errors import WireError
 from uwmap.common.vertex import VertexRef
 from uwmap.common.wire import Envelope
+from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.agent import RobotAgent
 from uwmap.robot_agent.registration import Registration
 from uwmap.robot_agent.strategy import NearestToPeer, NoExchange
@@ -479,8 +480,8 @@ def _two_lanes(n: int) -> list[tuple[float, float, float]]:
     return line(100, 100, 30, 0, n) + line(100 + 30 * (n - 1), 160, -30, 0, n)
 
 
-def test_a_slow_link_gets_anchors_of_the_vertices_it_holds_that_loops_moved():
-    from uwmap.robot_agent.messages import AnchorMessage
+def test_a_slow_link_gets_corrections_of_what_it_holds_that_loops_moved():
+    from uwmap.robot_agent.messages import AnchorMessage, RevisionMessage
 
     world = DriftingWorld()
     path = _two_lanes(20)
@@ -492,31 +493,41 @@ def test_a_slow_link_gets_anchors_of_the_vertices_it_holds_that_loops_moved():
         frame_shape=FRAME,
         strategy=NearestToPeer(128.0),
         default_capacity_bytes_per_step=20.0,  # a few Updates a step: compositions, anchors
-        anchors=True,
+        corrections=True,
         prepare=world.prepare,
         register=world.register,
     )
-    anchors: list[tuple[int, AnchorMessage]] = []
+    sent: list[tuple[int, AnchorMessage | RevisionMessage]] = []
     queue_graph = agent.state.outbox.queue_graph
+    chain = agent.state.chains[2]
 
     def spy(message, peers=None, facts=()):
         decoded = agent.codec.decode(message)
+        graph = agent.state.graph
         if isinstance(decoded, AnchorMessage):  # the estimate and marginal as they are
-            anchors.append((agent.state.step, decoded))
-            graph = agent.state.graph
+            sent.append((agent.state.step, decoded))
             assert np.allclose(decoded.pose_xyt, graph.estimate(decoded.ref), atol=1e-3)
             assert np.allclose(decoded.covariance, graph.covariance(decoded.ref), rtol=1e-2)
+        if isinstance(decoded, RevisionMessage):  # the estimate between the segment's ends
+            sent.append((agent.state.step, decoded))
+            update = decoded.update
+            a, b = (gtsam.Pose2(*graph.estimate(r)) for r in (update.from_ref, update.to_ref))
+            dx, dy, rotation, _, covariance = update.similarity()
+            assert np.allclose((dx, dy, rotation), P.pose_array(a.between(b)), atol=1e-2)
+            told = chain.segments[update.to_ref.vertex][2]
+            assert np.allclose(covariance, told.similarity()[4], rtol=1e-2, atol=1e-9)
         return queue_graph(message, peers, facts=facts)
 
     agent.state.outbox.queue_graph = spy
     for k, pose in enumerate(path):
         agent.step(k, frame=(k, float(k), world.frame(pose)), received=[], backlog=None)
     assert agent.state.counters.found_edges["loop"] > 0
-    assert anchors and agent.state.counters.anchors_sent == len(anchors)
-    keys = agent.state.chains[2].keys
-    for step, anchor in anchors:
-        assert anchor.ref.robot == 1 and anchor.ref.vertex in keys and anchor.made_step == step
-    assert all(step > 20 for step, _ in anchors)  # once the second lane's loops move the first
+    counters = agent.state.counters
+    assert sent and counters.anchors_sent + counters.revisions_sent == len(sent)
+    for step, message in sent:
+        ref = message.ref if isinstance(message, AnchorMessage) else message.update.to_ref
+        assert ref.robot == 1 and ref.vertex in chain.keys and message.made_step == step
+    assert all(step > 20 for step, _ in sent)  # once the second lane's loops move the first
 
 
 def test_an_anchor_of_another_robots_vertex_is_refused():

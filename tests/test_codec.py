@@ -236,7 +236,7 @@ def test_non_psd_symmetric_sparse_covariance_is_rejected(codec):
     ("data", "reason"),
     [
         (b"", "truncated"),
-        (b"\x09abc", "unknown_type"),
+        (b"\x7fabc", "unknown_type"),
         (b"\x01" + b"\x00" * 40, "bad_length"),
     ],
 )

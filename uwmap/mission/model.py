@@ -409,12 +409,12 @@ class StrategyConfig(_Section):
         "the receiver enlarges them for registration), or auto: half below 1200 bit/s",
     )
     half_image_quality: int = Field(50, ge=1, le=100, description="JPEG quality of half images")
-    anchors: Literal["on", "off", "auto"] = Field(
+    corrections: Literal["on", "off", "auto"] = Field(
         "auto",
-        description="while own loops wait for a peer's slow link, send it the own estimate "
-        "of the vertex it holds that moved most since it was told (35 B, a fifth of the "
-        "link at most), so that the loops' corrections reach its copy of the trajectory; "
-        "auto: on with the gain strategy",
+        description="while a peer's link does not keep up, bring its copy of the own "
+        "trajectory up to date with a fifth of the link at most: an anchor (the own estimate "
+        "of a vertex it holds that moved far since it was told, 35 B) or a revision (a told "
+        "segment with the own estimate now for its mean, 38-42 B); auto: on with gain",
     )
     image_encoding: Literal["full", "lean"] = Field(
         "lean",

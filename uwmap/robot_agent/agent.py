@@ -4,15 +4,16 @@ Pure: the process feeds it a step's frame, the envelopes delivered and the shape
 and gets back the envelopes to hand the modem. Order within a step (repeatable in lockstep):
 
 1. received messages, sorted by (sender, sequence number): Start places a peer's first
-   vertex, Update adds an edge, Heading and Anchor a prior on a peer's vertex, Image is
-   kept until its vertex is placed;
+   vertex, Update adds an edge (a Revision replaces one), Heading and Anchor a prior on a peer's
+   vertex, Image is kept until its vertex is placed;
 2. the own frame: incremental edge (or skip / bridge, see ``frontend``), then one iSAM2
    update so that the new vertex (and the peers' new vertices) has an estimate;
 3. loop search for the new vertex and registration of the candidates;
 4. received images whose vertex is placed, registered against nearby own frames;
 5. one iSAM2 update (gating the loop and inter-robot edges, received and own), Updates for
-   the own edges that were accepted, broadcast to every peer (and an anchor to a peer
-   that lacks own loops, ``anchors``); then the outbox: graph first, images after.
+   the own edges that were accepted, broadcast to every peer (and an anchor or a revision
+   to a peer whose link does not keep up, ``corrections``); then the outbox: graph first,
+   images after.
 """
 
 from __future__ import annotations
@@ -23,17 +24,19 @@ from collections import deque
 from collections.abc import Iterable
 
 import cv2
+import gtsam
 import numpy as np
 
 from uwmap.common.errors import WireError
 from uwmap.common.frames import wrap_angle
 from uwmap.common.vertex import VertexRef
 from uwmap.common.wire import BROADCAST, BacklogReport, Envelope
+from uwmap.robot_agent import corrections as C
 from uwmap.robot_agent import reliable as R
 from uwmap.robot_agent import updates as U
-from uwmap.robot_agent.anchors import AnchorLedger
-from uwmap.robot_agent.codec import ANCHOR_BYTES, MessageCodec, encode_jpeg
+from uwmap.robot_agent.codec import ANCHOR_BYTES, REVISION_BYTES, MessageCodec, encode_jpeg
 from uwmap.robot_agent.conditioning import FrameConditioner
+from uwmap.robot_agent.corrections import AnchorLedger
 from uwmap.robot_agent.exchange_view import AgentExchangeView
 from uwmap.robot_agent.frontend import Frontend, PrepareFn, Proposal, RegisterFn
 from uwmap.robot_agent.graph import Edge, PoseGraph
@@ -42,6 +45,7 @@ from uwmap.robot_agent.messages import (
     AnchorMessage,
     HeadingMessage,
     ImageMessage,
+    RevisionMessage,
     StartMessage,
     UpdateMessage,
 )
@@ -89,7 +93,7 @@ class RobotAgent:
         compass_sigma_rad: float | None = None,
         team_key: bytes | None = None,
         broadcast: bool = False,
-        anchors: bool = False,
+        corrections: bool = False,
         prepare: PrepareFn | None = None,
         register: RegisterFn | None = None,
     ) -> None:
@@ -114,7 +118,7 @@ class RobotAgent:
         self.conditioner = FrameConditioner(self.frame_shape) if condition_frames else None
         self.compass_sigma_rad = compass_sigma_rad  # None: no compass, or none to trust
         self.compass_thetas: dict[int, float] = {}  # own vertex -> its compass heading
-        self.anchors = anchors  # anchors to peers that lack own loops (``anchors``)
+        self.corrections = corrections  # anchors and revisions to slow links' peers
         self.state = AgentState(
             robot=robot,
             peers=peers,
@@ -277,7 +281,7 @@ class RobotAgent:
                 if self._link_keeps_up(peer):
                     self._tell_chain(peer, s.last_backbone_vertex)
                 self._send_deferred(peer)
-                self._send_anchor(peer)
+                self._send_correction(peer)
 
     def _send_edge(self, edge: Edge, message: bytes) -> None:
         """A loop or inter-robot edge to every peer, with what the peer needs to place its
@@ -308,34 +312,64 @@ class RobotAgent:
             edge, message = waiting.popleft()
             self._queue_edge(peer, edge, message)
 
-    def _send_anchor(self, peer: int) -> None:
-        """An anchor (``anchors``) to ``peer`` while its link does not keep up: of the
-        vertex it holds whose estimate moved most since it was told, within the link's
-        anchor share."""
+    def _send_correction(self, peer: int) -> None:
+        """While ``peer``'s link does not keep up, within the link's share for it
+        (``corrections``): an anchor of the vertex it holds whose estimate moved far since
+        it was told, else a revision of the segment it was told that is furthest off."""
         s = self.state
-        if not self.anchors or self._link_keeps_up(peer):
+        if not self.corrections or self._link_keeps_up(peer):
             return
         ledger = s.anchor_ledgers[peer]
-        cost = ANCHOR_BYTES + R.SEGMENT_HEADER_BYTES
+        cost = max(ANCHOR_BYTES, REVISION_BYTES) + R.SEGMENT_HEADER_BYTES
         if not ledger.earn(s.outbox.capacity_bytes_per_step(peer), cost):
             return
-        ids, xy = s.graph.positions(s.robot)
-        vertex = ledger.most_moved(ids, xy)
+        ids, poses = s.graph.poses(s.robot)
+        message = self._anchor(peer, ids, poses) or self._revision(peer, ids, poses)
+        if message is not None:
+            s.outbox.queue_graph(message, [peer], facts=())
+            ledger.spend(len(message) + R.SEGMENT_HEADER_BYTES)
+
+    def _anchor(self, peer: int, ids: list[int], poses: np.ndarray) -> bytes | None:
+        s, ledger = self.state, self.state.anchor_ledgers[peer]
+        vertex = ledger.most_moved(ids, poses[:, :2])
         if vertex is None:
-            return
+            return None
         ref = VertexRef(s.robot, vertex)
         pose, covariance = s.graph.estimate(ref), s.graph.covariance(ref)
         if pose is None or covariance is None:
-            return
+            return None
         anchor = AnchorMessage(ref, s.step, tuple(float(v) for v in pose), covariance)
         try:
             message = self.codec.encode(anchor)
         except ValueError:  # a marginal the wire cannot carry (singular, or huge)
-            s.counters.anchors_unsent += 1
-            return
-        s.outbox.queue_graph(message, [peer], facts=())
-        ledger.note_anchor(vertex, ids, xy, cost)
+            s.counters.corrections_unsent += 1
+            return None
+        ledger.note_anchor(vertex, ids, poses[:, :2])
         s.counters.anchors_sent += 1
+        return message
+
+    def _revision(self, peer: int, ids: list[int], poses: np.ndarray) -> bytes | None:
+        s, chain = self.state, self.state.chains[peer]
+        vertex = chain.most_off(
+            ids,
+            poses,
+            lever_px=C.REVISION_LEVER_FOOTPRINTS * self.footprint_px,
+            min_px=C.REVISION_MIN_FOOTPRINTS * self.footprint_px,
+        )
+        if vertex is None:
+            return None
+        first = chain.segments[vertex][0]
+        a = s.graph.estimate(VertexRef(s.robot, first))
+        b = s.graph.estimate(VertexRef(s.robot, vertex))
+        relative = gtsam.Pose2(*a).between(gtsam.Pose2(*b))
+        update = chain.revise(vertex, relative, reference_scale=s.frontend.scale_of(s.robot))
+        try:
+            message = self.codec.encode(RevisionMessage(update, s.step))
+        except ValueError:  # an edge the compact form cannot hold
+            s.counters.corrections_unsent += 1
+            return None
+        s.counters.revisions_sent += 1
+        return message
 
     def _tell_chain(self, peer: int, vertex: int) -> None:
         """Queue what ``peer`` needs to place own ``vertex`` (nothing if it can already)."""
@@ -452,6 +486,15 @@ class RobotAgent:
                 raise WireError("not_sender", f"heading of robot {message.ref.robot} from {sender}")
             s.counters.headings_received += 1
             s.graph.add_heading(message.ref, message.theta_rad, message.sigma_rad)
+        elif isinstance(message, RevisionMessage):
+            update = message.update
+            if not update.from_ref.robot == update.to_ref.robot == sender:
+                raise WireError("not_sender", f"revision of {update.edge_key} from {sender}")
+            if not update.is_similarity():
+                raise WireError("not_similarity", "revision is not a 2-D similarity")
+            scale = s.frontend.scale_of(sender)
+            s.counters.revisions_received += 1
+            s.graph.revise_edge(U.edge_of(update, reference_scale=scale), message.made_step)
         elif isinstance(message, AnchorMessage):
             if message.ref.robot != sender:
                 raise WireError("not_sender", f"anchor of robot {message.ref.robot} from {sender}")

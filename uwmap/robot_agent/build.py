@@ -62,12 +62,12 @@ def compact_updates(mission: Mission) -> bool:
     return _lean_on_slow_link(mission, encoding, "compact", REFERENCE_RATE_BPS)
 
 
-def sends_anchors(mission: Mission) -> bool:
-    """Whether the agents anchor their peers' copies of their trajectories
-    (``strategy.anchors``; auto: with the strategy that weighs what the link carries)."""
-    if mission.strategy.anchors == "auto":
+def sends_corrections(mission: Mission) -> bool:
+    """Whether the agents correct their slow links' peers' copies of their trajectories
+    (``strategy.corrections``; auto: with the strategy that weighs what the link carries)."""
+    if mission.strategy.corrections == "auto":
         return mission.strategy.name == "gain"
-    return mission.strategy.anchors == "on"
+    return mission.strategy.corrections == "on"
 
 
 def half_images(mission: Mission) -> bool:
@@ -143,7 +143,7 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         compass_sigma_rad=compass_sigma_rad(mission),
         team_key=team_key(mission),
         broadcast=mission.link.topology == "shared",  # one transmission reaches every peer
-        anchors=sends_anchors(mission),
+        corrections=sends_corrections(mission),
         **registration,  # type: ignore[arg-type]
     )
 

@@ -20,6 +20,8 @@ Sizes, type byte included (docs/design.md, "Wire format"):
 - Anchor: type u8, robot u16, vertex u32, made at step u32, pose x, y (px), theta (rad) 3 x
   f32, the 3x3 covariance as its float16 lower Cholesky factor (px, px, mrad; as the
   compact Update packs its own) = 35 bytes.
+- Revision: a compact Update under its own type byte, then made at step u32 = 38 or 42
+  bytes (an edge the compact form cannot hold is not revised).
 
 Decoding validates everything and raises ``WireError`` with a reason tag to count by.
 """
@@ -42,13 +44,14 @@ from uwmap.robot_agent.messages import (
     HeadingMessage,
     ImageMessage,
     Message,
+    RevisionMessage,
     StartMessage,
     UpdateMessage,
     VertexRef,
 )
 
 START, UPDATE, IMAGE, UPDATE_COMPACT, IMAGE_LEAN, IMAGE_LEAN_HALF, HEADING = 1, 2, 3, 4, 5, 6, 7
-ANCHOR = 8
+ANCHOR, REVISION = 8, 9
 DENSE = 0xFF
 QUAT_NORM_TOLERANCE = 1e-3
 PSD_TOLERANCE = 1e-6  # relative to the largest eigenvalue
@@ -63,6 +66,8 @@ _HEADING = struct.Struct("<BHIhB")
 _ANCHOR_HEAD = struct.Struct("<BHII3f")
 ANCHOR_UNITS = np.array([1.0, 1.0, 1e3])  # px, px, mrad: normal float16 factors
 ANCHOR_BYTES = _ANCHOR_HEAD.size + compact.cholesky_bytes(3)
+_MADE_STEP = struct.Struct("<I")
+REVISION_BYTES = compact.EXPLICIT_BYTES + _MADE_STEP.size  # a composed (not consecutive) edge
 HEADING_QUANTUM_RAD = 2 * math.pi / 65536
 HEADING_SIGMA_QUANTUM_RAD = math.radians(0.1)
 _UPPER = np.triu_indices(POSE_DIM)
@@ -110,6 +115,11 @@ class MessageCodec:
             return _HEADING.pack(HEADING, ref.robot, ref.vertex, heading, max(1, min(255, sigma)))
         if isinstance(message, AnchorMessage):
             return _encode_anchor(message)
+        if isinstance(message, RevisionMessage):
+            packed = compact.encode(message.update, REVISION)
+            if packed is None or not 0 <= message.made_step < 2**32:
+                raise ValueError(f"revision of {message.update.edge_key}: does not fit the wire")
+            return packed + _MADE_STEP.pack(message.made_step)
         if isinstance(message, ImageMessage):
             ref = message.ref
             if message.reduction not in (1, 2):
@@ -153,6 +163,13 @@ class MessageCodec:
             return self._decode_heading(data)
         if kind == ANCHOR:
             return self._decode_anchor(data)
+        if kind == REVISION:
+            if len(data) <= _MADE_STEP.size:
+                raise WireError("truncated", f"revision of {len(data)} bytes")
+            update = compact.decode(data[: -_MADE_STEP.size])
+            self._check_refs(update.from_ref, update.to_ref)
+            (made_step,) = _MADE_STEP.unpack_from(data, len(data) - _MADE_STEP.size)
+            return RevisionMessage(update, made_step)
         raise WireError("unknown_type", f"message type {kind}")
 
     def _decode_start(self, data: bytes) -> StartMessage:

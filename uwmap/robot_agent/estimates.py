@@ -181,13 +181,18 @@ class EstimateTable:
 
     def positions(self, robot: int) -> tuple[list[int], np.ndarray]:
         """Indices (ascending) and (n, 2) positions of ``robot``'s vertices."""
+        ids, poses = self.poses(robot)
+        return ids, poses[:, :2].copy()
+
+    def poses(self, robot: int) -> tuple[list[int], np.ndarray]:
+        """Indices (ascending) and (n, 3) poses of ``robot``'s vertices."""
         rows = self._robot_rows.get(robot)
         if rows is None:
             rows = np.flatnonzero(self._robots == robot)
             rows = rows[np.argsort(self._vertices[rows], kind="stable")]
             self._robot_rows[robot] = rows
         self._read_rows(rows)
-        return self._vertices[rows].tolist(), self._poses[rows, :2].copy()
+        return self._vertices[rows].tolist(), self._poses[rows]
 
     def as_dict(self) -> dict[VertexRef, np.ndarray]:
         self._read_rows(np.arange(len(self._row)))

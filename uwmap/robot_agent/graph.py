@@ -92,6 +92,7 @@ class GraphCounters:
     conflicts: int = 0  # same key, other values: the first one is kept
     optimizer_restarts: int = 0
     headings: int = 0  # compass headings in the graph
+    revisions: int = 0  # peers' newer means of edges in the graph, put in their place
     anchors: int = 0  # peers' anchors put in the graph (each replacing any older one)
     updates: int = 0  # iSAM2 updates
     reeliminated: int = 0  # variables those updates re-eliminated (what they cost)
@@ -124,6 +125,12 @@ class PoseGraph:
         self._anchors_waiting: dict[VertexRef, tuple[int, gtsam.NonlinearFactor]] = {}
         self._anchors: dict[VertexRef, tuple[int, gtsam.NonlinearFactor]] = {}
         self._anchor_slots: dict[VertexRef, int] = {}
+        # each edge's factor: its index in ``_factors`` and among iSAM2's, for a revision
+        # (a peer's newer mean of an edge it told, ``revise_edge``) to replace it
+        self._factor_index: dict[tuple[VertexRef, VertexRef], int] = {}
+        self._isam_index: dict[tuple[VertexRef, VertexRef], int] = {}
+        self._revised: dict[tuple[VertexRef, VertexRef], int] = {}  # key -> newest made_step
+        self._revisions_waiting: dict[tuple[VertexRef, VertexRef], Edge] = {}
         self._isam = gtsam.ISAM2()
         self._factors = gtsam.NonlinearFactorGraph()  # every factor given to iSAM2
         self._initial: dict[VertexRef, gtsam.Pose2] = {}  # first estimate of every vertex
@@ -134,6 +141,7 @@ class PoseGraph:
         self._staged_values = gtsam.Values()
         self._staged_edges: list[Edge] = []
         self._staged_refs: list[VertexRef] = []
+        self._staged_keys: list[tuple[VertexRef, VertexRef] | None] = []  # per staged factor
 
     # --- insertion ------------------------------------------------------------------
 
@@ -171,6 +179,25 @@ class PoseGraph:
         self._anchors_waiting[ref] = (int(made_step), factor)
         return True
 
+    def revise_edge(self, edge: Edge, made_step: int) -> bool:
+        """A newer mean of an edge its sender told before (as of the sender's step
+        ``made_step``): it takes the place of the edge held, from the next update on (an
+        edge not held yet is added as it is). False if a revision as new or newer came."""
+        key = edge.key
+        if made_step <= self._revised.get(key, -1):
+            self.counters.duplicates += 1
+            return False
+        self._revised[key] = int(made_step)
+        if key in self.rejected:
+            return False
+        if key in self.pending:
+            self.pending[key] = edge
+        elif key in self.accepted or any(e.key == key for e in self._staged_edges):
+            self._revisions_waiting[key] = edge
+        else:
+            self.pending[key] = edge
+        return True
+
     def add_edge(self, edge: Edge) -> bool:
         """Queue ``edge`` for the next ``optimize``; False if its key is already known."""
         known = self.accepted.get(edge.key) or self.pending.get(edge.key)
@@ -204,6 +231,10 @@ class PoseGraph:
         """Indices and (n, 2) estimated positions of ``robot``'s placed vertices."""
         return self._estimate.positions(robot)
 
+    def poses(self, robot: int) -> tuple[list[int], np.ndarray]:
+        """Indices and (n, 3) estimated poses of ``robot``'s placed vertices."""
+        return self._estimate.poses(robot)
+
     # --- optimization ---------------------------------------------------------------
 
     def optimize(self, *, gate: bool = True) -> list[Edge]:
@@ -213,7 +244,8 @@ class PoseGraph:
         vertices and solves once for both (one iSAM2 update a step, where a solve to place
         the vertices and another to gate cost two). The edges placed then are returned
         then; should that solve fail they are counted unsolvable with the rest."""
-        factors, values, placed, to_gate = self._place()
+        factors, values, placed, to_gate, keys = self._place()
+        self._staged_keys += keys
         self._staged_factors.push_back(factors)
         self._staged_values.insert(values)
         self._staged_edges += placed
@@ -242,18 +274,20 @@ class PoseGraph:
         """One update with what was placed since the last and the gated edges; the edges
         it took (if the gated edges leave the system unsolvable, without them)."""
         factors, values = self._staged_factors, self._staged_values
-        edges, refs = self._staged_edges, self._staged_refs
+        edges, refs, keys = self._staged_edges, self._staged_refs, self._staged_keys
         self._staged_factors, self._staged_values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        self._staged_edges, self._staged_refs = [], []
+        self._staged_edges, self._staged_refs, self._staged_keys = [], [], []
         everything = gtsam.NonlinearFactorGraph(factors)
         everything.push_back(gated_factors)
-        if not (everything.size() or self._anchors_placed()) or self._update(everything, values):
+        every_key = keys + [edge.key for edge in gated]
+        anything = everything.size() or self._anchors_placed() or self._revisions_placed()
+        if not anything or self._update(everything, values, every_key):
             self._solved_marginals(refs)
             return edges + gated
         if gated_factors.size() and factors.size():
             # placed again, for a solve without the gated
             self._estimate.add(refs, [self._initial_xyt(ref) for ref in refs])
-            if self._update(factors, values):
+            if self._update(factors, values, keys):
                 self._solved_marginals(refs)
                 self._unsolvable(gated)
                 return edges
@@ -270,9 +304,19 @@ class PoseGraph:
             self.rejected[edge.key] = "unsolvable"
             self.counters.rejected["unsolvable"] += 1
 
-    def _place(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, list[Edge], list[Edge]]:
-        """Priors, tree edges and consecutive edges into factors; gated edges set aside."""
+    def _place(
+        self,
+    ) -> tuple[
+        gtsam.NonlinearFactorGraph,
+        gtsam.Values,
+        list[Edge],
+        list[Edge],
+        list[tuple[VertexRef, VertexRef] | None],
+    ]:
+        """Priors, tree edges and consecutive edges into factors (and the edge key of each
+        factor, None for a prior); gated edges set aside."""
         factors, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        keys: list[tuple[VertexRef, VertexRef] | None] = []
         placed: set[VertexRef] = set()  # in this call, not yet in the estimate
         first_new = len(self._staged_refs)  # this call's vertices follow
 
@@ -290,6 +334,7 @@ class PoseGraph:
             pose = gtsam.Pose2(*self.priors[ref])
             noise = gtsam.noiseModel.Diagonal.Sigmas(np.array(self.prior_sigmas))
             factors.add(gtsam.PriorFactorPose2(ref.key, pose, noise))
+            keys.append(None)
             if not known(ref):
                 place(ref, pose, np.diag(np.square(self.prior_sigmas)))
         self._new_priors.clear()
@@ -323,6 +368,7 @@ class PoseGraph:
                 else:
                     continue
                 factors.add(self._factor(edge, noise_cov=noise_cov))
+                keys.append(key)
                 accepted.append(edge)
                 del self.pending[key]
                 progress = True
@@ -338,11 +384,12 @@ class PoseGraph:
             factors.add(
                 gtsam.PriorFactorPose2(ref.key, gtsam.Pose2(pose.x(), pose.y(), theta), noise)
             )
+            keys.append(None)
             self.counters.headings += 1
         self._headings = waiting
         new = self._staged_refs[first_new:]
         self._estimate.add(new, [self._initial_xyt(ref) for ref in new])
-        return factors, values, accepted, to_gate
+        return factors, values, accepted, to_gate, keys
 
     def _solved_marginals(self, refs: list[VertexRef]) -> None:
         """The marginals of the vertices a solve placed, from iSAM2 right after it, in place
@@ -419,29 +466,61 @@ class PoseGraph:
         """The waiting anchors whose vertices are placed (the next update takes them)."""
         return [ref for ref in self._anchors_waiting if ref in self._estimate]
 
-    def _update(self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> bool:
-        """Add ``factors`` (and the new vertices' ``values``) and the anchors that can be
-        placed, and solve; False if even a batch solve fails, the factors then taken out
-        again (an anchor stays: a prior cannot make the system unsolvable)."""
+    def _revisions_placed(self) -> list[tuple[VertexRef, VertexRef]]:
+        """The waiting revisions whose edges have a factor in iSAM2 (to replace)."""
+        return [key for key in self._revisions_waiting if key in self._isam_index]
+
+    def _update(
+        self,
+        factors: gtsam.NonlinearFactorGraph,
+        values: gtsam.Values,
+        keys: list[tuple[VertexRef, VertexRef] | None],
+    ) -> bool:
+        """Add ``factors`` (the edge key of each in ``keys``, None for a prior; and the new
+        vertices' ``values``), the anchors that can be placed and the revisions in place of
+        the factors they revise, and solve; False if even a batch solve fails, the factors
+        then taken out again (anchors and revisions stay: they cannot make the system
+        unsolvable)."""
         before = self._factors.size()
         for i in range(factors.size()):
             self._factors.add(factors.at(i))
+        for i, key in enumerate(keys):
+            if key is not None:
+                self._factor_index[key] = before + i
         params = _new_on_top(values)
-        anchored = self._anchors_placed()
-        if anchored:
+        anchored, revised = self._anchors_placed(), self._revisions_placed()
+        removed: list[int] = []
+        extra: list[tuple[VertexRef, VertexRef] | VertexRef] = []
+        if anchored or revised:
             factors = gtsam.NonlinearFactorGraph(factors)
-            removed = [self._anchor_slots.pop(ref) for ref in anchored if ref in self._anchor_slots]
-            params.removeFactorIndices = removed
+            removed += [self._anchor_slots.pop(r) for r in anchored if r in self._anchor_slots]
             for ref in anchored:
                 self._anchors[ref] = self._anchors_waiting.pop(ref)
                 factors.add(self._anchors[ref][1])
             self.counters.anchors += len(anchored)
+            for key in revised:
+                edge = self._revisions_waiting.pop(key)
+                factor = self._factor(edge)
+                self._factors.replace(self._factor_index[key], factor)
+                removed.append(self._isam_index.pop(key))
+                self.accepted[key] = edge
+                factors.add(factor)
+            self.counters.revisions += len(revised)
+            params.removeFactorIndices = removed
+            extra = [*anchored, *revised]
         try:
             result = self._isam.update(factors, values, params)
             self.counters.updates += 1
             self.counters.reeliminated += result.getVariablesReeliminated()
-            slots = list(result.getNewFactorsIndices())[factors.size() - len(anchored) :]
-            self._anchor_slots.update(zip(anchored, slots, strict=True))
+            new = list(result.getNewFactorsIndices())
+            for i, key in enumerate(keys):
+                if key is not None:
+                    self._isam_index[key] = new[i]
+            slots = new[factors.size() - len(extra) :]
+            for ref, slot in zip(anchored, slots, strict=False):
+                self._anchor_slots[ref] = slot
+            for key, slot in zip(revised, slots[len(anchored) :], strict=True):
+                self._isam_index[key] = slot
         except RuntimeError:
             try:
                 self._restart()
@@ -459,6 +538,7 @@ class PoseGraph:
         for i in range(count):
             kept.add(self._factors.at(i))
         self._factors = kept
+        self._factor_index = {k: i for k, i in self._factor_index.items() if i < count}
         self._isam = _robust_isam2()
         self._isam.update(self._with_anchors(renumber=True), self._estimate_values(held=True))
         self._estimate.stale(self._read_pose, self._isam.calculateEstimate)
@@ -471,6 +551,8 @@ class PoseGraph:
             everything.add(factor)
             if renumber:
                 self._anchor_slots[ref] = slot
+        if renumber:
+            self._isam_index = dict(self._factor_index)
         return everything
 
     def _marginal(self, ref: VertexRef) -> np.ndarray:

@@ -1,5 +1,5 @@
-"""What robots tell each other over the acoustic link: Start, Update, Image, Heading and
-Anchor.
+"""What robots tell each other over the acoustic link: Start, Update, Image, Heading,
+Anchor and Revision.
 
 Values only; the bytes are in ``codec``. Conventions, written once here:
 
@@ -175,6 +175,17 @@ class AnchorMessage:
     covariance: np.ndarray  # (3, 3)
 
 
+@dataclass(frozen=True)
+class RevisionMessage:
+    """A newer mean of an own edge the sender told before, as of its step ``made_step``:
+    the receiver puts it in place of the edge it holds (and of any older revision). On a
+    slow link a peer is told the trajectory as composed odometry whose mean is the sender's
+    estimate when sent; the loops the sender closes later reach the peer this way."""
+
+    update: UpdateMessage
+    made_step: int
+
+
 Message = Union[  # noqa: UP007
-    StartMessage, UpdateMessage, ImageMessage, HeadingMessage, AnchorMessage
+    StartMessage, UpdateMessage, ImageMessage, HeadingMessage, AnchorMessage, RevisionMessage
 ]

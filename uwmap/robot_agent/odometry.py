@@ -89,6 +89,9 @@ class PeerChain:
         self.keys: set[int] = {0}  # placed by the Start
         self.heading_vertex: int | None = None  # the last key whose compass heading it got
         self.last_chain: list[Edge] = []  # the backbone edges of the last Update made
+        # what it was told of each key's parent segment: key -> (key before, the Update's
+        # relative pose x, y, theta in world px, the Update)
+        self.segments: dict[int, tuple[int, tuple[float, float, float], UpdateMessage]] = {}
 
     def knows(self, vertex: int) -> bool:
         return vertex in self.keys
@@ -123,7 +126,71 @@ class PeerChain:
             first, last = estimate(current), estimate(vertex)
             if first is not None and last is not None:
                 estimated = gtsam.Pose2(*first).between(gtsam.Pose2(*last))
-        return composed_update(chain, reference_scale=reference_scale, estimated=estimated)
+        update = composed_update(chain, reference_scale=reference_scale, estimated=estimated)
+        self._note_segment(current, vertex, update, reference_scale)
+        return update
+
+    def _note_segment(
+        self, first: int, last: int, update: UpdateMessage, reference_scale: float
+    ) -> None:
+        dx, dy, rotation, _, _ = update.similarity()
+        told = P.relative_pose_from_similarity(dx, dy, rotation, reference_scale=reference_scale)
+        self.segments[last] = (first, (told.x(), told.y(), told.theta()), update)
+
+    def most_off(
+        self, ids: list[int], poses: np.ndarray, *, lever_px: float, min_px: float
+    ) -> int | None:
+        """The key whose segment, as the peer was told it, is furthest off the own
+        estimate now (``ids`` ascending with their ``poses``, as the graph gives them): by
+        its translation plus its turn times ``lever_px`` (a turn moves what follows), if by
+        ``min_px``."""
+        if not self.segments or not ids:
+            return None
+        lasts = np.fromiter(self.segments, dtype=np.int64, count=len(self.segments))
+        firsts = np.array([self.segments[int(v)][0] for v in lasts])
+        told = np.array([self.segments[int(v)][1] for v in lasts])
+        ids_array = np.asarray(ids)
+        rows_a = np.minimum(np.searchsorted(ids_array, firsts), len(ids) - 1)
+        rows_b = np.minimum(np.searchsorted(ids_array, lasts), len(ids) - 1)
+        placed = (ids_array[rows_a] == firsts) & (ids_array[rows_b] == lasts)
+        if not placed.any():
+            return None
+        lasts, told = lasts[placed], told[placed]
+        a, b = poses[rows_a[placed]], poses[rows_b[placed]]
+        rel = _between(a, b)
+        off = _between(told, rel)
+        misfit = np.hypot(off[:, 0], off[:, 1]) + np.abs(off[:, 2]) * lever_px
+        best = int(np.argmax(misfit))
+        return int(lasts[best]) if misfit[best] >= min_px else None
+
+    def revise(
+        self, vertex: int, relative: gtsam.Pose2, *, reference_scale: float
+    ) -> UpdateMessage:
+        """The Update of key ``vertex``'s segment with ``relative`` (the own estimate now)
+        for its mean, its covariance and log-scale as told; noted as told."""
+        first, _, update = self.segments[vertex]
+        _, _, _, log_scale, covariance = update.similarity()
+        scale = reference_scale
+        dx, dy, rotation = P.similarity_from_relative_pose(relative, reference_scale=scale)
+        revised = similarity_update(
+            update.from_ref,
+            update.to_ref,
+            dx_px=dx,
+            dy_px=dy,
+            rotation_rad=rotation,
+            log_scale=log_scale,
+            covariance=covariance,
+        )
+        self._note_segment(first, vertex, revised, reference_scale)
+        return revised
+
+
+def _between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row by row, the Pose2 ``a^-1 * b`` of (n, 3) poses (x, y, theta)."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    turn = np.arctan2(np.sin(b[:, 2] - a[:, 2]), np.cos(b[:, 2] - a[:, 2]))
+    return np.column_stack([c * dx + s * dy, -s * dx + c * dy, turn])
 
 
 def backbone_parent(edge: Edge, robot: int) -> int | None:

@@ -11,7 +11,7 @@ from collections import Counter, deque
 from dataclasses import dataclass, field
 
 from uwmap.common.vertex import VertexRef
-from uwmap.robot_agent.anchors import AnchorLedger
+from uwmap.robot_agent.corrections import AnchorLedger
 from uwmap.robot_agent.frontend import Frontend
 from uwmap.robot_agent.graph import Edge, PoseGraph
 from uwmap.robot_agent.loop_search import FootprintIndex
@@ -36,9 +36,11 @@ class AgentCounters:
     headings_received: int = 0
     composed_updates: int = 0  # Updates that compose a run of own backbone edges
     updates_deferred: int = 0  # own loop edges that waited for a peer's slow link, per peer
-    anchors_sent: int = 0  # own estimates of vertices a peer holds (``anchors``)
-    anchors_unsent: int = 0  # anchors whose marginal the wire cannot carry
+    anchors_sent: int = 0  # own estimates of vertices a peer holds (``corrections``)
+    revisions_sent: int = 0  # newer means of own segments a peer holds
+    corrections_unsent: int = 0  # those the wire cannot carry
     anchors_received: int = 0
+    revisions_received: int = 0
     bad_messages: Counter = field(default_factory=Counter)  # by reason
     found_edges: Counter = field(default_factory=Counter)  # own edges accepted, by kind
     # what the graph held when the team's last frame was taken (before any drain)
@@ -80,7 +82,7 @@ class AgentState:
     chains: dict[int, PeerChain] = field(default_factory=dict)
     # own loop edges (and their Updates) waiting for each peer's link to keep up
     deferred: dict[int, deque[tuple[Edge, bytes]]] = field(default_factory=dict)
-    # per peer: where it was last told the own vertices it holds are (``anchors``)
+    # per peer: where it was last told the own vertices it holds are (``corrections``)
     anchor_ledgers: dict[int, AnchorLedger] = field(default_factory=dict)
     # keys of the peers' edges this agent has received (whether its graph took them or not)
     received_edges: set[tuple[VertexRef, VertexRef]] = field(default_factory=set)

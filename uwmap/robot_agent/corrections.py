@@ -1,12 +1,24 @@
-"""Anchors: the owner's current estimate of a vertex a peer already holds.
+"""Corrections: what a slow link's peer holds of the own trajectory, brought up to date.
 
 On a link too slow for every own loop edge, the loops wait (``deferred``) and a peer is told
 the trajectory as composed odometry whose mean is the owner's estimate when sent. The loops
 the owner closes later move its estimate of vertices told long ago, and the peer's copy of
 them stays where it was: at 300 bit/s on the realistic mission the peers' chains in a map
-were up to four times as far off as their owners' maps hold them. An anchor is a few bytes
-(``codec``: 35) that put the owner's estimate of one such vertex, with its marginal, into the
-peer's graph, in place of the vertex's older anchor; the chain between anchors follows.
+were up to four times as far off as their owners' maps hold them. Two kinds of message, a
+few bytes each, carry the owner's estimate now, within a share of the link (``SHARE``):
+
+- an anchor (35 bytes): the owner's estimate of one vertex the peer holds, with its
+  marginal, a prior in the peer's graph in place of the vertex's older anchor. It moves a
+  copy that is far off (``MIN_MOVE_FOOTPRINTS``) back where the owner has it; but it is
+  absolute and counts the chain again, so it is kept for large moves;
+- a revision (38 or 42 bytes): one told segment of the chain (a composed Update) with the
+  owner's estimate of it now for its mean and the chain's covariance as before, in place of
+  the segment the peer holds: it mends the copy's shape and adds no information twice.
+
+Each opportunity goes to an anchor if a vertex moved that far, else to the revision of the
+segment furthest off (``PeerChain.most_off``). On `realistic` (3 seeds) anchors alone took
+`gain` at 300 bit/s from 15.71 to 8.08 px but made 600 bit/s worse (4.18 to 4.47);
+revisions alone gave 10.18 and 4.04; both, 8.32 and 4.01.
 
 Pure. ``AnchorLedger`` keeps, for one peer, where the owner's estimate of each own vertex
 that peer can place stood when the peer was last told of it (by the chain or an anchor),
@@ -25,6 +37,10 @@ import numpy as np
 MIN_MOVE_FOOTPRINTS = 1.0 / 16.0
 SHARE = 0.2  # of a link's capacity, at most, while it does not keep up
 REACH = 10  # own vertices either side that an anchor drags along in the peer's copy
+# A segment is as far off as its translation plus its turn times this lever (a turn moves
+# what follows it), and worth a revision from this far off on
+REVISION_LEVER_FOOTPRINTS = 4.0
+REVISION_MIN_FOOTPRINTS = 1.0 / 32.0
 
 
 class AnchorLedger:
@@ -64,11 +80,13 @@ class AnchorLedger:
         best = int(np.argmax(moved))
         return int(told[best]) if moved[best] >= self.min_move_px else None
 
-    def note_anchor(self, vertex: int, ids: list[int], xy: np.ndarray, cost_bytes: float) -> None:
-        """An anchor of ``vertex`` went to the peer: it and, in part, the told vertices
-        within ``REACH`` of it are now where the estimate (``ids``, ``xy``) has them."""
+    def spend(self, cost_bytes: float) -> None:
         self.credit_bytes -= cost_bytes
         self.sent += 1
+
+    def note_anchor(self, vertex: int, ids: list[int], xy: np.ndarray) -> None:
+        """An anchor of ``vertex`` went to the peer: it and, in part, the told vertices
+        within ``REACH`` of it are now where the estimate (``ids``, ``xy``) has them."""
         for other in range(vertex - REACH, vertex + REACH + 1):
             was = self._told.get(other)
             if was is None:

@@ -9,7 +9,7 @@ import pytest
 
 from uwmap.common.errors import WireError
 from uwmap.common.vertex import VertexRef
-from uwmap.robot_agent import anchors as A
+from uwmap.robot_agent import corrections as C
 from uwmap.robot_agent.codec import ANCHOR_BYTES, MessageCodec
 from uwmap.robot_agent.graph import ANCHOR_INFLATION, Edge, PoseGraph
 from uwmap.robot_agent.messages import AnchorMessage
@@ -123,8 +123,8 @@ def test_an_anchor_waits_for_its_vertex_and_survives_a_restart():
 
 
 def test_the_ledger_picks_what_moved_most_and_counts_its_neighbours_dragged_along():
-    ledger = A.AnchorLedger(footprint_px=128.0)
-    assert ledger.min_move_px == 128.0 * A.MIN_MOVE_FOOTPRINTS
+    ledger = C.AnchorLedger(footprint_px=128.0)
+    assert ledger.min_move_px == 128.0 * C.MIN_MOVE_FOOTPRINTS
     ids = list(range(0, 40))
     xy = np.column_stack([np.arange(40) * 30.0, np.zeros(40)])
     for v in (0, 10, 15, 20, 35):
@@ -135,29 +135,29 @@ def test_the_ledger_picks_what_moved_most_and_counts_its_neighbours_dragged_alon
     moved[35, 1] = 0.5 * ledger.min_move_px  # too little to be worth an anchor
     first = ledger.most_moved(ids, moved)
     assert first in (10, 15, 20)
-    ledger.note_anchor(first, ids, moved, cost_bytes=0.0)
+    ledger.note_anchor(first, ids, moved)
     second = ledger.most_moved(ids, moved)
     assert second in (10, 15, 20) and second != first
-    assert abs(second - first) >= A.REACH // 2  # a neighbour counts as mostly told
+    assert abs(second - first) >= C.REACH // 2  # a neighbour counts as mostly told
     for vertex in (10, 15, 20):
-        ledger.note_anchor(vertex, ids, moved, cost_bytes=0.0)
+        ledger.note_anchor(vertex, ids, moved)
     assert ledger.most_moved(ids, moved) is None
     assert ledger.most_moved([], np.zeros((0, 2))) is None
 
 
 def test_the_ledger_spends_at_most_its_share_of_the_link():
-    ledger = A.AnchorLedger(footprint_px=128.0)
+    ledger = C.AnchorLedger(footprint_px=128.0)
     capacity, cost = 40.0, 40.0
     affordable = 0
     for _ in range(100):
         if ledger.earn(capacity, cost):
-            ledger.note_anchor(-100, [], np.zeros((0, 2)), cost)
+            ledger.spend(cost)
             affordable += 1
-    assert affordable == pytest.approx(100 * A.SHARE, abs=1)
+    assert affordable == pytest.approx(100 * C.SHARE, abs=1)
 
 
 @pytest.mark.parametrize(
-    ("strategy", "anchors", "sent"),
+    ("strategy", "corrections", "sent"),
     [
         ("gain", "auto", True),
         ("multi", "auto", False),
@@ -165,10 +165,57 @@ def test_the_ledger_spends_at_most_its_share_of_the_link():
         ("gain", "off", False),
     ],
 )
-def test_the_mission_says_who_anchors(strategy, anchors, sent):
+def test_the_mission_says_who_corrects(strategy, corrections, sent):
     from uwmap.mission.loading import load_mission
-    from uwmap.robot_agent.build import build_agent, sends_anchors
+    from uwmap.robot_agent.build import build_agent, sends_corrections
 
-    mission = load_mission(overrides=[f"strategy.name={strategy}", f"strategy.anchors={anchors}"])
-    assert sends_anchors(mission) is sent
-    assert build_agent(mission, mission.robot_ids[0]).anchors is sent
+    overrides = [f"strategy.name={strategy}", f"strategy.corrections={corrections}"]
+    mission = load_mission(overrides=overrides)
+    assert sends_corrections(mission) is sent
+    assert build_agent(mission, mission.robot_ids[0]).corrections is sent
+
+
+def _peer_chain(graph: PoseGraph, turn: float) -> list[Edge]:
+    """Robot 2's chain as a peer is told it: a Start and two composed segments."""
+    graph.set_prior(VertexRef(2, 0), (0.0, 0.0, 0.0))
+    segments = [
+        Edge(VertexRef(2, 0), VertexRef(2, 5), "loop", (150.0, 0.0, turn), 5 * COV),
+        Edge(VertexRef(2, 5), VertexRef(2, 9), "loop", (120.0, 0.0, 0.0), 4 * COV),
+    ]
+    for edge in segments:
+        graph.add_edge(edge)
+    graph.optimize()
+    return segments
+
+
+def test_a_revision_takes_the_place_of_the_edge_it_revises():
+    revised_graph, fresh = PoseGraph(), PoseGraph()
+    first, _ = _peer_chain(revised_graph, turn=0.05)
+    _peer_chain(fresh, turn=0.0)  # as if told the revised mean from the start
+    revision = Edge(first.from_ref, first.to_ref, first.kind, (150.0, 0.0, 0.0), first.covariance)
+    assert revised_graph.revise_edge(revision, made_step=7)
+    assert not revised_graph.revise_edge(first, made_step=6)  # an older one changes nothing
+    revised_graph.optimize()
+    end = VertexRef(2, 9)
+    assert revised_graph.counters.revisions == 1
+    assert np.allclose(revised_graph.estimate(end), fresh.estimate(end), atol=1e-3)
+    assert revised_graph.accepted[first.key].measurement == (150.0, 0.0, 0.0)
+    assert np.allclose(revised_graph.final_estimate()[end], fresh.final_estimate()[end], atol=1e-6)
+    revised_graph._restart()  # a fresh iSAM2 holds the revision, and takes the next one
+    again = Edge(first.from_ref, first.to_ref, first.kind, (150.0, 0.0, -0.05), first.covariance)
+    assert revised_graph.revise_edge(again, made_step=8)
+    revised_graph.optimize()
+    assert revised_graph.estimate(end)[1] < -5.0  # turned the other way now
+
+
+def test_a_revision_of_an_edge_not_held_yet_is_the_edge():
+    graph = PoseGraph()
+    graph.set_prior(VertexRef(2, 0), (0.0, 0.0, 0.0))
+    edge = Edge(VertexRef(2, 0), VertexRef(2, 5), "loop", (150.0, 0.0, 0.0), 5 * COV)
+    assert graph.revise_edge(edge, made_step=3)
+    graph.optimize()
+    assert np.allclose(graph.estimate(VertexRef(2, 5)), (150.0, 0.0, 0.0), atol=1e-6)
+    told_late = Edge(edge.from_ref, edge.to_ref, edge.kind, (150.0, 9.0, 0.1), edge.covariance)
+    assert not graph.add_edge(told_late)  # the first telling, arriving after: a conflict
+    graph.optimize()
+    assert np.allclose(graph.estimate(VertexRef(2, 5)), (150.0, 0.0, 0.0), atol=1e-6)
