@@ -219,3 +219,32 @@ def test_a_revision_of_an_edge_not_held_yet_is_the_edge():
     assert not graph.add_edge(told_late)  # the first telling, arriving after: a conflict
     graph.optimize()
     assert np.allclose(graph.estimate(VertexRef(2, 5)), (150.0, 0.0, 0.0), atol=1e-6)
+
+
+@pytest.mark.parametrize("dx_px", [40.0, 900.0])  # compact, and too long for it: whole
+def test_a_revision_round_trips_compact_or_whole(codec, dx_px):
+    from uwmap.robot_agent.codec import REVISION_BYTES
+    from uwmap.robot_agent.messages import RevisionMessage, similarity_update
+
+    update = similarity_update(
+        VertexRef(2, 10),
+        VertexRef(2, 35),
+        dx_px=dx_px,
+        dy_px=-3.5,
+        rotation_rad=0.2,
+        log_scale=0.01,
+        covariance=np.diag([2.0, 3.0, 1e-3, 1e-4]),
+    )
+    data = codec.encode(RevisionMessage(update, 77))
+    assert len(data) == (REVISION_BYTES if dx_px < 512 else 5 + len(codec.encode(update)))
+    back = codec.decode(data)
+    assert isinstance(back, RevisionMessage) and back.made_step == 77
+    assert back.update.edge_key == update.edge_key
+    assert np.allclose(back.update.similarity()[:4], update.similarity()[:4], atol=1e-2)
+    for cut in range(len(data)):
+        with pytest.raises(WireError):
+            codec.decode(data[:cut])
+    with pytest.raises(WireError, match="bad_revision"):
+        codec.decode(
+            data[:5] + codec.encode(AnchorMessage(VertexRef(2, 7), 9, (1, 2, 0), ANCHOR_COV))
+        )

@@ -414,7 +414,7 @@ class StrategyConfig(_Section):
         description="while a peer's link does not keep up, bring its copy of the own "
         "trajectory up to date with a fifth of the link at most: an anchor (the own estimate "
         "of a vertex it holds that moved far since it was told, 35 B) or a revision (a told "
-        "segment with the own estimate now for its mean, 38-42 B); auto: on with gain",
+        "segment with the own estimate now for its mean, 39-43 B); auto: on with gain",
     )
     image_encoding: Literal["full", "lean"] = Field(
         "lean",

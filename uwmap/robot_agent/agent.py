@@ -365,7 +365,7 @@ class RobotAgent:
         update = chain.revise(vertex, relative, reference_scale=s.frontend.scale_of(s.robot))
         try:
             message = self.codec.encode(RevisionMessage(update, s.step))
-        except ValueError:  # an edge the compact form cannot hold
+        except ValueError:  # made at a step beyond the wire's range
             s.counters.corrections_unsent += 1
             return None
         s.counters.revisions_sent += 1

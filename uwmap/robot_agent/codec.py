@@ -20,8 +20,8 @@ Sizes, type byte included (docs/design.md, "Wire format"):
 - Anchor: type u8, robot u16, vertex u32, made at step u32, pose x, y (px), theta (rad) 3 x
   f32, the 3x3 covariance as its float16 lower Cholesky factor (px, px, mrad; as the
   compact Update packs its own) = 35 bytes.
-- Revision: a compact Update under its own type byte, then made at step u32 = 38 or 42
-  bytes (an edge the compact form cannot hold is not revised).
+- Revision: type u8, made at step u32, then the Update it carries, compact when it fits
+  (else as an Update is sent whole) = 39 or 43 bytes (5 + the whole Update).
 
 Decoding validates everything and raises ``WireError`` with a reason tag to count by.
 """
@@ -67,7 +67,8 @@ _ANCHOR_HEAD = struct.Struct("<BHII3f")
 ANCHOR_UNITS = np.array([1.0, 1.0, 1e3])  # px, px, mrad: normal float16 factors
 ANCHOR_BYTES = _ANCHOR_HEAD.size + compact.cholesky_bytes(3)
 _MADE_STEP = struct.Struct("<I")
-REVISION_BYTES = compact.EXPLICIT_BYTES + _MADE_STEP.size  # a composed (not consecutive) edge
+REVISION_HEAD_BYTES = 1 + _MADE_STEP.size
+REVISION_BYTES = REVISION_HEAD_BYTES + compact.EXPLICIT_BYTES  # a compact composed edge
 HEADING_QUANTUM_RAD = 2 * math.pi / 65536
 HEADING_SIGMA_QUANTUM_RAD = math.radians(0.1)
 _UPPER = np.triu_indices(POSE_DIM)
@@ -116,10 +117,11 @@ class MessageCodec:
         if isinstance(message, AnchorMessage):
             return _encode_anchor(message)
         if isinstance(message, RevisionMessage):
-            packed = compact.encode(message.update, REVISION)
-            if packed is None or not 0 <= message.made_step < 2**32:
-                raise ValueError(f"revision of {message.update.edge_key}: does not fit the wire")
-            return packed + _MADE_STEP.pack(message.made_step)
+            if not 0 <= message.made_step < 2**32:
+                raise ValueError(f"revision made at step {message.made_step}: out of range")
+            update = message.update
+            packed = compact.encode(update, UPDATE_COMPACT) or _encode_update(update, dense=False)
+            return bytes([REVISION]) + _MADE_STEP.pack(message.made_step) + packed
         if isinstance(message, ImageMessage):
             ref = message.ref
             if message.reduction not in (1, 2):
@@ -164,11 +166,14 @@ class MessageCodec:
         if kind == ANCHOR:
             return self._decode_anchor(data)
         if kind == REVISION:
-            if len(data) <= _MADE_STEP.size:
+            if len(data) <= REVISION_HEAD_BYTES:
                 raise WireError("truncated", f"revision of {len(data)} bytes")
-            update = compact.decode(data[: -_MADE_STEP.size])
-            self._check_refs(update.from_ref, update.to_ref)
-            (made_step,) = _MADE_STEP.unpack_from(data, len(data) - _MADE_STEP.size)
+            (made_step,) = _MADE_STEP.unpack_from(data, 1)
+            carried = data[REVISION_HEAD_BYTES:]
+            if carried[0] not in (UPDATE, UPDATE_COMPACT):
+                raise WireError("bad_revision", f"a revision carries message type {carried[0]}")
+            update = self.decode(carried)
+            assert isinstance(update, UpdateMessage)
             return RevisionMessage(update, made_step)
         raise WireError("unknown_type", f"message type {kind}")
 

@@ -11,7 +11,7 @@ few bytes each, carry the owner's estimate now, within a share of the link (``SH
   marginal, a prior in the peer's graph in place of the vertex's older anchor. It moves a
   copy that is far off (``MIN_MOVE_FOOTPRINTS``) back where the owner has it; but it is
   absolute and counts the chain again, so it is kept for large moves;
-- a revision (38 or 42 bytes): one told segment of the chain (a composed Update) with the
+- a revision (39 or 43 bytes, compact): one told segment of the chain (a composed Update) with the
   owner's estimate of it now for its mean and the chain's covariance as before, in place of
   the segment the peer holds: it mends the copy's shape and adds no information twice.
 
