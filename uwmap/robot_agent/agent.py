@@ -355,7 +355,6 @@ class RobotAgent:
             poses,
             lever_px=C.REVISION_LEVER_FOOTPRINTS * self.footprint_px,
             min_px=C.REVISION_MIN_FOOTPRINTS * self.footprint_px,
-            size_of=lambda update: len(self.codec.encode(RevisionMessage(update, 0))),
         )
         if vertex is None:
             return None

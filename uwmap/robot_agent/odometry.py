@@ -138,19 +138,12 @@ class PeerChain:
         self.segments[last] = (first, (told.x(), told.y(), told.theta()), update)
 
     def most_off(
-        self,
-        ids: list[int],
-        poses: np.ndarray,
-        *,
-        lever_px: float,
-        min_px: float,
-        size_of: Callable[[UpdateMessage], int] = lambda update: 1,
+        self, ids: list[int], poses: np.ndarray, *, lever_px: float, min_px: float
     ) -> int | None:
         """The key whose segment, as the peer was told it, is furthest off the own
-        estimate now per byte of its revision (``ids`` ascending with their ``poses``, as
-        the graph gives them; ``size_of`` the bytes of a segment's revision): off by its
-        translation plus its turn times ``lever_px`` (a turn moves what follows), and by
-        ``min_px`` at least."""
+        estimate now (``ids`` ascending with their ``poses``, as the graph gives them): by
+        its translation plus its turn times ``lever_px`` (a turn moves what follows), if by
+        ``min_px``."""
         if not self.segments or not ids:
             return None
         lasts = np.fromiter(self.segments, dtype=np.int64, count=len(self.segments))
@@ -167,12 +160,8 @@ class PeerChain:
         rel = _between(a, b)
         off = _between(told, rel)
         misfit = np.hypot(off[:, 0], off[:, 1]) + np.abs(off[:, 2]) * lever_px
-        worth = misfit >= min_px
-        if not worth.any():
-            return None
-        lasts, misfit = lasts[worth], misfit[worth]
-        sizes = np.array([size_of(self.segments[int(v)][2]) for v in lasts], dtype=np.float64)
-        return int(lasts[int(np.argmax(misfit / sizes))])
+        best = int(np.argmax(misfit))
+        return int(lasts[best]) if misfit[best] >= min_px else None
 
     def revise(
         self, vertex: int, relative: gtsam.Pose2, *, reference_scale: float
