@@ -248,3 +248,35 @@ def test_a_revision_round_trips_compact_or_whole(codec, dx_px):
         codec.decode(
             data[:5] + codec.encode(AnchorMessage(VertexRef(2, 7), 9, (1, 2, 0), ANCHOR_COV))
         )
+
+
+def test_the_segment_revised_is_the_one_furthest_off():
+    from uwmap.robot_agent.odometry import PeerChain
+
+    step = (30.0, 0.0, 0.0)
+    parents = {}
+    for v in range(1, 13):
+        edge = Edge(VertexRef(1, v - 1), VertexRef(1, v), "incremental", step, COV)
+        parents[v] = (edge, (30.0, 0.0, 0.0, 0.0, np.diag([0.1, 0.1, 1e-4, 1e-4])))
+    chain = PeerChain(1)
+    for key in (4, 8, 12):  # three segments told, composed from the backbone
+        assert chain.update_to(key, parents, reference_scale=1.0) is not None
+    assert set(chain.segments) == {4, 8, 12}
+    ids = list(range(13))
+    poses = np.column_stack([np.arange(13) * 30.0, np.zeros(13), np.zeros(13)])
+    kwargs = {"lever_px": 100.0, "min_px": 2.0}
+    assert chain.most_off(ids, poses, **kwargs) is None  # as told
+    poses[5:, 1] += 3.0  # segment 4 -> 8 now holds a 3 px sidestep
+    poses[9:, 1] += 6.0  # and 8 -> 12 twice that
+    assert chain.most_off(ids, poses, **kwargs) == 12
+    relative = gtsam.Pose2(*poses[8]).between(gtsam.Pose2(*poses[12]))
+    revised = chain.revise(12, relative, reference_scale=1.0)
+    assert np.allclose(revised.similarity()[:3], (120.0, 6.0, 0.0), atol=1e-4)
+    assert np.allclose(revised.similarity()[4], chain.segments[12][2].similarity()[4])
+    assert chain.most_off(ids, poses, **kwargs) == 8  # 12 is as told now
+    chain.revise(8, gtsam.Pose2(*poses[4]).between(gtsam.Pose2(*poses[8])), reference_scale=1.0)
+    assert chain.most_off(ids, poses, **kwargs) is None  # all as told now
+    poses[9:, 1] -= 1.0  # segment 8 -> 12 off by 1 px again: under the 2 px asked
+    assert chain.most_off(ids, poses, **kwargs) is None
+    poses[9:, 1] -= 4.0  # and by 5 px
+    assert chain.most_off(ids, poses, **kwargs) == 12
