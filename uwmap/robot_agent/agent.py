@@ -370,7 +370,7 @@ class RobotAgent:
         if not 0 < len(message) <= REVISION_BYTES:
             # Only compact revisions go: a segment too long for the compact form is passed
             # over until it moves again (sent whole, at twice the bytes, they made realistic
-            # at 300 bit/s worse on five seeds of six: 9.88 px against 8.11)
+            # at 300 bit/s worse on five seeds of six: 9.88 px against 8.21)
             s.counters.corrections_unsent += 1
             return None
         s.counters.revisions_sent += 1

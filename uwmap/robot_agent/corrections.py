@@ -11,14 +11,15 @@ few bytes each, carry the owner's estimate now, within a share of the link (``SH
   marginal, a prior in the peer's graph in place of the vertex's older anchor. It moves a
   copy that is far off (``MIN_MOVE_FOOTPRINTS``) back where the owner has it; but it is
   absolute and counts the chain again, so it is kept for large moves;
-- a revision (39 or 43 bytes, compact): one told segment of the chain (a composed Update) with the
-  owner's estimate of it now for its mean and the chain's covariance as before, in place of
-  the segment the peer holds: it mends the copy's shape and adds no information twice.
+- a revision (39 or 43 bytes, compact): one told segment of the chain (a composed
+  Update) with the owner's estimate of it now for its mean and the chain's covariance as
+  before, in place of the segment the peer holds: it mends the copy's shape and adds no
+  information twice.
 
 Each opportunity goes to an anchor if a vertex moved that far, else to the revision of the
 segment furthest off (``PeerChain.most_off``). On `realistic` (3 seeds) anchors alone took
 `gain` at 300 bit/s from 15.71 to 8.08 px but made 600 bit/s worse (4.18 to 4.47);
-revisions alone gave 10.18 and 4.04; both, 8.32 and 4.01.
+revisions alone gave 10.18 and 4.04; both, 9.03 and 4.00 (docs/results.md).
 
 Pure. ``AnchorLedger`` keeps, for one peer, where the owner's estimate of each own vertex
 that peer can place stood when the peer was last told of it (by the chain or an anchor),
