@@ -289,14 +289,11 @@ def test_a_bridge_carries_a_well_correlated_unconverged_fit_not_the_last_motion(
     assert error < 1e-3  # the last motion, carried on, misses the turn and all after it
 
 
-@pytest.mark.parametrize("capacity", [600.0, 3.0])  # every vertex told, or a few
-def test_a_peer_is_told_compass_headings_only_of_vertices_it_can_place(capacity):
-    from uwmap.robot_agent.agent import COMPASS_EVERY
-    from uwmap.robot_agent.messages import HeadingMessage
-
-    world = FakeWorld()
-    path = line(100, 100, 30, 0, 40)
-    agent = RobotAgent(
+def _robot_1_of_two(
+    world: FakeWorld, path: list[tuple[float, float, float]], capacity: float, **options: object
+) -> RobotAgent:
+    """Robot 1 of a team of two, flying ``path``, on a link of ``capacity`` bytes a step."""
+    return RobotAgent(
         1,
         robot_ids=[1, 2],
         start_pose=path[0],
@@ -304,10 +301,20 @@ def test_a_peer_is_told_compass_headings_only_of_vertices_it_can_place(capacity)
         frame_shape=FRAME,
         strategy=NearestToPeer(128.0),
         default_capacity_bytes_per_step=capacity,
-        compass_sigma_rad=0.035,
         prepare=world.prepare,
         register=world.register,
+        **options,  # type: ignore[arg-type]
     )
+
+
+@pytest.mark.parametrize("capacity", [600.0, 3.0])  # every vertex told, or a few
+def test_a_peer_is_told_compass_headings_only_of_vertices_it_can_place(capacity):
+    from uwmap.robot_agent.agent import COMPASS_EVERY
+    from uwmap.robot_agent.messages import HeadingMessage
+
+    world = FakeWorld()
+    path = line(100, 100, 30, 0, 40)
+    agent = _robot_1_of_two(world, path, capacity, compass_sigma_rad=0.035)
     told: list[int] = []
     queue_graph = agent.state.outbox.queue_graph
 
@@ -485,18 +492,8 @@ def test_a_slow_link_gets_corrections_of_what_it_holds_that_loops_moved():
 
     world = DriftingWorld()
     path = _two_lanes(20)
-    agent = RobotAgent(
-        1,
-        robot_ids=[1, 2],
-        start_pose=path[0],
-        scales={1: 1.0, 2: 1.0},
-        frame_shape=FRAME,
-        strategy=NearestToPeer(128.0),
-        default_capacity_bytes_per_step=20.0,  # a few Updates a step: compositions, anchors
-        corrections=True,
-        prepare=world.prepare,
-        register=world.register,
-    )
+    # a few Updates a step: compositions and corrections
+    agent = _robot_1_of_two(world, path, 20.0, corrections=True)
     sent: list[tuple[int, AnchorMessage | RevisionMessage]] = []
     queue_graph = agent.state.outbox.queue_graph
     chain = agent.state.chains[2]

@@ -25,7 +25,7 @@ from uwmap.common.vertex import VertexRef
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.graph import Edge
 from uwmap.robot_agent.messages import UpdateMessage, similarity_update
-from uwmap.robot_agent.updates import Similarity, update_of
+from uwmap.robot_agent.updates import Similarity, update_between, update_of
 
 BACKBONE_KINDS = ("incremental", "skip", "bridge")
 
@@ -172,15 +172,8 @@ class PeerChain:
         _, _, _, log_scale, covariance = update.similarity()
         scale = reference_scale
         dx, dy, rotation = P.similarity_from_relative_pose(relative, reference_scale=scale)
-        revised = similarity_update(
-            update.from_ref,
-            update.to_ref,
-            dx_px=dx,
-            dy_px=dy,
-            rotation_rad=rotation,
-            log_scale=log_scale,
-            covariance=covariance,
-        )
+        similarity = (dx, dy, rotation, log_scale, covariance)
+        revised = update_between(update.from_ref, update.to_ref, similarity)
         self._note_segment(first, vertex, revised, reference_scale)
         return revised
 

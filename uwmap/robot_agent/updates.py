@@ -23,10 +23,15 @@ Similarity = tuple[float, float, float, float, np.ndarray]  # dx, dy, rot, log_s
 
 def update_of(edge: Edge, similarity: Similarity) -> UpdateMessage:
     """The Update that tells peers about ``edge``, registered as ``similarity``."""
+    return update_between(edge.from_ref, edge.to_ref, similarity)
+
+
+def update_between(from_ref: VertexRef, to_ref: VertexRef, similarity: Similarity) -> UpdateMessage:
+    """The Update of ``to_ref`` seen from ``from_ref`` as the 2-D ``similarity``."""
     dx, dy, rot, log_scale, cov4 = similarity
     return similarity_update(
-        edge.from_ref,
-        edge.to_ref,
+        from_ref,
+        to_ref,
         dx_px=dx,
         dy_px=dy,
         rotation_rad=rot,
