@@ -152,7 +152,7 @@ class RobotAgent:
             capacity=self.state.outbox.capacity_bytes_per_step,
             graph_backlog=self.state.outbox.pending_graph_bytes,
         )
-        self.state.chains = {peer: PeerChain(robot) for peer in peers}
+        self.state.chains = {peer: PeerChain(robot, keep_segments=corrections) for peer in peers}
         self.state.deferred = {peer: deque() for peer in peers}
         self.state.anchor_ledgers = {peer: AnchorLedger(self.footprint_px) for peer in peers}
 
@@ -396,7 +396,9 @@ class RobotAgent:
             s.counters.composed_updates += 1
         facts = tuple(edge.key for edge in chain)
         s.outbox.queue_graph(self.codec.encode(update), [peer], facts=facts)
-        s.anchor_ledgers[peer].note_told(vertex, s.graph.estimate(VertexRef(s.robot, vertex)))
+        if self.corrections:
+            told = s.graph.estimate(VertexRef(s.robot, vertex))
+            s.anchor_ledgers[peer].note_told(vertex, told)
         self._tell_heading(peer, vertex)
 
     def _link_keeps_up(self, peer: int) -> bool:

@@ -38,7 +38,14 @@ _UNITS = np.array([1.0, 1.0, 1e3, 1e3])
 _HEAD = struct.Struct("<BB")
 _REF = struct.Struct("<BHB")  # robot u8, vertex as u16 low + u8 high (u24)
 _POSE = struct.Struct("<4h")
-_CHOLESKY_BYTES = 2 * (4 * 5 // 2)  # the 4x4 lower triangle in float16
+
+
+def cholesky_bytes(dim: int) -> int:
+    """The bytes of a ``dim`` x ``dim`` covariance packed by ``pack_cholesky``."""
+    return 2 * dim * (dim + 1) // 2
+
+
+_CHOLESKY_BYTES = cholesky_bytes(4)
 CONSECUTIVE_BYTES = _HEAD.size + _REF.size + _POSE.size + _CHOLESKY_BYTES
 EXPLICIT_BYTES = CONSECUTIVE_BYTES + _REF.size
 
@@ -123,11 +130,6 @@ def decode(data: bytes) -> UpdateMessage:
     )
 
 
-def cholesky_bytes(dim: int) -> int:
-    """The bytes of a ``dim`` x ``dim`` covariance packed by ``pack_cholesky``."""
-    return 2 * dim * (dim + 1) // 2
-
-
 def pack_cholesky(covariance: np.ndarray, units: np.ndarray) -> bytes | None:
     """A covariance as its lower Cholesky factor in float16, each axis first multiplied by
     its ``units`` (so that every entry is a normal float16); None if it is singular or an
@@ -146,7 +148,7 @@ def unpack_cholesky(data: bytes, offset: int, units: np.ndarray) -> np.ndarray:
     """The covariance ``pack_cholesky`` packed at ``offset``: positive semi-definite by
     construction; ``WireError`` if an entry is not finite."""
     dim = len(units)
-    lower = np.frombuffer(data, dtype="<f2", count=dim * (dim + 1) // 2, offset=offset)
+    lower = np.frombuffer(data, dtype="<f2", count=cholesky_bytes(dim) // 2, offset=offset)
     if not np.all(np.isfinite(lower)):
         raise WireError("non_finite", "packed covariance holds NaN or infinity")
     cholesky = np.zeros((dim, dim))

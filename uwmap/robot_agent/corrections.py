@@ -51,7 +51,6 @@ class AnchorLedger:
         self.min_move_px = MIN_MOVE_FOOTPRINTS * footprint_px
         self._told: dict[int, np.ndarray] = {}  # own vertex -> (x, y) when last told
         self.credit_bytes = 0.0
-        self.sent = 0
 
     def note_told(self, vertex: int, xy: np.ndarray | None) -> None:
         """The peer was told ``vertex`` (by the chain) with the owner's estimate ``xy``."""
@@ -70,9 +69,7 @@ class AnchorLedger:
         if not self._told or not ids:
             return None
         told = np.fromiter(self._told, dtype=np.int64, count=len(self._told))
-        rows = np.searchsorted(ids, told)
-        rows = np.minimum(rows, len(ids) - 1)
-        placed = np.asarray(ids)[rows] == told
+        rows, placed = rows_of(np.asarray(ids), told)
         if not placed.any():
             return None
         told, rows = told[placed], rows[placed]
@@ -83,17 +80,24 @@ class AnchorLedger:
 
     def spend(self, cost_bytes: float) -> None:
         self.credit_bytes -= cost_bytes
-        self.sent += 1
 
     def note_anchor(self, vertex: int, ids: list[int], xy: np.ndarray) -> None:
         """An anchor of ``vertex`` went to the peer: it and, in part, the told vertices
         within ``REACH`` of it are now where the estimate (``ids``, ``xy``) has them."""
-        for other in range(vertex - REACH, vertex + REACH + 1):
-            was = self._told.get(other)
-            if was is None:
-                continue
-            row = int(np.searchsorted(ids, other))
-            if row >= len(ids) or ids[row] != other:
-                continue
+        near = np.array([v for v in range(vertex - REACH, vertex + REACH + 1) if v in self._told])
+        if not near.size:
+            return
+        rows, placed = rows_of(np.asarray(ids), near)
+        for other, row in zip(near[placed].tolist(), rows[placed].tolist(), strict=True):
+            was = self._told[other]
             weight = 1.0 - abs(other - vertex) / (REACH + 1)
             self._told[other] = was + weight * (xy[row] - was)
+
+
+def rows_of(ids: np.ndarray, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of ``vertices`` in ``ids`` (ascending, as the graph gives a robot's), and
+    which of them are there at all."""
+    if not len(ids):
+        return np.zeros(len(vertices), dtype=np.int64), np.zeros(len(vertices), dtype=bool)
+    rows = np.minimum(np.searchsorted(ids, vertices), len(ids) - 1)
+    return rows, ids[rows] == vertices

@@ -181,8 +181,8 @@ class EstimateTable:
 
     def positions(self, robot: int) -> tuple[list[int], np.ndarray]:
         """Indices (ascending) and (n, 2) positions of ``robot``'s vertices."""
-        ids, poses = self.poses(robot)
-        return ids, poses[:, :2].copy()
+        ids, poses = self.poses(robot)  # a copy already
+        return ids, poses[:, :2]
 
     def poses(self, robot: int) -> tuple[list[int], np.ndarray]:
         """Indices (ascending) and (n, 3) poses of ``robot``'s vertices."""

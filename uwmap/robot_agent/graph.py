@@ -121,16 +121,16 @@ class PoseGraph:
         self._new_priors: list[VertexRef] = []
         self._headings: list[tuple[VertexRef, float, float]] = []  # waiting to be placed
         # the newest anchor of each vertex: waiting for the next update, and in the graph
-        # (its factor and its index among iSAM2's factors)
-        self._anchors_waiting: dict[VertexRef, tuple[int, gtsam.NonlinearFactor]] = {}
-        self._anchors: dict[VertexRef, tuple[int, gtsam.NonlinearFactor]] = {}
-        self._anchor_slots: dict[VertexRef, int] = {}
-        # each edge's factor: its index in ``_factors`` and among iSAM2's, for a revision
-        # (a peer's newer mean of an edge it told, ``revise_edge``) to replace it
-        self._factor_index: dict[tuple[VertexRef, VertexRef], int] = {}
-        self._isam_index: dict[tuple[VertexRef, VertexRef], int] = {}
-        self._revised: dict[tuple[VertexRef, VertexRef], int] = {}  # key -> newest made_step
+        self._anchors_waiting: dict[VertexRef, gtsam.NonlinearFactor] = {}
+        self._anchors: dict[VertexRef, gtsam.NonlinearFactor] = {}
         self._revisions_waiting: dict[tuple[VertexRef, VertexRef], Edge] = {}
+        # the sender's step of the newest anchor (by vertex) or revision (by edge key)
+        self._newest: dict[VertexRef | tuple[VertexRef, VertexRef], int] = {}
+        # a same-robot edge's factor by its key: its index in ``_factors``, for a revision
+        # (a peer's newer mean of an edge it told, ``revise_edge``) to replace it; and the
+        # index among iSAM2's factors of such an edge's factor or an anchor's
+        self._factor_index: dict[tuple[VertexRef, VertexRef], int] = {}
+        self._isam_index: dict[VertexRef | tuple[VertexRef, VertexRef], int] = {}
         self._isam = gtsam.ISAM2()
         self._factors = gtsam.NonlinearFactorGraph()  # every factor given to iSAM2
         self._initial: dict[VertexRef, gtsam.Pose2] = {}  # first estimate of every vertex
@@ -169,14 +169,11 @@ class PoseGraph:
         """The owner's estimate of ``ref`` as of its step ``made_step``, in place of any
         older anchor of ``ref`` from the next update on; False (nothing changes) if one as
         new or newer is held."""
-        held = self._anchors_waiting.get(ref) or self._anchors.get(ref)
-        if held is not None and held[0] >= made_step:
-            self.counters.duplicates += 1
+        if not self._newer(ref, made_step):
             return False
         noise_cov = self.noise_covariance(np.asarray(covariance, dtype=np.float64))
         noise = gtsam.noiseModel.Gaussian.Covariance(ANCHOR_INFLATION * noise_cov)
-        factor = gtsam.PriorFactorPose2(ref.key, gtsam.Pose2(*pose_xyt), noise)
-        self._anchors_waiting[ref] = (int(made_step), factor)
+        self._anchors_waiting[ref] = gtsam.PriorFactorPose2(ref.key, gtsam.Pose2(*pose_xyt), noise)
         return True
 
     def revise_edge(self, edge: Edge, made_step: int) -> bool:
@@ -184,10 +181,8 @@ class PoseGraph:
         ``made_step``): it takes the place of the edge held, from the next update on (an
         edge not held yet is added as it is). False if a revision as new or newer came."""
         key = edge.key
-        if made_step <= self._revised.get(key, -1):
-            self.counters.duplicates += 1
+        if not self._newer(key, made_step):
             return False
-        self._revised[key] = int(made_step)
         if key in self.rejected:
             return False
         if key in self.pending:
@@ -196,6 +191,15 @@ class PoseGraph:
             self._revisions_waiting[key] = edge
         else:
             self.pending[key] = edge
+        return True
+
+    def _newer(self, key: VertexRef | tuple[VertexRef, VertexRef], made_step: int) -> bool:
+        """Whether ``made_step`` is newer than the anchor or revision of ``key`` held (it
+        is noted if so; a repeat counts as a duplicate)."""
+        if made_step <= self._newest.get(key, -1):
+            self.counters.duplicates += 1
+            return False
+        self._newest[key] = int(made_step)
         return True
 
     def add_edge(self, edge: Edge) -> bool:
@@ -279,7 +283,7 @@ class PoseGraph:
         self._staged_edges, self._staged_refs, self._staged_keys = [], [], []
         everything = gtsam.NonlinearFactorGraph(factors)
         everything.push_back(gated_factors)
-        every_key = keys + [edge.key for edge in gated]
+        every_key = keys + [_revisable_key(edge) for edge in gated]
         anything = everything.size() or self._anchors_placed() or self._revisions_placed()
         if not anything or self._update(everything, values, every_key):
             self._solved_marginals(refs)
@@ -314,7 +318,7 @@ class PoseGraph:
         list[tuple[VertexRef, VertexRef] | None],
     ]:
         """Priors, tree edges and consecutive edges into factors (and the edge key of each
-        factor, None for a prior); gated edges set aside."""
+        factor a revision may replace, else None); gated edges set aside."""
         factors, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         keys: list[tuple[VertexRef, VertexRef] | None] = []
         placed: set[VertexRef] = set()  # in this call, not yet in the estimate
@@ -368,7 +372,7 @@ class PoseGraph:
                 else:
                     continue
                 factors.add(self._factor(edge, noise_cov=noise_cov))
-                keys.append(key)
+                keys.append(_revisable_key(edge))
                 accepted.append(edge)
                 del self.pending[key]
                 progress = True
@@ -476,11 +480,11 @@ class PoseGraph:
         values: gtsam.Values,
         keys: list[tuple[VertexRef, VertexRef] | None],
     ) -> bool:
-        """Add ``factors`` (the edge key of each in ``keys``, None for a prior; and the new
-        vertices' ``values``), the anchors that can be placed and the revisions in place of
-        the factors they revise, and solve; False if even a batch solve fails, the factors
-        then taken out again (anchors and revisions stay: they cannot make the system
-        unsolvable)."""
+        """Add ``factors`` (the edge key of each in ``keys``, None where no revision can
+        replace it; and the new vertices' ``values``), the anchors that can be placed and
+        the revisions in place of the factors they revise, and solve; False if even a batch
+        solve fails, the factors then taken out again (anchors and revisions stay: they
+        cannot make the system unsolvable)."""
         before = self._factors.size()
         for i in range(factors.size()):
             self._factors.add(factors.at(i))
@@ -489,38 +493,30 @@ class PoseGraph:
                 self._factor_index[key] = before + i
         params = _new_on_top(values)
         anchored, revised = self._anchors_placed(), self._revisions_placed()
-        removed: list[int] = []
-        extra: list[tuple[VertexRef, VertexRef] | VertexRef] = []
-        if anchored or revised:
+        replaced = [*anchored, *revised]  # in this order after ``factors``
+        if replaced:
             factors = gtsam.NonlinearFactorGraph(factors)
-            removed += [self._anchor_slots.pop(r) for r in anchored if r in self._anchor_slots]
             for ref in anchored:
                 self._anchors[ref] = self._anchors_waiting.pop(ref)
-                factors.add(self._anchors[ref][1])
-            self.counters.anchors += len(anchored)
+                factors.add(self._anchors[ref])
             for key in revised:
                 edge = self._revisions_waiting.pop(key)
                 factor = self._factor(edge)
                 self._factors.replace(self._factor_index[key], factor)
-                removed.append(self._isam_index.pop(key))
                 self.accepted[key] = edge
                 factors.add(factor)
+            self.counters.anchors += len(anchored)
             self.counters.revisions += len(revised)
-            params.removeFactorIndices = removed
-            extra = [*anchored, *revised]
+            held = [k for k in replaced if k in self._isam_index]
+            params.removeFactorIndices = [self._isam_index.pop(k) for k in held]
         try:
             result = self._isam.update(factors, values, params)
             self.counters.updates += 1
             self.counters.reeliminated += result.getVariablesReeliminated()
             new = list(result.getNewFactorsIndices())
-            for i, key in enumerate(keys):
+            for key, slot in zip([*keys, *replaced], new, strict=True):
                 if key is not None:
-                    self._isam_index[key] = new[i]
-            slots = new[factors.size() - len(extra) :]
-            for ref, slot in zip(anchored, slots, strict=False):
-                self._anchor_slots[ref] = slot
-            for key, slot in zip(revised, slots[len(anchored) :], strict=True):
-                self._isam_index[key] = slot
+                    self._isam_index[key] = slot
         except RuntimeError:
             try:
                 self._restart()
@@ -547,12 +543,12 @@ class PoseGraph:
         """Every factor and then every anchor in the graph, for a batch solve or (with
         ``renumber``) a fresh iSAM2, whose factor indices the anchors' slots then are."""
         everything = gtsam.NonlinearFactorGraph(self._factors)
-        for slot, (ref, (_, factor)) in enumerate(self._anchors.items(), self._factors.size()):
-            everything.add(factor)
-            if renumber:
-                self._anchor_slots[ref] = slot
         if renumber:
             self._isam_index = dict(self._factor_index)
+        for slot, (ref, factor) in enumerate(self._anchors.items(), self._factors.size()):
+            everything.add(factor)
+            if renumber:
+                self._isam_index[ref] = slot
         return everything
 
     def _marginal(self, ref: VertexRef) -> np.ndarray:
@@ -624,6 +620,11 @@ class PoseGraph:
             return self._estimate.as_dict()
         self._store(solution)
         return self._estimate.as_dict()
+
+
+def _revisable_key(edge: Edge) -> tuple[VertexRef, VertexRef] | None:
+    """The key of an edge a revision may replace (one robot's: its sender's), else None."""
+    return edge.key if edge.from_ref.robot == edge.to_ref.robot else None
 
 
 def _new_on_top(values: gtsam.Values) -> gtsam.ISAM2UpdateParams:

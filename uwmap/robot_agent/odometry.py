@@ -21,8 +21,10 @@ from collections.abc import Callable, Sequence
 import gtsam
 import numpy as np
 
+from uwmap.common.frames import wrap_angle
 from uwmap.common.vertex import VertexRef
 from uwmap.robot_agent import pose as P
+from uwmap.robot_agent.corrections import rows_of
 from uwmap.robot_agent.graph import Edge
 from uwmap.robot_agent.messages import UpdateMessage, similarity_update
 from uwmap.robot_agent.updates import Similarity, update_between, update_of
@@ -84,8 +86,9 @@ def composed_update(
 class PeerChain:
     """What one peer can follow of the own trajectory: the vertices it can place."""
 
-    def __init__(self, robot: int) -> None:
+    def __init__(self, robot: int, *, keep_segments: bool = True) -> None:
         self.robot = robot
+        self.keep_segments = keep_segments  # for revisions (``corrections``)
         self.keys: set[int] = {0}  # placed by the Start
         self.heading_vertex: int | None = None  # the last key whose compass heading it got
         self.last_chain: list[Edge] = []  # the backbone edges of the last Update made
@@ -127,7 +130,8 @@ class PeerChain:
             if first is not None and last is not None:
                 estimated = gtsam.Pose2(*first).between(gtsam.Pose2(*last))
         update = composed_update(chain, reference_scale=reference_scale, estimated=estimated)
-        self._note_segment(current, vertex, update, reference_scale)
+        if self.keep_segments:
+            self._note_segment(current, vertex, update, reference_scale)
         return update
 
     def _note_segment(
@@ -150,9 +154,9 @@ class PeerChain:
         firsts = np.array([self.segments[int(v)][0] for v in lasts])
         told = np.array([self.segments[int(v)][1] for v in lasts])
         ids_array = np.asarray(ids)
-        rows_a = np.minimum(np.searchsorted(ids_array, firsts), len(ids) - 1)
-        rows_b = np.minimum(np.searchsorted(ids_array, lasts), len(ids) - 1)
-        placed = (ids_array[rows_a] == firsts) & (ids_array[rows_b] == lasts)
+        rows_a, placed_a = rows_of(ids_array, firsts)
+        rows_b, placed_b = rows_of(ids_array, lasts)
+        placed = placed_a & placed_b
         if not placed.any():
             return None
         lasts, told = lasts[placed], told[placed]
@@ -182,7 +186,7 @@ def _between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row by row, the Pose2 ``a^-1 * b`` of (n, 3) poses (x, y, theta)."""
     c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
     dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
-    turn = np.arctan2(np.sin(b[:, 2] - a[:, 2]), np.cos(b[:, 2] - a[:, 2]))
+    turn = wrap_angle(b[:, 2] - a[:, 2])
     return np.column_stack([c * dx + s * dy, -s * dx + c * dy, turn])
 
 
