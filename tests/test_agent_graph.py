@@ -132,3 +132,19 @@ def test_inter_robot_edge_never_places_a_vertex():
     graph.optimize()
     assert not graph.has_vertex(ref(0, 2))
     assert len(graph.pending) == 1
+
+
+def test_a_heading_waits_for_its_vertex_and_only_its_newest_joins():
+    """Headings of a vertex not placed yet wait, one per vertex: a repeat replaces the
+    one waiting instead of piling up beside it."""
+    graph = PoseGraph()
+    graph.set_prior(ref(0), (0.0, 0.0, 0.0))
+    graph.add_heading(ref(1), 0.3, 0.01)
+    graph.add_heading(ref(1), 0.2, 0.01)
+    graph.optimize()
+    assert graph.counters.headings == 0  # vertex 1 is not placed yet
+    cov = np.diag([1.0, 1.0, 1.0])  # odometry that knows little of the heading
+    graph.add_edge(Edge(ref(0), ref(1), "incremental", (10.0, 0.0, 0.0), cov))
+    graph.optimize()
+    assert graph.counters.headings == 1
+    assert graph.estimate(ref(1))[2] == pytest.approx(0.2, abs=0.01)

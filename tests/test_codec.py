@@ -268,6 +268,40 @@ def test_unknown_robots_and_self_edges_are_rejected(codec, jpeg):
         codec.decode(codec.encode(self_edge))
 
 
+def test_a_vertex_after_the_missions_last_frame_is_refused_in_every_message(jpeg):
+    """Nothing a peer sends can make the graph wait for a vertex no robot will take."""
+    from uwmap.robot_agent.messages import AnchorMessage, RevisionMessage
+
+    last = 500
+    bounded = MessageCodec(robot_ids=ROBOTS, frame_shape=FRAME, max_vertex=last)
+    lean = MessageCodec(robot_ids=ROBOTS, frame_shape=FRAME, max_vertex=last, lean_images=True)
+    compact_codec = MessageCodec(
+        robot_ids=ROBOTS, frame_shape=FRAME, max_vertex=last, compact_updates=True
+    )
+    eye = np.eye(7) * 1e-2
+
+    def messages(vertex):
+        update = UpdateMessage(
+            VertexRef(2, vertex - 1), VertexRef(2, vertex), (1, 0, 0), (0, 0, 0, 1), eye
+        )
+        return [
+            (bounded, update),
+            (compact_codec, update),
+            (bounded, RevisionMessage(update, 9)),
+            (bounded, ImageMessage(VertexRef(2, vertex), jpeg)),
+            (lean, ImageMessage(VertexRef(2, vertex), jpeg, 30, 1)),
+            (bounded, HeadingMessage(VertexRef(2, vertex), 0.5, 0.03)),
+            (bounded, AnchorMessage(VertexRef(2, vertex), 9, (1.0, 2.0, 0.5), np.eye(3))),
+        ]
+
+    for codec, message in messages(last):
+        assert codec.decode(codec.encode(message)) is not None
+    for codec, message in messages(last + 1):
+        with pytest.raises(WireError) as error:
+            codec.decode(codec.encode(message))
+        assert error.value.reason == "no_such_vertex", type(message)
+
+
 def test_images_must_decode_to_the_frame_size(codec, jpeg):
     small = encode_jpeg(np.full((64, 64), 100, np.uint8), 30)
     with pytest.raises(WireError, match="wrong_frame_size"):

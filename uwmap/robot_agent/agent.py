@@ -103,6 +103,7 @@ class RobotAgent:
             frame_shape=frame_shape,
             compact_updates=compact_updates,
             lean_images=lean_images,
+            max_vertex=last_frame_step,
         )
         self.frame_shape = tuple(frame_shape)
         self.jpeg_quality = jpeg_quality

@@ -88,8 +88,12 @@ class MessageCodec:
         frame_shape: tuple[int, int],
         compact_updates: bool = False,
         lean_images: bool = False,
+        max_vertex: int | None = None,
     ) -> None:
         self.robot_ids = frozenset(robot_ids)
+        # no robot of the mission has a vertex beyond its last frame step: a message of one
+        # would wait in the graph for good
+        self.max_vertex = max_vertex
         self.frame_shape = tuple(frame_shape)
         self.compact_updates = compact_updates
         self.lean_images = lean_images
@@ -208,7 +212,7 @@ class MessageCodec:
             raise WireError(
                 "bad_length", f"image says {length} bytes, carries {len(data) - _IMAGE_HEAD.size}"
             )
-        self._check_robot(robot)
+        self._check_ref(VertexRef(robot, vertex))
         jpeg = bytes(data[_IMAGE_HEAD.size :])
         check_jpeg(jpeg, self.frame_shape)
         return ImageMessage(VertexRef(robot, vertex), jpeg)
@@ -217,7 +221,7 @@ class MessageCodec:
         if len(data) != _HEADING.size:
             raise WireError("bad_length", f"heading message of {len(data)} bytes")
         _, robot, vertex, heading, sigma = _HEADING.unpack(data)
-        self._check_robot(robot)
+        self._check_ref(VertexRef(robot, vertex))
         if sigma == 0:
             raise WireError("bad_sigma", "heading with a standard deviation of 0")
         return HeadingMessage(
@@ -230,7 +234,7 @@ class MessageCodec:
         if len(data) != ANCHOR_BYTES:
             raise WireError("bad_length", f"anchor message of {len(data)} bytes")
         _, robot, vertex, made_step, *pose = _ANCHOR_HEAD.unpack_from(data)
-        self._check_robot(robot)
+        self._check_ref(VertexRef(robot, vertex))
         _check_finite(pose, "anchor pose")
         covariance = compact.unpack_cholesky(data, _ANCHOR_HEAD.size, ANCHOR_UNITS)
         return AnchorMessage(VertexRef(robot, vertex), made_step, tuple(pose), covariance)
@@ -244,7 +248,7 @@ class MessageCodec:
         if len(data) <= _LEAN_HEAD.size:
             raise WireError("truncated", f"lean image message of {len(data)} bytes")
         _, robot, vertex, quality = _LEAN_HEAD.unpack_from(data)
-        self._check_robot(robot)
+        self._check_ref(VertexRef(robot, vertex))
         if not 1 <= quality <= 100:
             raise WireError("bad_quality", f"JPEG quality {quality}")
         shape = self.image_shape(reduction)
@@ -267,9 +271,14 @@ class MessageCodec:
         if robot not in self.robot_ids:
             raise WireError("unknown_robot", f"robot {robot}")
 
+    def _check_ref(self, ref: VertexRef) -> None:
+        self._check_robot(ref.robot)
+        if self.max_vertex is not None and ref.vertex > self.max_vertex:
+            raise WireError("no_such_vertex", f"vertex {ref} after the mission's last frame")
+
     def _check_refs(self, from_ref: VertexRef, to_ref: VertexRef) -> None:
-        self._check_robot(from_ref.robot)
-        self._check_robot(to_ref.robot)
+        self._check_ref(from_ref)
+        self._check_ref(to_ref)
         if from_ref == to_ref:
             raise WireError("self_edge", f"edge from {from_ref} to itself")
 

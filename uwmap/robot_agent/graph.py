@@ -119,7 +119,8 @@ class PoseGraph:
         self.pending: dict[tuple[VertexRef, VertexRef], Edge] = {}
         self.counters = GraphCounters()
         self._new_priors: list[VertexRef] = []
-        self._headings: list[tuple[VertexRef, float, float]] = []  # waiting to be placed
+        # a vertex's newest heading (theta, sigma), waiting for the vertex to be placed
+        self._headings: dict[VertexRef, tuple[float, float]] = {}
         # the newest anchor of each vertex: waiting for the next update, and in the graph
         self._anchors_waiting: dict[VertexRef, gtsam.NonlinearFactor] = {}
         self._anchors: dict[VertexRef, gtsam.NonlinearFactor] = {}
@@ -157,7 +158,7 @@ class PoseGraph:
     def add_heading(self, ref: VertexRef, theta_rad: float, sigma_rad: float) -> None:
         """A measured heading of ``ref`` (a compass), with its standard deviation; it
         joins the graph once ``ref`` is placed."""
-        self._headings.append((ref, float(theta_rad), float(sigma_rad)))
+        self._headings[ref] = (float(theta_rad), float(sigma_rad))
 
     def set_anchor(
         self,
@@ -376,10 +377,10 @@ class PoseGraph:
                 accepted.append(edge)
                 del self.pending[key]
                 progress = True
-        waiting = []
-        for ref, theta, sigma in self._headings:
+        waiting = {}
+        for ref, (theta, sigma) in self._headings.items():
             if not known(ref):
-                waiting.append((ref, theta, sigma))
+                waiting[ref] = (theta, sigma)
                 continue
             noise = gtsam.noiseModel.Diagonal.Sigmas(
                 np.array([HEADING_ONLY_PX, HEADING_ONLY_PX, sigma])
