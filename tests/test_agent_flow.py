@@ -537,3 +537,43 @@ def test_an_anchor_of_another_robots_vertex_is_refused():
         agent._handle(2, forged)
     agent._handle(3, forged)
     assert agent.state.counters.anchors_received == 1
+
+
+def test_a_heading_told_pools_the_compass_readings_since_the_last_one_told():
+    """One Heading in ``COMPASS_EVERY`` carries every reading since the one before: their
+    mean, carried along the own chain, at the compass's deviation over root n."""
+    from uwmap.robot_agent.agent import COMPASS_EVERY
+    from uwmap.robot_agent.messages import HeadingMessage
+
+    world = FakeWorld()
+    path = line(100, 100, 30, 0, 31)
+    sigma = 0.035
+    agent = _robot_1_of_two(world, path, 600.0, compass_sigma_rad=sigma)
+    told: list[HeadingMessage] = []
+    queue_graph = agent.state.outbox.queue_graph
+
+    def spy(message, peers=None, facts=()):
+        decoded = agent.codec.decode(message)
+        if isinstance(decoded, HeadingMessage):
+            told.append(decoded)
+        return queue_graph(message, peers, facts=facts)
+
+    agent.state.outbox.queue_graph = spy
+    for k, pose in enumerate(path):
+        compass = 0.1 + (0.02 if k % 2 else -0.02)  # the truth is the same at every vertex
+        frame = (k, float(k), world.frame(pose), 1.0, compass)
+        agent.step(k, frame=frame, received=[], backlog=None)
+    thetas = agent.compass_thetas
+    vertices = [m.ref.vertex for m in told]
+    assert len(told) >= 5 and np.all(np.diff(vertices) == COMPASS_EVERY)
+    previous = -1
+    for message in told:
+        window = range(previous + 1, message.ref.vertex + 1)
+        previous = message.ref.vertex
+        assert message.theta_rad == pytest.approx(np.mean([thetas[v] for v in window]), abs=2e-3)
+        # the odometry's rotations carry them: 1e-4 rad^2 a step, times its share squared
+        n = len(window)
+        carried = sum(1e-4 * ((n - 1 - j) / n) ** 2 for j in range(n - 1))
+        expected = math.sqrt(sigma**2 / n + carried)
+        assert message.sigma_rad == pytest.approx(expected, abs=math.radians(0.06))
+    assert told[-1].sigma_rad < 0.6 * sigma

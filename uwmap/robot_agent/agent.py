@@ -64,6 +64,9 @@ UPDATE_RATE_MEMORY = 0.05  # weight of the newest step in the mean Update bytes 
 # vertices it can place (elsewhere it would wait for a vertex the peer is never told): the
 # drift it bounds builds up over tens of steps, and the link's bytes go to images and edges.
 COMPASS_EVERY = 5
+# own compass readings pooled into one Heading at most (the rotation that carries each to
+# the told vertex drifts with the distance, and the peer holds that odometry too)
+COMPASS_POOL = 2 * COMPASS_EVERY
 IMAGE_MAX_WAIT_STEPS = 60  # a received image whose vertex is not placed by then is dropped
 
 
@@ -554,17 +557,53 @@ class RobotAgent:
 
     def _tell_heading(self, peer: int, vertex: int) -> None:
         """The compass heading of own ``vertex``, which ``peer`` can now place, unless it
-        was told one less than ``COMPASS_EVERY`` vertices before."""
-        s, theta = self.state, self.compass_thetas.get(vertex)
+        was told one less than ``COMPASS_EVERY`` vertices before: the readings since the
+        last one told, pooled (``_pooled_heading``), so that a Heading in five carries
+        what all five readings know."""
+        s = self.state
         chain = s.chains[peer]
-        if theta is None or self.compass_sigma_rad is None:
+        if vertex not in self.compass_thetas or self.compass_sigma_rad is None:
             return
-        if chain.heading_vertex is not None and vertex - chain.heading_vertex < COMPASS_EVERY:
+        told = chain.heading_vertex
+        if told is not None and vertex - told < COMPASS_EVERY:
             return
         chain.heading_vertex = vertex
-        message = HeadingMessage(VertexRef(s.robot, vertex), theta, self.compass_sigma_rad)
+        first = max(vertex - COMPASS_POOL, -1 if told is None else told) + 1
+        theta, sigma = self._pooled_heading(first, vertex)
+        message = HeadingMessage(VertexRef(s.robot, vertex), theta, sigma)
         s.outbox.queue_graph(self.codec.encode(message), [peer], facts=())
         s.counters.headings_sent += 1
+
+    def _pooled_heading(self, first: int, last: int) -> tuple[float, float]:
+        """The heading of own vertex ``last`` from the compass readings of own vertices
+        ``first`` to ``last``, each carried to ``last`` by the odometry's rotation between
+        them (the backbone's edges: the estimate has taken the readings in already), and
+        its standard deviation: the compass's over the square root of the readings, with
+        the carrying rotations' own variance."""
+        sigma_c = self.compass_sigma_rad
+        assert sigma_c is not None
+        s = self.state
+        thetas, depths = [self.compass_thetas[last]], [0]  # depth: odometry steps carried
+        step_vars: list[float] = []
+        carried, current = 0.0, last
+        while current in s.backbone:  # back along the parent edges
+            edge = s.backbone[current][0]
+            current = edge.from_ref.vertex
+            if current < first:
+                break
+            carried += float(edge.measurement[2])
+            step_vars.append(float(edge.covariance[2, 2]))
+            theta = self.compass_thetas.get(current)
+            if theta is not None:
+                thetas.append(theta + carried)
+                depths.append(len(step_vars))
+        n = len(thetas)
+        offsets = np.array([wrap_angle(t - thetas[0]) for t in thetas])
+        theta = wrap_angle(thetas[0] + float(offsets.mean()))
+        # the mean's share of each odometry step: the readings carried across it, over n
+        shares = [sum(d > j for d in depths) / n for j in range(len(step_vars))]
+        variance = sigma_c**2 / n + sum(v * w * w for v, w in zip(step_vars, shares, strict=True))
+        return theta, math.sqrt(variance)
 
     def _propose(self, proposal: Proposal) -> None:
         s = self.state
