@@ -577,3 +577,25 @@ def test_a_heading_told_pools_the_compass_readings_since_the_last_one_told():
         expected = math.sqrt(sigma**2 / n + carried)
         assert message.sigma_rad == pytest.approx(expected, abs=math.radians(0.06))
     assert told[-1].sigma_rad < 0.6 * sigma
+
+
+def test_an_image_too_long_for_the_link_goes_at_half_its_sides_or_not_at_all():
+    """A message has at most 255 segments: an image longer than that (large frames, short
+    modem frames) goes at half its sides, or is counted and left, never raised."""
+    world = FakeWorld()
+    path = line(100, 100, 30, 0, 3)
+    agent = _robot_1_of_two(world, path, 600.0)
+    rng = np.random.default_rng(0)
+    for k, pose in enumerate(path):
+        agent.step(k, frame=(k, float(k), world.frame(pose)), received=[], backlog=None)
+    agent.state.frontend.frames[VertexRef(1, 2)] = rng.integers(0, 256, FRAME, dtype=np.uint8)
+    whole = agent.exchange_view.message(2, 1)
+    half = agent.exchange_view.message(2, 2)
+    assert len(half) < len(whole)
+    outbox = agent.state.outbox
+    assert agent._image_that_fits(2, 1) == whole
+    outbox.max_message_bytes = len(whole) - 1
+    assert agent._image_that_fits(2, 1) == half
+    outbox.max_message_bytes = len(half) - 1
+    assert agent._image_that_fits(2, 1) is None and agent._image_that_fits(2, 2) is None
+    assert agent.state.counters.images_too_long == 2

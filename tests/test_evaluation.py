@@ -1,5 +1,6 @@
 """Evaluation: known errors come out exactly, and evo's APE agrees with our figures."""
 
+import json
 import math
 
 import numpy as np
@@ -41,6 +42,18 @@ def test_team_figure_is_the_mean_over_robot_maps():
     far = {k: (x + 3.0, y, h) for k, (x, y, h) in truth.items()}
     team = team_errors({1: map_errors(near, truth), 2: map_errors(far, truth)})
     assert team["position_error_px"]["mean"] == pytest.approx(2.0)
+
+
+def test_a_map_without_a_vertex_to_score_says_so_and_is_left_out_of_the_team():
+    """A robot that never took a frame (it starts after the mission's last step): its
+    errors are None (null in metrics.json, not NaN, which JSON does not have)."""
+    truth = synthetic_truth(1, 10)
+    empty = map_errors({}, truth)
+    assert empty.vertices == 0 and empty.position_mean_px is None
+    assert json.loads(json.dumps(empty.as_dict()))["heading_mean_rad"] is None
+    near = {k: (x + 1.0, y, h) for k, (x, y, h) in truth.items()}
+    team = team_errors({1: map_errors(near, truth), 2: empty})
+    assert team["position_error_px"]["mean"] == pytest.approx(1.0)
 
 
 def test_tum_round_trip(tmp_path):

@@ -22,7 +22,7 @@ links = st.fixed_dictionaries(
         "duplex": st.sampled_from(["half", "full"]),
         "frame_bytes": st.integers(16, 300),
         "frame_overhead_bytes": st.integers(0, 20),
-        "queue_limit_bytes": st.integers(64, 5000),
+        "queue_limit_bytes": st.integers(300, 5000),  # holds a frame (the mission says so)
         "drop_policy": st.sampled_from(["tail", "oldest"]),
         "loss": st.fixed_dictionaries(
             {
@@ -97,7 +97,7 @@ tdma_links = st.fixed_dictionaries(
         "topology": st.sampled_from(["shared", "mesh", "hub"]),
         "frame_bytes": st.integers(16, 300),
         "frame_overhead_bytes": st.integers(0, 20),
-        "queue_limit_bytes": st.integers(64, 5000),
+        "queue_limit_bytes": st.integers(300, 5000),  # holds a frame (the mission says so)
         "tdma_slot_s": st.one_of(st.none(), st.floats(0.05, 3.0)),
         "tdma_guard_s": st.floats(0.0, 0.5),
         "loss": st.fixed_dictionaries(

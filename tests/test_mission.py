@@ -45,6 +45,8 @@ def test_list_items_are_overridden_by_index():
         ("strategy", "expected key.path=value"),
         ("robots.1.id=1", "robot ids must be unique"),
         ("link.topology=hub", "link.hub_robot is required"),
+        ("link.queue_limit_bytes=200", "link.queue_limit_bytes 200 must hold one modem frame"),
+        ("link.outages=[{robots = [2, 2], start_s = 0, end_s = 1}]", "joins two robots"),
     ],
 )
 def test_bad_overrides_name_the_key_and_what_is_allowed(override, expected):
@@ -52,6 +54,22 @@ def test_bad_overrides_name_the_key_and_what_is_allowed(override, expected):
         load_mission(overrides=[override])
     assert expected in str(caught.value)
     assert "\n" not in str(caught.value)
+
+
+@pytest.mark.parametrize(
+    ("topology", "robots", "expected"),
+    [
+        ("link.topology=shared", "[1, 2]", "leave robots unset"),
+        ("link.hub_robot=1", "[3, 4]", "every channel joins the hub robot 1"),
+    ],
+)
+def test_an_outage_must_name_a_channel_of_the_topology(topology, robots, expected):
+    outage = f"link.outages=[{{robots = {robots}, start_s = 0, end_s = 1}}]"
+    overrides = [topology, outage] + (["link.topology=hub"] if "hub" in topology else [])
+    with pytest.raises(MissionError, match=expected):
+        load_mission(overrides=overrides)
+    hub = ["link.topology=hub", "link.hub_robot=1"]
+    load_mission(overrides=[*hub, "link.outages=[{robots = [1, 3], start_s = 0, end_s = 1}]"])
 
 
 def test_bad_files_fail_clearly(tmp_path):

@@ -93,6 +93,13 @@ def test_a_photo_scene_places_the_paths_by_the_photos_own_size(tmp_path) -> None
     photo.write_bytes(b"not an image")
     with pytest.raises(MissionError, match="not a readable"):
         mission_paths(load_mission(mission_file))
+    photo.write_bytes(b"")  # an empty file, and a folder, are refused as plainly
+    with pytest.raises(MissionError, match="not a readable"):
+        mission_paths(load_mission(mission_file))
+    photo.unlink()
+    photo.mkdir()
+    with pytest.raises(MissionError, match="not a file"):
+        mission_paths(load_mission(mission_file))
 
 
 @pytest.mark.parametrize("size", [(512, 512), (600, 2000), (1920, 1080), (8000, 6000)])

@@ -39,9 +39,10 @@ class MapErrors:
 
     vertices: int
     missing_truth: int
-    position_mean_px: float
-    position_std_px: float
-    heading_mean_rad: float
+    # None when the map holds no vertex with a truth (metrics.json then says null)
+    position_mean_px: float | None
+    position_std_px: float | None
+    heading_mean_rad: float | None
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -63,7 +64,7 @@ def map_errors(estimate: Poses, truth: Poses) -> MapErrors:
     """Mean and spread of one map's errors over the vertices it holds."""
     keys, errors = vertex_errors(estimate, truth)
     if not keys:
-        return MapErrors(0, len(estimate), float("nan"), float("nan"), float("nan"))
+        return MapErrors(0, len(estimate), None, None, None)
     return MapErrors(
         vertices=len(keys),
         missing_truth=len(estimate) - len(keys),

@@ -372,6 +372,16 @@ class LinkConfig(_Section):
         return self.frame_airtime_s + self.tdma_guard_s
 
     @model_validator(mode="after")
+    def _queue_holds_a_frame(self) -> LinkConfig:
+        # an agent's message fills a modem frame: a smaller queue refuses it every time
+        if self.queue_limit_bytes < self.frame_bytes:
+            raise ValueError(
+                f"link.queue_limit_bytes {self.queue_limit_bytes} must hold one modem frame "
+                f"(link.frame_bytes {self.frame_bytes})"
+            )
+        return self
+
+    @model_validator(mode="after")
     def _tdma_fits(self) -> LinkConfig:
         if self.mac != "tdma":
             return self
@@ -525,9 +535,27 @@ class Mission(_Section):
             if self.link.hub_robot not in ids:
                 raise ValueError(f"link.hub_robot {self.link.hub_robot} is not one of {ids}")
         for outage in self.link.outages:
-            if outage.robots is not None and not set(outage.robots) <= set(ids):
-                raise ValueError(f"link.outages robots {outage.robots} are not all in {ids}")
+            if outage.robots is not None:
+                self._outage_is_a_channel(outage.robots, ids)
         return self
+
+    def _outage_is_a_channel(self, robots: tuple[int, int], ids: list[int]) -> None:
+        """An outage's two robots name a channel of the topology."""
+        link = self.link
+        if not set(robots) <= set(ids):
+            raise ValueError(f"link.outages robots {robots} are not all in {ids}")
+        if robots[0] == robots[1]:
+            raise ValueError(f"link.outages robots {robots}: a channel joins two robots")
+        if link.topology == "shared":
+            raise ValueError(
+                f"link.outages robots {robots}: the shared topology is one channel for all, "
+                "leave robots unset"
+            )
+        if link.topology == "hub" and link.hub_robot not in robots:
+            raise ValueError(
+                f"link.outages robots {robots} is not a channel of the hub topology: every "
+                f"channel joins the hub robot {link.hub_robot}"
+            )
 
     @property
     def robot_ids(self) -> list[int]:

@@ -21,6 +21,8 @@ def scene_size_px(scene: SceneConfig) -> tuple[int, int]:
         stamp = path.stat().st_mtime_ns
     except OSError:
         raise MissionError(f"scene file {path}: no such file") from None
+    if not path.is_file():
+        raise MissionError(f"scene file {path}: not a file (a PNG, JPEG or TIFF image)")
     return _photo_size(str(path), stamp)
 
 
@@ -38,7 +40,11 @@ def _photo_size(path: str, stamp: int) -> tuple[int, int]:
     import cv2
     import numpy as np
 
-    image = cv2.imdecode(np.fromfile(path, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except OSError as exc:
+        raise MissionError(f"scene file {path}: cannot read: {exc.strerror}") from None
+    image = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
     if image is None:
         raise MissionError(f"scene file {path}: not a readable PNG, JPEG or TIFF image")
     return int(image.shape[1]), int(image.shape[0])

@@ -429,8 +429,10 @@ class RobotAgent:
             # every peer must be able to place it: the edges found on it go to them all
             for other in s.peers:
                 self._tell_chain(other, pick.vertex)
-            reduction = pick.reduction or mission_reduction
-            payloads.append(self.exchange_view.message(pick.vertex, reduction))
+            payload = self._image_that_fits(pick.vertex, pick.reduction or mission_reduction)
+            if payload is None:
+                continue
+            payloads.append(payload)
             self.step_images_sent.append((ref, peer))
             s.sent_images.add(ref)
             xy = s.graph.estimate(ref) if s.outbox.broadcast else None
@@ -439,6 +441,18 @@ class RobotAgent:
                     if other != peer:
                         s.strategy.note_sent(other, pick.vertex, (float(xy[0]), float(xy[1])))
         return payloads
+
+    def _image_that_fits(self, vertex: int, reduction: int) -> bytes | None:
+        """The Image of own ``vertex`` at ``reduction``, or at half its sides where that is
+        too long for a message on the link (large frames, short modem frames); None, and
+        counted, if even that is."""
+        s = self.state
+        for r in (reduction, 2) if reduction == 1 else (reduction,):
+            payload = self.exchange_view.message(vertex, r)
+            if len(payload) <= s.outbox.max_message_bytes:
+                return payload
+        s.counters.images_too_long += 1
+        return None
 
     def _image_message(self, ref: VertexRef, reduction: int) -> ImageMessage:
         """The Image of an own frame: whole, or at half its sides (``reduction`` 2)."""

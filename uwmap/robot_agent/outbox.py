@@ -120,6 +120,9 @@ class Outbox:
         self.send_broadcast = (
             R.BroadcastSendStream(max(broadcast_body, 16), self.peers) if broadcast else None
         )
+        stream = self.send_broadcast or next(iter(self.send.values()), None)
+        # the longest message a stream can carry (its segments' index is one byte)
+        self.max_message_bytes = R.MAX_FRAGMENTS * stream.body_bytes if stream else 0
         self._gathered: dict[bytes, tuple[set[int], tuple[Hashable, ...]]] = {}
         self._image_turn = 0  # the peer the strategy is asked for first (broadcast)
         self.channels: dict[int, ChannelState] = {}

@@ -177,6 +177,7 @@ def counters_of(agent: RobotAgent) -> dict:
         "anchors_in_graph": g.anchors,
         "revisions_in_graph": g.revisions,
         "images_expired": c.images_expired,
+        "images_too_long": c.images_too_long,
         "starts_received": c.starts_received,
         "updates_received": c.updates_received,
         "bad_messages_by_reason": dict(c.bad_messages),

@@ -32,6 +32,7 @@ class AgentCounters:
     images_received: int = 0
     images_useful: int = 0  # received images that produced an accepted inter-robot edge
     images_expired: int = 0  # received images whose vertex never got placed
+    images_too_long: int = 0  # own images picked that no stream could carry, even at half
     headings_sent: int = 0  # own compass headings queued for the peers
     headings_received: int = 0
     composed_updates: int = 0  # Updates that compose a run of own backbone edges
