@@ -115,3 +115,28 @@ def test_a_source_whose_processes_never_come_is_exit_4_and_one_line() -> None:
     line = _one_line(done.stderr)
     assert line.startswith("uwmap source: error: no sign of agent/1, agent/2"), line
     assert "shaper after 0.5 s (clock.done_timeout_s)" in line
+
+
+def test_an_interrupt_while_an_extension_initialises_is_exit_130_not_a_traceback(
+    monkeypatch,
+) -> None:
+    """SIGINT during gtsam's import (the launcher stopping a child that is starting) comes
+    out as that extension's ImportError, caused by the KeyboardInterrupt."""
+    from uwmap.common.errors import EXIT_INTERRUPTED
+    from uwmap.robot_agent import cmd_agent
+
+    def interrupted_import(args):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as stop:
+            raise ImportError("initialization failed") from stop
+
+    monkeypatch.setattr(cmd_agent, "run", interrupted_import)
+    assert main(["agent", "--robot", "1"]) == EXIT_INTERRUPTED
+
+    def broken_import(args):
+        raise ImportError("no module named gtsam")
+
+    monkeypatch.setattr(cmd_agent, "run", broken_import)
+    with pytest.raises(ImportError, match="no module named gtsam"):
+        main(["agent", "--robot", "1"])

@@ -168,6 +168,15 @@ def test_backscatter_lights_a_black_floor_and_murky_water_more():
     assert 5 < veils[0] < veils[1]
 
 
+def test_water_too_murky_to_see_the_floor_in_is_refused_not_rendered_as_nan():
+    """At the model's darkest water the lamps' light is e^-134 of itself by the time it
+    is back: the veil over it overflowed float32 and every frame came out black."""
+    water = ["camera.water.c_per_m=20", "camera.water.b_per_m=20"]
+    with pytest.raises(MissionError, match="camera.water: .* the floor cannot be seen"):
+        realistic_camera(*water)
+    realistic_camera(name="murky")  # the murkiest shipped water is seen
+
+
 def test_motion_blur_smears_along_the_track_only():
     scene = np.zeros((700, 700), np.float32)
     scene[350, 350] = 255

@@ -94,6 +94,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return exc.exit_code
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
+    except ImportError as exc:
+        # an interrupt while an extension (gtsam) initialises comes out as its ImportError
+        if isinstance(exc.__cause__, KeyboardInterrupt):
+            return EXIT_INTERRUPTED
+        raise
 
 
 if __name__ == "__main__":

@@ -75,6 +75,7 @@ def write_report(path: Path, mission: Mission, metrics: dict) -> None:
         )
     for robot in metrics.get("robots_without_outputs", []):
         lines.append(f"| {robot} | its agent left no outputs (it exited early) | - | - | - |")
+    lines += _bridging_warnings(metrics)
     lines += [
         "",
         "## Exchange",
@@ -99,6 +100,23 @@ def write_report(path: Path, mission: Mission, metrics: dict) -> None:
         "",
     ]
     path.write_text("\n".join(lines), encoding="utf-8")
+
+
+BRIDGED_WARNING_SHARE = 0.5  # of a robot's own steps bridged: its chain is mostly guessed
+
+
+def _bridging_warnings(metrics: dict) -> list[str]:
+    """A line for each robot whose own steps were mostly bridged: registration trusted
+    too few of them (too little overlap or texture), so its chain is guessed."""
+    shares = metrics.get("bridged_share", {})
+    lines = [
+        f"- **robot {robot}: {share:.0%} of its own steps bridged** (no registration "
+        "trusted, the motion guessed): too little overlap or texture between its frames "
+        "(the camera's frame_px, the path's speed, the scene)"
+        for robot, share in shares.items()
+        if share is not None and share > BRIDGED_WARNING_SHARE
+    ]
+    return ["", "Warnings:", "", *lines] if lines else []
 
 
 def _false_edges(metrics: dict) -> str:

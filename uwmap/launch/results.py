@@ -117,6 +117,13 @@ def _told(held: dict[str, dict], robot: str) -> int:
     return sum(h["edges_confirmed_by"].get(robot, 0) for r, h in held.items() if r != robot)
 
 
+def _bridged_share(counters: dict) -> float | None:
+    """Of a robot's own steps, the share bridged (no registration trusted: the motion is
+    guessed); None before two frames."""
+    steps = counters.get("frames", 0) - 1
+    return None if steps < 1 else min(1.0, counters.get("bridge_edges", 0) / steps)
+
+
 def evaluate_run(mission: Mission, out_dir: Path) -> dict:
     """Evaluate every robot's final map in the run folder ``out_dir`` against the truth
     the source wrote there, and write the run's metrics, report and pictures. The same
@@ -173,6 +180,7 @@ def evaluate_run(mission: Mission, out_dir: Path) -> dict:
         "mission_ended": clock.get("ended"),
         "error_over_time": team_errors_over_time(histories, truth, mission.clock.step_s),
         "per_robot": {str(robot): maps[robot].as_dict() for robot in present},
+        "bridged_share": {str(r): _bridged_share(c) for r, c in counters.items()},
     }
     (out_dir / METRICS_FILE).write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     title = f"{mission.name}, strategy {mission.strategy.name}"

@@ -23,6 +23,9 @@ GRID = 33  # the light is smooth: computed on GRID x GRID rays (edges included),
 VEIL_SAMPLES = 192  # along each ray, log-spaced from the port to VEIL_REACH altitudes
 PORT_M = 0.05  # the veil starts at the camera's port; a lamp is no closer than this
 VEIL_REACH = 8.0  # nominal altitudes
+# the lamps' light on the floor below, at least (a floor any darker is not seen, and the
+# veil, relative to it, overflows float32)
+MIN_REFERENCE = 1e-12
 
 
 def beam_pattern(lamp: LampConfig, cos_off_axis: np.ndarray) -> np.ndarray:
@@ -74,7 +77,13 @@ class Optics:
         if self.lamps:
             below = self._direct(self.altitude_m, np.eye(3), np.array([[0.0, 0.0, 1.0]]))
             self.reference = float(below[0])
-            if not self.reference > 0:
+            if not self.reference > MIN_REFERENCE:
+                if self.c * self.altitude_m > 10.0:  # the water, not the lamps' aim
+                    raise MissionError(
+                        f"camera.water: light from the lamps to the floor and back "
+                        f"({2 * self.altitude_m:.3g} m at c = {self.c:g} per m) is "
+                        f"{self.reference:.1e} of what it was: the floor cannot be seen"
+                    )
                 raise MissionError("camera.lamps: they do not light the floor below the camera")
         self.veil_table: np.ndarray | None = None
         if water is not None and water.backscatter > 0 and self.b > 0:
