@@ -193,3 +193,14 @@ def test_a_robot_whose_steps_were_mostly_bridged_is_warned_of_in_the_report() ->
     assert len([line for line in lines if "robot" in line]) == 1
     assert "robot 2: 100% of its own steps bridged" in "\n".join(lines)
     assert _bridging_warnings({"bridged_share": {"1": 0.0}}) == []
+    from uwmap.launch.report import summary_line
+
+    metrics = {
+        "strategy": "multi",
+        "position_error_px": {"mean": 300.0},
+        "heading_error_rad": {"mean": 0.5},
+        "inter_robot_edges": 0,
+        "realtime_factor": 20.0,
+        "bridged_share": {"1": 0.9, "2": 0.95},
+    }
+    assert summary_line(metrics).endswith("; robots 1, 2 bridged most steps (see the report)")

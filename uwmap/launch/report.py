@@ -134,8 +134,12 @@ def summary_line(metrics: dict) -> str:
     mean = "n/a" if position["mean"] is None else f"{position['mean']:.2f}"
     heading = metrics["heading_error_rad"]["mean"]
     heading_text = "n/a" if heading is None else f"{heading:.3f}"
+    bridged = [r for r, share in metrics.get("bridged_share", {}).items()
+               if share is not None and share > BRIDGED_WARNING_SHARE]  # fmt: skip
+    which = ("robot " if len(bridged) == 1 else "robots ") + ", ".join(bridged)
+    warning = f"; {which} bridged most steps (see the report)" if bridged else ""
     return (
         f"{metrics['strategy']}: mean position error {mean} px, heading {heading_text} rad, "
         f"{metrics['inter_robot_edges']} inter-robot edges, "
-        f"{metrics['realtime_factor']:.1f}x real time"
+        f"{metrics['realtime_factor']:.1f}x real time{warning}"
     )
