@@ -74,6 +74,9 @@ def test_compose_up_runs_the_default_mission_as_uwmap_run_does(engine, tmp_path)
         "UWMAP_VIEWER_PORT": "0",
         "UWMAP_VIEWER_GRPC_PORT": "0",
         "RUN": "default",
+        # docker-compose v1 gives the engine 60 s an answer; a loaded 2-core machine's
+        # engine took longer to create a container (the test failed, not the stack)
+        "COMPOSE_HTTP_TIMEOUT": os.environ.get("COMPOSE_HTTP_TIMEOUT", "600"),
     }
     compose = [*_compose_command(), "--project-name", project, "--project-directory", str(ROOT)]
     compose += ["--file", str(ROOT / "docker-compose.yml")]
