@@ -40,6 +40,9 @@ def test_every_robot_maps_the_others(tmp_path, topology: str) -> None:
             assert held[robot][other] >= min(held[other][other], 10) > 0, (robot, other, held)
     metrics = json.loads((out / METRICS_FILE).read_text())
     assert metrics["images_sent"] > 0
+    # each image counted once: on the shared channel every peer hears it (images_useful
+    # counts receptions)
+    assert metrics["images_sent_useful"] <= metrics["images_sent"]
     if topology == "hub":  # the shared channel's first edges come later (60 in 513 steps)
         assert metrics["inter_robot_edges"] > 0
     assert metrics["link"]["over_capacity_steps"] == 0

@@ -83,7 +83,8 @@ def write_report(path: Path, mission: Mission, metrics: dict) -> None:
         f"- inter-robot edges: {metrics['inter_robot_edges']}{_false_edges(metrics)}",
         f"- bytes the agents sent: {metrics['bytes_sent']} (headers, acks and resends in; "
         f"{_number(metrics['inter_robot_edges_per_kb'], 3)} inter-robot edges per kB)",
-        f"- images sent: {metrics['images_sent']}, images that produced an edge: "
+        f"- images sent: {metrics['images_sent']}, of which produced an edge: "
+        f"{metrics.get('images_sent_useful', 'n/a')}; receptions that produced an edge: "
         f"{metrics['images_useful']}",
         f"- bytes per channel per step: mean {_number(link['mean_bytes_per_channel_step'], 1)}, "
         f"max {link['max_bytes_per_channel_step']}, capacity "

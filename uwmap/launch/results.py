@@ -168,7 +168,10 @@ def evaluate_run(mission: Mission, out_dir: Path) -> dict:
         # what the channels carried: fragments, per-frame overhead, every hop
         "link_airtime_bytes": int(link.sent_bytes.sum()),
         "images_sent": sum(c.get("images_sent", 0) for c in counters.values()),
+        # receptions that produced an edge (on a shared channel one image is heard by all)
         "images_useful": sum(c.get("images_useful", 0) for c in counters.values()),
+        # images sent, each counted once, that some inter-robot edge uses
+        "images_sent_useful": sum(c.get("images_sent_useful", 0) for c in counters.values()),
         "graph_completeness": graph_completeness(counters),
         "recovery_bytes": sum(c.get("recovery_bytes", 0) for c in counters.values()),
         "resent_msgs": sum(c.get("resent_msgs", 0) for c in counters.values()),
