@@ -288,7 +288,7 @@ def test_the_dvl_reads_the_altitude_within_its_noise_and_the_compass_the_heading
 
 def test_the_flown_footprints_are_checked_against_the_scene():
     mission = small_mission(altitude_std_m=3.0, altitude_tau_steps=2)
-    with pytest.raises(MissionError, match="flown path"):
+    with pytest.raises(MissionError, match="flown path .* footprint reaches x .* roll .* deg"):
         World.from_mission(mission, np.zeros((3312, 4416), np.uint8))
 
 

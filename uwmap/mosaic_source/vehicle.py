@@ -158,8 +158,11 @@ def check_flight_inside(
         seen = homography @ corners
         xs, ys = seen[0] / seen[2], seen[1] / seen[2]
         if xs.min() < 0 or ys.min() < 0 or xs.max() > width_px - 1 or ys.max() > height_px - 1:
+            roll, pitch = np.degrees((path.roll_rad[vertex], path.pitch_rad[vertex]))
             raise MissionError(
                 f"robot {path.robot}: the flown path (vehicle wander) leaves the {width_px}x"
-                f"{height_px} px scene at frame {vertex} (centre {pose.x_px:.0f}, "
-                f"{pose.y_px:.0f}, scale {pose.scale:.2f})"
+                f"{height_px} px scene at frame {vertex}: its footprint reaches x "
+                f"{xs.min():.0f} to {xs.max():.0f}, y {ys.min():.0f} to {ys.max():.0f} (centre "
+                f"{pose.x_px:.0f}, {pose.y_px:.0f}, scale {pose.scale:.2f}, roll {roll:.1f} "
+                f"deg, pitch {pitch:.1f} deg)"
             )
