@@ -183,16 +183,18 @@ def test_the_history_snapshots_every_nth_step(tmp_path) -> None:
 def test_a_robot_whose_steps_were_mostly_bridged_is_warned_of_in_the_report() -> None:
     """No registration trusted (frames too small, or a featureless floor): the chain is
     guessed, and the report says so instead of showing only a large error."""
-    from uwmap.launch.report import _bridging_warnings
+    from uwmap.launch.report import _robot_warnings
     from uwmap.launch.results import _bridged_share
 
     assert _bridged_share({"frames": 381, "bridge_edges": 380}) == 1.0
     assert _bridged_share({"frames": 100, "bridge_edges": 3}) == pytest.approx(3 / 99)
     assert _bridged_share({"frames": 1, "bridge_edges": 0}) is None
-    lines = _bridging_warnings({"bridged_share": {"1": 0.03, "2": 1.0, "3": None}})
+    lines = _robot_warnings({"bridged_share": {"1": 0.03, "2": 1.0, "3": None}})
     assert len([line for line in lines if "robot" in line]) == 1
     assert "robot 2: 100% of its own steps bridged" in "\n".join(lines)
-    assert _bridging_warnings({"bridged_share": {"1": 0.0}}) == []
+    assert _robot_warnings({"bridged_share": {"1": 0.0}}) == []
+    missed = _robot_warnings({"bridged_share": {}, "frames_missed": {"1": 0, "4": 188}})
+    assert len(missed) == 4 and "robot 4 missed 188 of its frames" in missed[-1]
     from uwmap.launch.report import summary_line
 
     metrics = {

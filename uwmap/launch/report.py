@@ -75,7 +75,7 @@ def write_report(path: Path, mission: Mission, metrics: dict) -> None:
         )
     for robot in metrics.get("robots_without_outputs", []):
         lines.append(f"| {robot} | its agent left no outputs (it exited early) | - | - | - |")
-    lines += _bridging_warnings(metrics)
+    lines += _robot_warnings(metrics)
     lines += [
         "",
         "## Exchange",
@@ -106,9 +106,10 @@ def write_report(path: Path, mission: Mission, metrics: dict) -> None:
 BRIDGED_WARNING_SHARE = 0.5  # of a robot's own steps bridged: its chain is mostly guessed
 
 
-def _bridging_warnings(metrics: dict) -> list[str]:
-    """A line for each robot whose own steps were mostly bridged: registration trusted
-    too few of them (too little overlap or texture), so its chain is guessed."""
+def _robot_warnings(metrics: dict) -> list[str]:
+    """A line for each robot whose own steps were mostly bridged (registration trusted
+    too few of them: too little overlap or texture, so its chain is guessed), and for each
+    that missed frames."""
     shares = metrics.get("bridged_share", {})
     lines = [
         f"- **robot {robot}: {share:.0%} of its own steps bridged** (no registration "
@@ -117,6 +118,12 @@ def _bridging_warnings(metrics: dict) -> list[str]:
         for robot, share in shares.items()
         if share is not None and share > BRIDGED_WARNING_SHARE
     ]
+    for robot, missed in metrics.get("frames_missed", {}).items():
+        if missed:
+            lines.append(
+                f"- **robot {robot} missed {missed} of its frames** (its agent fell behind "
+                "the clock: in realtime, a lower clock.realtime_speedup)"
+            )
     return ["", "Warnings:", "", *lines] if lines else []
 
 

@@ -184,6 +184,11 @@ def evaluate_run(mission: Mission, out_dir: Path) -> dict:
         "error_over_time": team_errors_over_time(histories, truth, mission.clock.step_s),
         "per_robot": {str(robot): maps[robot].as_dict() for robot in present},
         "bridged_share": {str(r): _bridged_share(c) for r, c in counters.items()},
+        # frames the source published that the agent never took (realtime: it fell behind)
+        "frames_missed": {
+            str(r): max(0, sum(1 for owner, _ in truth if owner == r) - c.get("frames", 0))
+            for r, c in counters.items()
+        },
     }
     (out_dir / METRICS_FILE).write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     title = f"{mission.name}, strategy {mission.strategy.name}"
