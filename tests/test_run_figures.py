@@ -206,3 +206,5 @@ def test_a_robot_whose_steps_were_mostly_bridged_is_warned_of_in_the_report() ->
         "bridged_share": {"1": 0.9, "2": 0.95},
     }
     assert summary_line(metrics).endswith("; robots 1, 2 bridged most steps (see the report)")
+    metrics["frames_missed"] = {"1": 0, "2": 5}
+    assert summary_line(metrics).endswith("; robot 2 missed frames (see the report)")

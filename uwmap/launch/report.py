@@ -136,6 +136,10 @@ def _false_edges(metrics: dict) -> str:
     return f", {false['count']} of {false['total']} false (off the truth by > {limit} px)"
 
 
+def _robots(ids: list[str]) -> str:
+    return ("robot " if len(ids) == 1 else "robots ") + ", ".join(ids)
+
+
 def summary_line(metrics: dict) -> str:
     """One line of a run's figures, as ``uwmap run`` and ``uwmap experiment`` print them."""
     position = metrics["position_error_px"]
@@ -144,8 +148,12 @@ def summary_line(metrics: dict) -> str:
     heading_text = "n/a" if heading is None else f"{heading:.3f}"
     bridged = [r for r, share in metrics.get("bridged_share", {}).items()
                if share is not None and share > BRIDGED_WARNING_SHARE]  # fmt: skip
-    which = ("robot " if len(bridged) == 1 else "robots ") + ", ".join(bridged)
-    warning = f"; {which} bridged most steps (see the report)" if bridged else ""
+    missed = [r for r, n in metrics.get("frames_missed", {}).items() if n]
+    warning = "".join(
+        f"; {_robots(robots)} {what} (see the report)"
+        for robots, what in ((bridged, "bridged most steps"), (missed, "missed frames"))
+        if robots
+    )
     return (
         f"{metrics['strategy']}: mean position error {mean} px, heading {heading_text} rad, "
         f"{metrics['inter_robot_edges']} inter-robot edges, "
