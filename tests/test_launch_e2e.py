@@ -125,6 +125,29 @@ def test_children_we_stop_are_not_reported_as_failed(tmp_path):
     assert other.failed() is None
 
 
+def test_a_child_that_finds_the_mission_bad_stops_the_run_with_its_error_not_restarts(
+    tmp_path,
+):
+    """Exit 2 is a bad mission or flag (found as the child starts): starting that agent
+    again would fail the same way, so the run stops with the child's own line, as exit 2."""
+    import sys
+
+    from uwmap.common.errors import EXIT_USAGE, UsageError
+    from uwmap.launch.children import ProcessGroup
+    from uwmap.launch.run import AGENT_CHILD_PREFIX, _check_children
+
+    group = ProcessGroup(tmp_path)
+    group.start("sleeper", [sys.executable, "-c", "import time; time.sleep(60)"])
+    says = "import sys; print('uwmap agent: error: link.team_key_file: too short'); sys.exit(2)"
+    group.start(f"{AGENT_CHILD_PREFIX}1", [sys.executable, "-c", says])
+    assert group.wait({f"{AGENT_CHILD_PREFIX}1"}, 30) is False
+    with pytest.raises(UsageError, match="agent.*1: link.team_key_file: too short") as error:
+        _check_children(group, started=True)
+    assert error.value.exit_code == EXIT_USAGE
+    assert len(group.children) == 2 and group.children[1].restarts == 0  # not started again
+    assert group.children[0].returncode is not None  # the others are stopped
+
+
 def test_a_terminated_run_stops_its_children(tmp_path):
     """SIGTERM to ``uwmap run`` stops the processes it started (they run in sessions of
     their own, so nothing else would)."""

@@ -31,7 +31,7 @@ from uwmap.common.access import (
     write_private,
 )
 from uwmap.common.connection import ConnectionOptions, free_tcp_port
-from uwmap.common.errors import UwmapError, WaitTimeout, WireError
+from uwmap.common.errors import EXIT_USAGE, UsageError, UwmapError, WaitTimeout, WireError
 from uwmap.common.keys import MissionKeys, waited_processes
 from uwmap.common.run_layout import access_dir, input_log_file, logs_dir, mission_file, robot_dir
 from uwmap.common.session import open_session
@@ -339,16 +339,30 @@ class MissionRecord:
                 return ticks
 
 
+def _error_of(log_tail: str) -> str:
+    """The one-line error a child printed last (``uwmap <command>: error: ...``)."""
+    for line in reversed(log_tail.splitlines()):
+        if ": error: " in line:
+            return line.split(": error: ", 1)[1].strip()
+    return f"exited with code {EXIT_USAGE} (a bad argument or mission)"
+
+
 def _check_children(group: ProcessGroup, *, started: bool = False) -> None:
     """Raise (stopping every child) if one failed. A dead agent is started again with the
     same command (it resumes from its input log; the lockstep clock waits for it), up to
     ``group.agent_restarts`` times; after that, once the mission has ``started``, its
     failure is reported and the others go on without it, as the source does (in either
-    ``clock.team``); the evaluation names its robot if it left no outputs."""
+    ``clock.team``); the evaluation names its robot if it left no outputs. A child that
+    exits 2 (a bad mission or flag, which it finds only as it starts: a path its vehicle's
+    wander takes out of the scene, say) is not started again: the run stops with its
+    error, as exit 2."""
     while (failed := group.failed()) is not None:
         tail = ProcessGroup.tail(failed)
         print(f"\n--- last lines of {failed.name} ({failed.log_path}) ---\n{tail}", file=sys.stderr)
         is_agent = failed.name.startswith(AGENT_CHILD_PREFIX)
+        if failed.returncode == EXIT_USAGE:  # a bad mission or flag: it would fail again
+            group.stop()
+            raise UsageError(f"{failed.name}: {_error_of(tail)}")
         if is_agent and failed.restarts < group.agent_restarts:
             print(
                 f"uwmap run: {failed.name} exited with code {failed.returncode}; restarting "
