@@ -106,24 +106,29 @@ def write_report(path: Path, mission: Mission, metrics: dict) -> None:
 BRIDGED_WARNING_SHARE = 0.5  # of a robot's own steps bridged: its chain is mostly guessed
 
 
+def _warned_robots(metrics: dict) -> tuple[list[str], list[str]]:
+    """The robots whose own steps were mostly bridged (registration trusted too few of
+    them: too little overlap or texture, so the chain is guessed), and those that missed
+    frames."""
+    bridged = [r for r, share in metrics.get("bridged_share", {}).items()
+               if share is not None and share > BRIDGED_WARNING_SHARE]  # fmt: skip
+    missed = [r for r, n in metrics.get("frames_missed", {}).items() if n]
+    return bridged, missed
+
+
 def _robot_warnings(metrics: dict) -> list[str]:
-    """A line for each robot whose own steps were mostly bridged (registration trusted
-    too few of them: too little overlap or texture, so its chain is guessed), and for each
-    that missed frames."""
-    shares = metrics.get("bridged_share", {})
+    """The report's line for each robot ``_warned_robots`` names."""
+    bridged, missed = _warned_robots(metrics)
     lines = [
-        f"- **robot {robot}: {share:.0%} of its own steps bridged** (no registration "
-        "trusted, the motion guessed): too little overlap or texture between its frames "
-        "(the camera's frame_px, the path's speed, the scene)"
-        for robot, share in shares.items()
-        if share is not None and share > BRIDGED_WARNING_SHARE
+        f"- **robot {r}: {metrics['bridged_share'][r]:.0%} of its own steps bridged** (no "
+        "registration trusted, the motion guessed): too little overlap or texture between "
+        "its frames (the camera's frame_px, the path's speed, the scene)"
+        for r in bridged
+    ] + [
+        f"- **robot {r} missed {metrics['frames_missed'][r]} of its frames** (its agent fell "
+        "behind the clock: in realtime, a lower clock.realtime_speedup)"
+        for r in missed
     ]
-    for robot, missed in metrics.get("frames_missed", {}).items():
-        if missed:
-            lines.append(
-                f"- **robot {robot} missed {missed} of its frames** (its agent fell behind "
-                "the clock: in realtime, a lower clock.realtime_speedup)"
-            )
     return ["", "Warnings:", "", *lines] if lines else []
 
 
@@ -146,9 +151,7 @@ def summary_line(metrics: dict) -> str:
     mean = "n/a" if position["mean"] is None else f"{position['mean']:.2f}"
     heading = metrics["heading_error_rad"]["mean"]
     heading_text = "n/a" if heading is None else f"{heading:.3f}"
-    bridged = [r for r, share in metrics.get("bridged_share", {}).items()
-               if share is not None and share > BRIDGED_WARNING_SHARE]  # fmt: skip
-    missed = [r for r, n in metrics.get("frames_missed", {}).items() if n]
+    bridged, missed = _warned_robots(metrics)
     warning = "".join(
         f"; {_robots(robots)} {what} (see the report)"
         for robots, what in ((bridged, "bridged most steps"), (missed, "missed frames"))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -151,6 +152,7 @@ def evaluate_run(mission: Mission, out_dir: Path) -> dict:
     graphs = [read_g2o_edges(robot_dir(out_dir, r) / GRAPH_FILE) for r in present]
     histories = {r: h for r in present if (h := load_history(out_dir, r)) is not None}
     inter_robot = sum(c.get("inter_robot_edges_found", 0) for c in counters.values())
+    published = Counter(owner for owner, _ in truth)  # frames the source published, per robot
     metrics = {
         "strategy": mission.strategy.name,
         "robots": len(mission.robots),
@@ -186,8 +188,7 @@ def evaluate_run(mission: Mission, out_dir: Path) -> dict:
         "bridged_share": {str(r): _bridged_share(c) for r, c in counters.items()},
         # frames the source published that the agent never took (realtime: it fell behind)
         "frames_missed": {
-            str(r): max(0, sum(1 for owner, _ in truth if owner == r) - c.get("frames", 0))
-            for r, c in counters.items()
+            str(r): max(0, published[r] - c.get("frames", 0)) for r, c in counters.items()
         },
     }
     (out_dir / METRICS_FILE).write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")

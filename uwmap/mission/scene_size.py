@@ -6,9 +6,13 @@ from __future__ import annotations
 
 import functools
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from uwmap.common.errors import MissionError
 from uwmap.mission.model import SceneConfig
+
+if TYPE_CHECKING:
+    import numpy as np  # imported where it decodes: the mission package stays light
 
 
 def scene_size_px(scene: SceneConfig) -> tuple[int, int]:
@@ -37,14 +41,21 @@ def _photo_size(path: str, stamp: int) -> tuple[int, int]:
             return tuple(int(v) for v in header.size)  # type: ignore[return-value]
     except Exception:  # Pillow's many refusals: let OpenCV, the source's reader, decide
         pass
+    image = decode_grey(Path(path), MissionError)
+    return int(image.shape[1]), int(image.shape[0])
+
+
+def decode_grey(path: Path, error: type[MissionError]) -> np.ndarray:
+    """A scene photo decoded to grey uint8 by OpenCV, as the source reads it; ``error``
+    (a ``MissionError``) naming the file if it cannot be read or decoded."""
     import cv2
     import numpy as np
 
     try:
         data = np.fromfile(path, dtype=np.uint8)
     except OSError as exc:
-        raise MissionError(f"scene file {path}: cannot read: {exc.strerror}") from None
+        raise error(f"scene file {path}: cannot read: {exc.strerror}") from None
     image = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
     if image is None:
-        raise MissionError(f"scene file {path}: not a readable PNG, JPEG or TIFF image")
-    return int(image.shape[1]), int(image.shape[0])
+        raise error(f"scene file {path}: not a readable PNG, JPEG or TIFF image")
+    return image

@@ -14,10 +14,10 @@ import os
 import tempfile
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from uwmap.mission.model import SceneConfig
+from uwmap.mission.scene_size import decode_grey
 from uwmap.mosaic_source.scene import GENERATOR_VERSION, SceneError, generate_scene
 
 
@@ -65,13 +65,7 @@ def read_scene_file(path: str | Path, *, min_width_px: int, min_height_px: int) 
     path = Path(path).expanduser()
     if not path.is_file():
         raise SceneError(f"scene file {path}: no such file")
-    try:
-        data = np.fromfile(path, dtype=np.uint8)
-    except OSError as exc:
-        raise SceneError(f"scene file {path}: cannot read: {exc.strerror}") from None
-    image = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
-    if image is None:
-        raise SceneError(f"scene file {path}: not a readable PNG, JPEG or TIFF image")
+    image = decode_grey(path, SceneError)
     height, width = image.shape
     if width < min_width_px or height < min_height_px:
         raise SceneError(

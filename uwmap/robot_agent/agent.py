@@ -612,7 +612,7 @@ class RobotAgent:
                 thetas.append(theta + carried)
                 depths.append(len(step_vars))
         n = len(thetas)
-        offsets = np.array([wrap_angle(t - thetas[0]) for t in thetas])
+        offsets = wrap_angle(np.array(thetas) - thetas[0])
         theta = wrap_angle(thetas[0] + float(offsets.mean()))
         # the mean's share of each odometry step: the readings carried across it, over n
         shares = [sum(d > j for d in depths) / n for j in range(len(step_vars))]
