@@ -15,6 +15,7 @@ from uwmap.common.vertex import VertexRef
 from uwmap.common.wire import Envelope
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.agent import RobotAgent
+from uwmap.robot_agent.messages import UpdateMessage
 from uwmap.robot_agent.registration import Registration
 from uwmap.robot_agent.strategy import NearestToPeer, NoExchange
 
@@ -599,3 +600,42 @@ def test_an_image_too_long_for_the_link_goes_at_half_its_sides_or_not_at_all():
     outbox.max_message_bytes = len(half) - 1
     assert agent._image_that_fits(2, 1) is None and agent._image_that_fits(2, 2) is None
     assert agent.state.counters.images_too_long == 2
+
+
+def test_a_large_teams_peer_is_told_every_fourth_vertex_with_the_loops_in_the_poses():
+    world = DriftingWorld()
+    path = _two_lanes(20)
+    agent = _robot_1_of_two(world, path, 600.0, chain_every=4)
+    told: list[UpdateMessage] = []
+    queue_graph = agent.state.outbox.queue_graph
+
+    def spy(message, peers=None, facts=()):
+        decoded = agent.codec.decode(message)
+        if isinstance(decoded, UpdateMessage):
+            told.append(decoded)
+            graph = agent.state.graph
+            a, b = (gtsam.Pose2(*graph.estimate(r)) for r in (decoded.from_ref, decoded.to_ref))
+            dx, dy, rotation, _, _ = decoded.similarity()  # the estimate, loops and all
+            assert np.allclose((dx, dy, rotation), P.pose_array(a.between(b)), atol=1e-2)
+        return queue_graph(message, peers, facts=facts)
+
+    agent.state.outbox.queue_graph = spy
+    for k, pose in enumerate(path):
+        agent.step(k, frame=(k, float(k), world.frame(pose)), received=[], backlog=None)
+    counters = agent.state.counters
+    assert counters.found_edges["loop"] > 0
+    assert counters.loops_in_told_poses == counters.found_edges["loop"]  # none went as edges
+    keys = sorted(agent.state.chains[2].keys)
+    assert keys == list(range(0, len(path), 4))
+    assert [(u.from_ref.vertex, u.to_ref.vertex) for u in told] == list(zip(keys, keys[1:]))
+
+
+def test_a_small_teams_peer_is_told_every_vertex_and_every_loop():
+    world = DriftingWorld()
+    path = _two_lanes(20)
+    agent = _robot_1_of_two(world, path, 600.0)
+    for k, pose in enumerate(path):
+        agent.step(k, frame=(k, float(k), world.frame(pose)), received=[], backlog=None)
+    assert agent.state.counters.found_edges["loop"] > 0
+    assert agent.state.counters.loops_in_told_poses == 0
+    assert sorted(agent.state.chains[2].keys) == list(range(len(path)))

@@ -426,11 +426,24 @@ class StrategyConfig(_Section):
         "of a vertex it holds that moved far since it was told, 35 B) or a revision (a told "
         "segment with the own estimate now for its mean, 39-43 B); auto: on with gain",
     )
+    chain_every: int | Literal["auto"] = Field(
+        "auto",
+        description="peers are told the own trajectory at every this-many-th vertex (and "
+        "at each vertex an edge or an image names), the own loops then carried in the told "
+        "poses instead of sent; what a peer holds of each robot grows with these keys, not "
+        "with every frame; auto: 1 for teams of up to 8 robots, 4 for larger ones",
+    )
     image_encoding: Literal["full", "lean"] = Field(
         "lean",
         description="images as whole JPEG files (full), or without the JPEG header that the "
         "receiver rebuilds from the frame size and quality (lean: 330 B less per image)",
     )
+
+    @model_validator(mode="after")
+    def _chain_every_counts(self) -> StrategyConfig:
+        if self.chain_every != "auto" and not 1 <= self.chain_every <= 10_000:
+            raise ValueError(f"chain_every {self.chain_every}: a count of vertices, 1 or more")
+        return self
 
 
 class RegistrationConfig(_Section):

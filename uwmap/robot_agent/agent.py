@@ -97,6 +97,7 @@ class RobotAgent:
         team_key: bytes | None = None,
         broadcast: bool = False,
         corrections: bool = False,
+        chain_every: int = 1,
         prepare: PrepareFn | None = None,
         register: RegisterFn | None = None,
     ) -> None:
@@ -123,6 +124,10 @@ class RobotAgent:
         self.compass_sigma_rad = compass_sigma_rad  # None: no compass, or none to trust
         self.compass_thetas: dict[int, float] = {}  # own vertex -> its compass heading
         self.corrections = corrections  # anchors and revisions to slow links' peers
+        # peers are told the own trajectory at every this-many-th vertex (and where an edge
+        # or an image needs it), the own loops carried in the told poses, not sent: what a
+        # peer holds of each robot then grows as its keys, not as its frames (large teams)
+        self.chain_every = max(1, int(chain_every))
         self.state = AgentState(
             robot=robot,
             peers=peers,
@@ -282,7 +287,7 @@ class RobotAgent:
         s.update_bytes_per_step += UPDATE_RATE_MEMORY * (made - s.update_bytes_per_step)
         if s.strategy.sends_updates:
             for peer in s.peers:
-                if self._link_keeps_up(peer):
+                if self._link_keeps_up(peer) and self._chain_due(peer):
                     self._tell_chain(peer, s.last_backbone_vertex)
                 self._send_deferred(peer)
                 self._send_correction(peer)
@@ -292,6 +297,9 @@ class RobotAgent:
         own vertices; a loop waits (``deferred``) while a peer's link does not keep up,
         an inter-robot edge (what the link bought) never does."""
         s = self.state
+        if edge.kind == "loop" and self.chain_every > 1:
+            s.counters.loops_in_told_poses += 1  # the told poses carry what it corrected
+            return
         for peer in s.peers:
             if edge.kind == "inter_robot" or self._link_keeps_up(peer):
                 self._queue_edge(peer, edge, message)
@@ -388,7 +396,7 @@ class RobotAgent:
         # tells the peer what they corrected. While none wait, the peer gets them as edges,
         # and an estimate's mean would count them twice (under the chain's covariance).
         estimate = None
-        if s.deferred[peer]:
+        if s.deferred[peer] or self.chain_every > 1:
             estimate = lambda v: s.graph.estimate(VertexRef(s.robot, v))  # noqa: E731
         update = s.chains[peer].update_to(
             vertex, s.backbone, reference_scale=scale, estimate=estimate
@@ -404,6 +412,15 @@ class RobotAgent:
             told = s.graph.estimate(VertexRef(s.robot, vertex))
             s.anchor_ledgers[peer].note_told(vertex, told)
         self._tell_heading(peer, vertex)
+
+    def _chain_due(self, peer: int) -> bool:
+        """Whether ``peer`` is to be told the own newest vertex now: at every vertex, or
+        with ``chain_every`` at every that-many-th from its newest key, and at the last."""
+        s = self.state
+        newest = s.last_backbone_vertex
+        if self.chain_every == 1 or newest - s.chains[peer].newest_key >= self.chain_every:
+            return True
+        return self.last_frame_step is not None and s.step >= self.last_frame_step
 
     def _link_keeps_up(self, peer: int) -> bool:
         """Whether ``peer``'s link carries the own edges one by one: it does if its graph

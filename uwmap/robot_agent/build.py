@@ -46,6 +46,11 @@ REFERENCE_RATE_BPS = 4800.0  # the seed paper's link: below it, the lean Updates
 # slower links get images at half their sides: a whole lean frame would take over 20 steps
 # of the image share of a channel there
 HALF_IMAGE_BELOW_BPS = 1200.0
+# Beyond this many robots an agent holding every vertex of every peer outgrows its memory
+# (16 robots over 1,000 steps: 500-590 MB an agent, docs/results.md): peers are told the
+# trajectory at every LARGE_TEAM_CHAIN-th vertex
+LARGE_TEAM = 8
+LARGE_TEAM_CHAIN = 4
 
 
 def _lean_on_slow_link(mission: Mission, choice: str, lean: str, below_bps: float) -> bool:
@@ -68,6 +73,15 @@ def sends_corrections(mission: Mission) -> bool:
     if mission.strategy.corrections == "auto":
         return mission.strategy.name == "gain"
     return mission.strategy.corrections == "on"
+
+
+def chain_every(mission: Mission) -> int:
+    """Every how many own vertices a peer is told the trajectory (``strategy.chain_every``;
+    auto: every vertex in a team of up to ``LARGE_TEAM`` robots, else ``LARGE_TEAM_CHAIN``)."""
+    every = mission.strategy.chain_every
+    if every == "auto":
+        return 1 if len(mission.robots) <= LARGE_TEAM else LARGE_TEAM_CHAIN
+    return int(every)
 
 
 def half_images(mission: Mission) -> bool:
@@ -144,6 +158,7 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         team_key=team_key(mission),
         broadcast=mission.link.topology == "shared",  # one transmission reaches every peer
         corrections=sends_corrections(mission),
+        chain_every=chain_every(mission),
         **registration,  # type: ignore[arg-type]
     )
 

@@ -90,6 +90,7 @@ class PeerChain:
         self.robot = robot
         self.keep_segments = keep_segments  # for revisions (``corrections``)
         self.keys: set[int] = {0}  # placed by the Start
+        self.newest_key = 0
         self.heading_vertex: int | None = None  # the last key whose compass heading it got
         self.last_chain: list[Edge] = []  # the backbone edges of the last Update made
         # what it was told of each key's parent segment: key -> (key before, the Update's
@@ -123,6 +124,7 @@ class PeerChain:
             current = link[0].from_ref.vertex
         chain.reverse()
         self.keys.add(vertex)
+        self.newest_key = max(self.newest_key, vertex)
         self.last_chain = [edge for edge, _ in chain]
         estimated = None
         if estimate is not None and len(chain) > 1:

@@ -169,6 +169,7 @@ def counters_of(agent: RobotAgent) -> dict:
         "headings_received": c.headings_received,
         "headings_in_graph": g.headings,
         "updates_deferred": c.updates_deferred,
+        "loops_in_told_poses": c.loops_in_told_poses,
         "anchors_sent": c.anchors_sent,
         "revisions_sent": c.revisions_sent,
         "corrections_unsent": c.corrections_unsent,
