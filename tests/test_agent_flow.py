@@ -627,7 +627,8 @@ def test_a_large_teams_peer_is_told_every_fourth_vertex_with_the_loops_in_the_po
     assert counters.loops_in_told_poses == counters.found_edges["loop"]  # none went as edges
     keys = sorted(agent.state.chains[2].keys)
     assert keys == list(range(0, len(path), 4))
-    assert [(u.from_ref.vertex, u.to_ref.vertex) for u in told] == list(zip(keys, keys[1:]))
+    segments = list(zip(keys[:-1], keys[1:], strict=True))
+    assert [(u.from_ref.vertex, u.to_ref.vertex) for u in told] == segments
 
 
 def test_a_small_teams_peer_is_told_every_vertex_and_every_loop():
