@@ -40,6 +40,29 @@ def test_chain_with_a_loop_reaches_the_least_squares_optimum():
     assert graph.counters.accepted == {"incremental": 3, "loop": 1}
 
 
+@pytest.mark.parametrize("release_solver", [False, True])
+def test_the_final_solve_is_the_same_whether_or_not_isam2_goes_first(release_solver):
+    graph = PoseGraph(robust_k=1e9)
+    graph.set_prior(ref(0), (0.0, 0.0, 0.0))
+    cov = np.diag([1.0, 1.0, 1e-4])
+    for v in range(3):
+        graph.add_edge(Edge(ref(v), ref(v + 1), "incremental", (10.0, 0.0, 0.0), cov))
+    graph.optimize()
+    graph.add_edge(Edge(ref(0), ref(3), "loop", (33.0, 0.0, 0.0), cov))
+    graph.optimize()
+    marginal = graph.covariance(ref(2))
+    estimate = graph.final_estimate(release_solver=release_solver)
+    xs = [estimate[ref(v)][0] for v in range(4)]
+    assert xs == pytest.approx([0.0, 10.75, 21.5, 32.25], abs=1e-6)
+    # read after it as before: the solved estimate, a marginal (as stored, once released)
+    assert graph.estimate(ref(3))[0] == pytest.approx(32.25, abs=1e-6)
+    assert graph.positions(R1)[1][:, 0] == pytest.approx(xs, abs=1e-6)
+    after = graph.covariance(ref(2))
+    assert after is not None and np.all(np.linalg.eigvalsh(after) > 0)
+    if not release_solver:
+        assert after == pytest.approx(marginal)
+
+
 def test_square_loop_with_exact_edges_recovers_the_truth():
     truth = [
         (100.0, 100.0, 0.0),

@@ -130,6 +130,11 @@ class EstimateTable:
         self._read_since = 0
         self._solved = len(self._row)
 
+    def detach(self) -> None:
+        """Every row read from the solver, which is not asked again (it may go)."""
+        self._read_rows(np.arange(len(self._row)))
+        self._source = None
+
     def drop_unsolved(self) -> None:
         """Forget the rows added since the last update (the update that was to place
         them failed)."""

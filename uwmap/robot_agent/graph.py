@@ -596,21 +596,27 @@ class PoseGraph:
         gtsam gives it), or None if it is not placed (for the exchange strategy)."""
         if ref not in self._estimate:
             return None
-        if not self._estimate.solved(ref):
-            return self._marginals[ref]
+        if not self._estimate.solved(ref) or self._isam is None:
+            return self._marginals.get(ref)
         try:
             return np.asarray(self._isam.marginalCovariance(ref.key))
         except RuntimeError:
             return self._marginals.get(ref)
 
-    def final_estimate(self) -> dict[VertexRef, np.ndarray]:
+    def final_estimate(self, *, release_solver: bool = False) -> dict[VertexRef, np.ndarray]:
         """A batch Levenberg-Marquardt solve from the current estimate (for the outputs:
-        a converged answer that does not depend on the order the edges came in)."""
+        a converged answer that does not depend on the order the edges came in).
+        ``release_solver``: iSAM2 goes before the solve, whose scratch memory then takes its
+        place instead of adding to it; the graph is for reading only after that (its
+        estimate, and each vertex's marginal as stored)."""
         if not len(self._estimate):
             return {}
         if self._staged_refs:
             self.optimize()
         initial = self._estimate_values()
+        if release_solver:
+            self._estimate.detach()
+            self._isam = None
         params = gtsam.LevenbergMarquardtParams()
         params.setRelativeErrorTol(1e-10)
         params.setAbsoluteErrorTol(1e-10)

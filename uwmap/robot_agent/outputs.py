@@ -211,7 +211,8 @@ def write_outputs(
     folder.mkdir(parents=True, exist_ok=True)
     if history is not None:
         history.finish()
-    estimate = agent.state.graph.final_estimate()
+    # the agent steps no more: its iSAM2 makes room for the final solve
+    estimate = agent.state.graph.final_estimate(release_solver=True)
     write_g2o(folder / GRAPH_FILE, agent, estimate)
     for robot in sorted({ref.robot for ref in estimate}):
         rows = [
