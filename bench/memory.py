@@ -120,9 +120,10 @@ def agent_parts(agent, history, view) -> dict[str, object]:
     frames, the state everything) last, so that they count only what is theirs alone."""
     s = agent.state
     frames = s.frontend.frames
+    held = frames._held  # as held: arrays, or the older frames' PNG bytes
     return {
-        "frames_own": [v for r, v in frames.items() if r.robot == s.robot],
-        "frames_received": [v for r, v in frames.items() if r.robot != s.robot],
+        "frames_own": [v for r, v in held.items() if r.robot == s.robot],
+        "frames_received": [v for r, v in held.items() if r.robot != s.robot],
         "frames_index": frames,  # the dict itself (its keys), frames counted above
         "prepared_cache": s.frontend._prepared,
         "image_messages": agent.exchange_view._messages,

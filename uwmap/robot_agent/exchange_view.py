@@ -12,7 +12,7 @@ one chosen costs nothing more to send.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 
 import numpy as np
 
@@ -31,7 +31,7 @@ class AgentExchangeView:
         self,
         robot: int,
         graph: PoseGraph,
-        frames: dict[VertexRef, np.ndarray],
+        frames: Mapping[VertexRef, np.ndarray],
         footprint_px: float,
         encode: Callable[[VertexRef, int], bytes],
         capacity: Callable[[int], float],

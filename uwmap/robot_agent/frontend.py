@@ -40,6 +40,7 @@ import numpy as np
 from uwmap.common.frames import wrap_angle
 from uwmap.common.vertex import VertexRef
 from uwmap.robot_agent import pose as P
+from uwmap.robot_agent.frame_store import FrameStore
 from uwmap.robot_agent.graph import Edge, EdgeKind
 from uwmap.robot_agent.registration.calibration import MIN_NCC
 
@@ -181,7 +182,7 @@ class Frontend:
         if prepare is None or register is None:
             prepare, register = _real_registration()
         self._prepare, self._register = prepare, register
-        self.frames: dict[VertexRef, np.ndarray] = {}  # raw uint8, own and received
+        self.frames = FrameStore()  # raw uint8, own and received (the older compressed)
         self._prepared: OrderedDict[VertexRef, Any] = OrderedDict()
         self._last_motion: tuple[float, float, float] | None = None
         self._last_own_vertex: int | None = None  # the newest own frame
