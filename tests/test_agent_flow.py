@@ -550,16 +550,7 @@ def test_a_heading_told_pools_the_compass_readings_since_the_last_one_told():
     path = line(100, 100, 30, 0, 31)
     sigma = 0.035
     agent = _robot_1_of_two(world, path, 600.0, compass_sigma_rad=sigma)
-    told: list[HeadingMessage] = []
-    queue_graph = agent.state.outbox.queue_graph
-
-    def spy(message, peers=None, facts=()):
-        decoded = agent.codec.decode(message)
-        if isinstance(decoded, HeadingMessage):
-            told.append(decoded)
-        return queue_graph(message, peers, facts=facts)
-
-    agent.state.outbox.queue_graph = spy
+    told = _spy_on_messages(agent, HeadingMessage)
     for k, pose in enumerate(path):
         compass = 0.1 + (0.02 if k % 2 else -0.02)  # the truth is the same at every vertex
         frame = (k, float(k), world.frame(pose), 1.0, compass)
@@ -602,24 +593,36 @@ def test_an_image_too_long_for_the_link_goes_at_half_its_sides_or_not_at_all():
     assert agent.state.counters.images_too_long == 2
 
 
-def test_a_large_teams_peer_is_told_every_fourth_vertex_with_the_loops_in_the_poses():
-    world = DriftingWorld()
-    path = _two_lanes(20)
-    agent = _robot_1_of_two(world, path, 600.0, chain_every=4)
-    told: list[UpdateMessage] = []
+def _spy_on_messages(agent: RobotAgent, kind: type, check=None) -> list:
+    """The messages of ``kind`` the agent queues from now on, each passed to ``check``
+    (if given) as it is queued."""
+    seen: list = []
     queue_graph = agent.state.outbox.queue_graph
 
     def spy(message, peers=None, facts=()):
         decoded = agent.codec.decode(message)
-        if isinstance(decoded, UpdateMessage):
-            told.append(decoded)
-            graph = agent.state.graph
-            a, b = (gtsam.Pose2(*graph.estimate(r)) for r in (decoded.from_ref, decoded.to_ref))
-            dx, dy, rotation, _, _ = decoded.similarity()  # the estimate, loops and all
-            assert np.allclose((dx, dy, rotation), P.pose_array(a.between(b)), atol=1e-2)
+        if isinstance(decoded, kind):
+            seen.append(decoded)
+            if check is not None:
+                check(decoded)
         return queue_graph(message, peers, facts=facts)
 
     agent.state.outbox.queue_graph = spy
+    return seen
+
+
+def test_a_large_teams_peer_is_told_every_fourth_vertex_with_the_loops_in_the_poses():
+    world = DriftingWorld()
+    path = _two_lanes(20)
+    agent = _robot_1_of_two(world, path, 600.0, chain_every=4)
+
+    def is_the_estimate(update: UpdateMessage) -> None:
+        graph = agent.state.graph
+        a, b = (gtsam.Pose2(*graph.estimate(r)) for r in (update.from_ref, update.to_ref))
+        dx, dy, rotation, _, _ = update.similarity()  # the estimate, loops and all
+        assert np.allclose((dx, dy, rotation), P.pose_array(a.between(b)), atol=1e-2)
+
+    told = _spy_on_messages(agent, UpdateMessage, is_the_estimate)
     for k, pose in enumerate(path):
         agent.step(k, frame=(k, float(k), world.frame(pose)), received=[], backlog=None)
     counters = agent.state.counters

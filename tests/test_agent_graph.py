@@ -24,16 +24,25 @@ def between(a: tuple[float, float, float], b: tuple[float, float, float]) -> tup
     return (rel.x(), rel.y(), rel.theta())
 
 
-def test_chain_with_a_loop_reaches_the_least_squares_optimum():
-    # Three 10 px steps along x and a loop edge that says 33 px from 0 to 3: with equal
-    # weights the 3 px disagreement is shared by the four edges, 0.75 px each.
-    graph = PoseGraph(robust_k=1e9)  # plain least squares, to compare with the closed form
+def _three_steps_and_a_loop(*, solve_before_the_loop: bool) -> PoseGraph:
+    """Three 10 px steps along x and a loop edge that says 33 px from 0 to 3, in plain
+    least squares (to compare with the closed form), solved."""
+    graph = PoseGraph(robust_k=1e9)
     graph.set_prior(ref(0), (0.0, 0.0, 0.0))
     cov = np.diag([1.0, 1.0, 1e-4])
     for v in range(3):
         graph.add_edge(Edge(ref(v), ref(v + 1), "incremental", (10.0, 0.0, 0.0), cov))
+    if solve_before_the_loop:
+        graph.optimize()
     graph.add_edge(Edge(ref(0), ref(3), "loop", (33.0, 0.0, 0.0), cov))
     graph.optimize()
+    return graph
+
+
+def test_chain_with_a_loop_reaches_the_least_squares_optimum():
+    # Three 10 px steps along x and a loop edge that says 33 px from 0 to 3: with equal
+    # weights the 3 px disagreement is shared by the four edges, 0.75 px each.
+    graph = _three_steps_and_a_loop(solve_before_the_loop=False)
     estimate = graph.final_estimate()
     xs = [estimate[ref(v)][0] for v in range(4)]
     assert xs == pytest.approx([0.0, 10.75, 21.5, 32.25], abs=1e-6)
@@ -42,14 +51,7 @@ def test_chain_with_a_loop_reaches_the_least_squares_optimum():
 
 @pytest.mark.parametrize("release_solver", [False, True])
 def test_the_final_solve_is_the_same_whether_or_not_isam2_goes_first(release_solver):
-    graph = PoseGraph(robust_k=1e9)
-    graph.set_prior(ref(0), (0.0, 0.0, 0.0))
-    cov = np.diag([1.0, 1.0, 1e-4])
-    for v in range(3):
-        graph.add_edge(Edge(ref(v), ref(v + 1), "incremental", (10.0, 0.0, 0.0), cov))
-    graph.optimize()
-    graph.add_edge(Edge(ref(0), ref(3), "loop", (33.0, 0.0, 0.0), cov))
-    graph.optimize()
+    graph = _three_steps_and_a_loop(solve_before_the_loop=True)
     marginal = graph.covariance(ref(2))
     estimate = graph.final_estimate(release_solver=release_solver)
     xs = [estimate[ref(v)][0] for v in range(4)]
