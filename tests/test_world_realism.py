@@ -25,9 +25,10 @@ N = 128
 # The paper mission over a fixed synthetic floor, rendered by the World at these steps,
 # hashed (frames and truth) with the code as it was before any of the realistic options
 # existed. A new OpenCV or NumPy that samples or draws differently changes it too: then
-# check that paper frames still equal the plain Camera's (the next test) and renew it.
+# check that paper frames still equal the plain Camera's (the next test) and renew it
+# (renewed with opencv-python-headless 5.1.0.95 and numpy 2.4.6, as PyPI gave them).
 PAPER_STEPS = [0, 1, 2, 40, 41, 80, 150, 151, 300, 437, 512]
-PAPER_HASH = "433d7efe434a0da00db527b4d72d8d70e0a23756c0add31b6e80681e0131c35c"
+PAPER_HASH = "ec5e520fe5ff8ecb649925f72d160856598b0230cd943eb1eb1d3f6c60631891"
 
 
 def synthetic_floor(width: int, height: int) -> np.ndarray:
