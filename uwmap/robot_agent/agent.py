@@ -295,7 +295,8 @@ class RobotAgent:
     def _send_edge(self, edge: Edge, message: bytes) -> None:
         """A loop or inter-robot edge to every peer, with what the peer needs to place its
         own vertices; a loop waits (``deferred``) while a peer's link does not keep up,
-        an inter-robot edge (what the link bought) never does."""
+        an inter-robot edge (what the link bought) never does. With ``chain_every`` above
+        1 a loop is not sent at all: the poses the peers are told carry it."""
         s = self.state
         if edge.kind == "loop" and self.chain_every > 1:
             s.counters.loops_in_told_poses += 1  # the told poses carry what it corrected
