@@ -442,7 +442,7 @@ class StrategyConfig(_Section):
     @model_validator(mode="after")
     def _chain_every_counts(self) -> StrategyConfig:
         if self.chain_every != "auto" and not 1 <= self.chain_every <= 10_000:
-            raise ValueError(f"chain_every {self.chain_every}: a count of vertices, 1 or more")
+            raise ValueError(f"chain_every {self.chain_every}: a count of vertices, 1 to 10000")
         return self
 
 

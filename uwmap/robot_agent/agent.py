@@ -415,11 +415,10 @@ class RobotAgent:
         self._tell_heading(peer, vertex)
 
     def _chain_due(self, peer: int) -> bool:
-        """Whether ``peer`` is to be told the own newest vertex now: at every vertex, or
-        with ``chain_every`` at every that-many-th from its newest key, and at the last."""
+        """Whether ``peer`` is to be told the own newest vertex now: ``chain_every`` past
+        its newest key (1: every new vertex), and from the last frame on."""
         s = self.state
-        newest = s.last_backbone_vertex
-        if self.chain_every == 1 or newest - s.chains[peer].newest_key >= self.chain_every:
+        if s.last_backbone_vertex - s.chains[peer].newest_key >= self.chain_every:
             return True
         return self.last_frame_step is not None and s.step >= self.last_frame_step
 

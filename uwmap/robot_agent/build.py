@@ -81,7 +81,7 @@ def chain_every(mission: Mission) -> int:
     every = mission.strategy.chain_every
     if every == "auto":
         return 1 if len(mission.robots) <= LARGE_TEAM else LARGE_TEAM_CHAIN
-    return int(every)
+    return every
 
 
 def half_images(mission: Mission) -> bool:

@@ -24,12 +24,12 @@ PNG_LEVEL = 1  # zlib's fastest: as small as level 3 on these frames, in less ti
 
 class FrameStore(MutableMapping[VertexRef, np.ndarray]):
     """Frames by vertex, in the order they came (a dict's): the newest ``raw`` as arrays,
-    the older as PNG bytes; a frame PNG cannot hold (not 8 or 16 bit grey) stays an array."""
+    the older as PNG bytes; a frame PNG cannot hold (not 2-D 8 or 16 bit grey) stays an
+    array."""
 
     def __init__(self, raw: int = RAW_FRAMES) -> None:
         self.raw = raw
         self._held: dict[VertexRef, np.ndarray | bytes] = {}
-        self._shapes: dict[VertexRef, tuple[int, ...]] = {}
         self._newest: deque[VertexRef] = deque()
 
     def __setitem__(self, ref: VertexRef, image: np.ndarray) -> None:
@@ -42,12 +42,10 @@ class FrameStore(MutableMapping[VertexRef, np.ndarray]):
         held = self._held[ref]
         if isinstance(held, np.ndarray):
             return held
-        image = cv2.imdecode(np.frombuffer(held, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
-        return image.reshape(self._shapes[ref])
+        return cv2.imdecode(np.frombuffer(held, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
 
     def __delitem__(self, ref: VertexRef) -> None:
         del self._held[ref]
-        self._shapes.pop(ref, None)
 
     def __contains__(self, ref: object) -> bool:
         return ref in self._held
@@ -64,15 +62,11 @@ class FrameStore(MutableMapping[VertexRef, np.ndarray]):
 
     def _compress(self, ref: VertexRef) -> None:
         image = self._held.get(ref)
-        if not isinstance(image, np.ndarray) or not _fits_png(image):
+        # a 2-D grey frame decodes to exactly its shape and type
+        if not isinstance(image, np.ndarray) or image.ndim != 2:
+            return
+        if image.dtype not in (np.uint8, np.uint16):
             return
         ok, png = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
         if ok and png.nbytes < image.nbytes:
             self._held[ref] = png.tobytes()
-            self._shapes[ref] = image.shape
-
-
-def _fits_png(image: np.ndarray) -> bool:
-    return image.dtype in (np.uint8, np.uint16) and (
-        image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 1)
-    )
