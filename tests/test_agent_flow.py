@@ -63,7 +63,11 @@ class FakeWorld:
 
 
 def make_agent(
-    world: FakeWorld, robot: int, start: tuple[float, float, float], strategy: object | None = None
+    world: FakeWorld,
+    robot: int,
+    start: tuple[float, float, float],
+    strategy: object | None = None,
+    **options: object,
 ) -> RobotAgent:
     return RobotAgent(
         robot,
@@ -75,6 +79,7 @@ def make_agent(
         default_capacity_bytes_per_step=600.0,
         prepare=world.prepare,
         register=world.register,
+        **options,  # type: ignore[arg-type]
     )
 
 
@@ -83,12 +88,15 @@ def line(x0: float, y0: float, dx: float, dy: float, n: int) -> list[tuple[float
     return [(x0 + i * dx, y0 + i * dy, heading) for i in range(n)]
 
 
-def two_robot_run(steps: int = 14) -> tuple[FakeWorld, RobotAgent, RobotAgent, list[Envelope]]:
-    """Robot 1 flies east along y = 300, robot 2 south across it at x = 400; they exchange
-    directly (no link limits); every envelope addressed to robot 3 is returned."""
+def two_robot_run(
+    steps: int = 14, paths: dict | None = None, **options: object
+) -> tuple[FakeWorld, RobotAgent, RobotAgent, list[Envelope]]:
+    """Robot 1 flies east along y = 300, robot 2 south across it at x = 400 (or ``paths``);
+    they exchange directly (no link limits); every envelope addressed to robot 3 is
+    returned. ``options`` go to both agents."""
     world = FakeWorld()
-    paths = {1: line(100, 300, 30, 0, steps), 2: line(400, 100, 0, 30, steps)}
-    agents = {r: make_agent(world, r, paths[r][0]) for r in (1, 2)}
+    paths = paths or {1: line(100, 300, 30, 0, steps), 2: line(400, 100, 0, 30, steps)}
+    agents = {r: make_agent(world, r, paths[r][0], **options) for r in (1, 2)}
     frames = {r: [world.frame(p) for p in paths[r]] for r in (1, 2)}
     inbox: dict[int, list[bytes]] = {1: [], 2: [], 3: []}
     to_three: list[Envelope] = []
@@ -643,3 +651,27 @@ def test_a_small_teams_peer_is_told_every_vertex_and_every_loop():
     assert agent.state.counters.found_edges["loop"] > 0
     assert agent.state.counters.loops_in_told_poses == 0
     assert sorted(agent.state.chains[2].keys) == list(range(len(path)))
+
+
+SIDE_BY_SIDE = {1: line(100, 300, 20, 0, 16), 2: line(100, 340, 20, 0, 16)}  # lanes 40 px apart
+
+
+def test_pairs_near_an_inter_robot_edge_are_left_unregistered():
+    _, *every = two_robot_run(16, SIDE_BY_SIDE, tie_spacing=0)[:3]
+    _, *spaced = two_robot_run(16, SIDE_BY_SIDE, tie_spacing=4)[:3]
+    for all_pairs, fewer in zip(every, spaced, strict=True):
+        assert all_pairs.state.counters.pairs_near_ties == 0
+        assert fewer.state.counters.pairs_near_ties > 0
+        found = fewer.state.counters.found_edges["inter_robot"]
+        assert 0 < found < all_pairs.state.counters.found_edges["inter_robot"]
+        # the ties left hold along the whole lane: every fourth vertex or so has one
+        peer = 3 - fewer.state.robot
+        tied = sorted(fewer.exchange_view.tied(peer))
+        assert tied[0] <= 4 and tied[-1] >= 11 and max(np.diff(tied)) <= 6
+        # and what the agent holds of its peer's lane is where it was flown
+        graph = fewer.state.graph
+        held = [v for v in range(16) if graph.has_vertex(VertexRef(peer, v))]
+        assert len(held) >= 12
+        for v in held:
+            truth = np.array(SIDE_BY_SIDE[peer][v][:2])
+            assert np.hypot(*(graph.estimate(VertexRef(peer, v))[:2] - truth)) < 1e-3

@@ -473,6 +473,19 @@ class RegistrationConfig(_Section):
         "camera in its water, measured on its own frames (`bench/registration.py "
         "--only-realistic` prints the NEES a value gives)",
     )
+    tie_spacing: int | Literal["auto"] = Field(
+        "auto",
+        description="an own frame and a peer image are not registered when an inter-robot "
+        "edge the graph holds already joins the two robots within this many vertices of "
+        "both (the odometry carries that tie on); 0 registers every pair that may overlap; "
+        "auto: 0 for teams of up to 8 robots, 4 for larger ones",
+    )
+
+    @model_validator(mode="after")
+    def _tie_spacing_counts(self) -> RegistrationConfig:
+        if self.tie_spacing != "auto" and not 0 <= self.tie_spacing <= 10_000:
+            raise ValueError(f"tie_spacing {self.tie_spacing}: a count of vertices, 0 to 10000")
+        return self
 
 
 # In lockstep each wait sits behind the one before it (the shaper waits for the agents, the

@@ -54,6 +54,7 @@ from uwmap.robot_agent.outbox import GRAPH_SHARE, ChannelState, Outbox
 from uwmap.robot_agent.pose import camera_angle_from_heading
 from uwmap.robot_agent.state import AgentState
 from uwmap.robot_agent.strategy import ExchangeStrategy
+from uwmap.robot_agent.ties import TieIndex
 
 LOOP_MIN_GAP = 5  # frames this close along the own path are neighbours, not loops
 LOOP_CANDIDATES = 2  # registrations per new frame against older own frames
@@ -98,6 +99,7 @@ class RobotAgent:
         broadcast: bool = False,
         corrections: bool = False,
         chain_every: int = 1,
+        tie_spacing: int = 0,
         prepare: PrepareFn | None = None,
         register: RegisterFn | None = None,
     ) -> None:
@@ -151,6 +153,9 @@ class RobotAgent:
             ),
         )
         self.state.graph.set_prior(VertexRef(robot, 0), start_pose)
+        # where the robot is tied to each peer; with a spacing, pairs near a tie are not
+        # registered (large teams)
+        self.ties = TieIndex(robot, tie_spacing)
         # what the strategy sees: estimates, marginals, ties, texture, bytes per image
         self.exchange_view = AgentExchangeView(
             robot,
@@ -160,6 +165,7 @@ class RobotAgent:
             encode=lambda ref, reduction: self.codec.encode(self._image_message(ref, reduction)),
             capacity=self.state.outbox.capacity_bytes_per_step,
             graph_backlog=self.state.outbox.pending_graph_bytes,
+            ties=self.ties,
         )
         self.state.chains = {peer: PeerChain(robot, keep_segments=corrections) for peer in peers}
         self.state.deferred = {peer: deque() for peer in peers}
@@ -208,7 +214,7 @@ class RobotAgent:
         # update that reaches deep into the graph a step, not two
         accepted = s.graph.optimize(gate=False)
         isam_ms += (time.perf_counter() - t) * 1e3
-        self.exchange_view.note_accepted(accepted)
+        self.ties.note_accepted(accepted)
 
         t = time.perf_counter()
         own_ids, own_xy = s.graph.positions(s.robot)
@@ -222,7 +228,7 @@ class RobotAgent:
         t = time.perf_counter()
         gated = s.graph.optimize()
         isam_ms += (time.perf_counter() - t) * 1e3
-        self.exchange_view.note_accepted(gated)
+        self.ties.note_accepted(gated)
         accepted += gated
         self._broadcast(accepted)
         if self.last_frame_step is not None and step > self.last_frame_step:
@@ -687,7 +693,8 @@ class RobotAgent:
         distance = np.hypot(*(positions - xy).T)
         radius = search_radius_px(self.footprint_px)
         nearest = [held[i] for i in np.argsort(distance) if distance[i] <= radius]
-        for peer_ref in nearest[:PEER_IMAGE_CANDIDATES]:
+        untied = [r for r in nearest if not self._near_tie(ref.vertex, r)]
+        for peer_ref in untied[:PEER_IMAGE_CANDIDATES]:
             self._propose(
                 s.frontend.register_pair(
                     ref, peer_ref, "inter_robot", self._rotation_guess(ref, peer_ref)
@@ -710,8 +717,16 @@ class RobotAgent:
                 max_count=IMAGE_CANDIDATES,
                 min_separation=2,
             )
-            references = [VertexRef(s.robot, v) for v in candidates]
+            references = [VertexRef(s.robot, v) for v in candidates if not self._near_tie(v, ref)]
             for proposal in s.frontend.register_many(
                 references, ref, "inter_robot", self._rotation_guess
             ):
                 self._propose(proposal)
+
+    def _near_tie(self, own_vertex: int, peer_ref: VertexRef) -> bool:
+        """Whether the pair is left unregistered: an accepted edge already ties the two
+        robots within ``tie_spacing`` vertices of both its ends (counted)."""
+        if not self.ties.near_tie(own_vertex, peer_ref):
+            return False
+        self.state.counters.pairs_near_ties += 1
+        return True

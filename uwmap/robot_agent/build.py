@@ -51,6 +51,9 @@ HALF_IMAGE_BELOW_BPS = 1200.0
 # trajectory at every LARGE_TEAM_CHAIN-th vertex
 LARGE_TEAM = 8
 LARGE_TEAM_CHAIN = 4
+# ... and an own frame and a peer image are not registered within this many vertices of an
+# inter-robot edge between the two robots (the soak's team made one almost every frame)
+LARGE_TEAM_TIE_SPACING = 4
 
 
 def _lean_on_slow_link(mission: Mission, choice: str, lean: str, below_bps: float) -> bool:
@@ -82,6 +85,16 @@ def chain_every(mission: Mission) -> int:
     if every == "auto":
         return 1 if len(mission.robots) <= LARGE_TEAM else LARGE_TEAM_CHAIN
     return every
+
+
+def tie_spacing(mission: Mission) -> int:
+    """Within how many vertices of an inter-robot edge's ends a pair of the same two robots
+    is not registered (``registration.tie_spacing``; auto: none is left out in a team of up
+    to ``LARGE_TEAM`` robots, else ``LARGE_TEAM_TIE_SPACING``)."""
+    spacing = mission.registration.tie_spacing
+    if spacing == "auto":
+        return 0 if len(mission.robots) <= LARGE_TEAM else LARGE_TEAM_TIE_SPACING
+    return spacing
 
 
 def half_images(mission: Mission) -> bool:
@@ -159,6 +172,7 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         broadcast=mission.link.topology == "shared",  # one transmission reaches every peer
         corrections=sends_corrections(mission),
         chain_every=chain_every(mission),
+        tie_spacing=tie_spacing(mission),
         **registration,  # type: ignore[arg-type]
     )
 

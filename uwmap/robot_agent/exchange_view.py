@@ -12,13 +12,14 @@ one chosen costs nothing more to send.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
 from uwmap.common.vertex import VertexRef
 from uwmap.robot_agent.gain import texture_energy, world_covariance
-from uwmap.robot_agent.graph import Edge, PoseGraph
+from uwmap.robot_agent.graph import PoseGraph
+from uwmap.robot_agent.ties import TieIndex
 
 TEXTURE_MEMORY = 201  # own frames whose texture sets the typical one (the latest)
 COVARIANCE_REFRESH_STEPS = 1
@@ -36,6 +37,7 @@ class AgentExchangeView:
         encode: Callable[[VertexRef, int], bytes],
         capacity: Callable[[int], float],
         graph_backlog: Callable[[int], int],
+        ties: TieIndex,
     ) -> None:
         self.robot = robot
         self.graph = graph
@@ -47,8 +49,7 @@ class AgentExchangeView:
         self.step = 0
         self._textures: dict[int, float] = {}
         self._recent_textures: list[float] = []
-        self._ties: dict[int, list[VertexRef]] = {}  # peer -> own end of each edge to it
-        self._tied: dict[int, set[int]] = {}  # peer -> own vertices tied to it
+        self._ties = ties  # the inter-robot edges to each peer (the agent feeds it)
         self._covariances: dict[VertexRef, tuple[int, np.ndarray | None]] = {}  # (step, cov)
         self._messages: dict[tuple[int, int], bytes] = {}
 
@@ -62,17 +63,6 @@ class AgentExchangeView:
         self._textures[vertex] = energy
         self._recent_textures.append(energy)
         del self._recent_textures[:-TEXTURE_MEMORY]
-
-    def note_accepted(self, edges: Iterable[Edge]) -> None:
-        for edge in edges:
-            if edge.kind != "inter_robot":
-                continue
-            a, b = edge.from_ref, edge.to_ref
-            if b.robot == self.robot:
-                a, b = b, a
-            if a.robot == self.robot:
-                self._ties.setdefault(b.robot, []).append(a)
-                self._tied.setdefault(b.robot, set()).add(a.vertex)
 
     def message(self, vertex: int, reduction: int) -> bytes:
         """The encoded Image message of an own vertex (kept once made)."""
@@ -115,14 +105,14 @@ class AgentExchangeView:
 
     def ties(self, robot: int, peer: int) -> list[tuple[float, float]]:
         out = []
-        for own in self._ties.get(peer, []):
-            estimate = self.graph.estimate(own)
+        for vertex in self._ties.own_ends(peer):
+            estimate = self.graph.estimate(VertexRef(self.robot, vertex))
             if estimate is not None:
                 out.append((float(estimate[0]), float(estimate[1])))
         return out
 
     def tied(self, peer: int) -> set[int]:
-        return self._tied.get(peer, set())
+        return self._ties.tied(peer)
 
     def capacity_bytes_per_step(self, peer: int) -> float:
         return self._capacity(peer)

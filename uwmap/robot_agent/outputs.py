@@ -170,6 +170,7 @@ def counters_of(agent: RobotAgent) -> dict:
         "headings_in_graph": g.headings,
         "updates_deferred": c.updates_deferred,
         "loops_in_told_poses": c.loops_in_told_poses,
+        "pairs_near_ties": c.pairs_near_ties,
         "anchors_sent": c.anchors_sent,
         "revisions_sent": c.revisions_sent,
         "corrections_unsent": c.corrections_unsent,

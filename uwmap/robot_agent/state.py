@@ -38,6 +38,7 @@ class AgentCounters:
     composed_updates: int = 0  # Updates that compose a run of own backbone edges
     updates_deferred: int = 0  # own loop edges that waited for a peer's slow link, per peer
     loops_in_told_poses: int = 0  # own loop edges not sent: the told poses carry them
+    pairs_near_ties: int = 0  # inter-robot pairs not registered: an edge ties them already
     anchors_sent: int = 0  # own estimates of vertices a peer holds (``corrections``)
     revisions_sent: int = 0  # newer means of own segments a peer holds
     corrections_unsent: int = 0  # those the wire cannot carry
