@@ -398,6 +398,15 @@ class LinkConfig(_Section):
         return self
 
 
+MAX_VERTEX_COUNT = 10_000
+
+
+def _check_vertex_count(name: str, value: int | str, lowest: int) -> None:
+    """A setting that is a count of vertices or ``auto``: in range, or a ValueError naming it."""
+    if value != "auto" and not lowest <= int(value) <= MAX_VERTEX_COUNT:
+        raise ValueError(f"{name} {value}: a count of vertices, {lowest} to {MAX_VERTEX_COUNT}")
+
+
 StrategyName = Literal["none", "full", "multi", "gain"]
 STRATEGY_NAMES: tuple[str, ...] = typing.get_args(StrategyName)
 
@@ -441,8 +450,7 @@ class StrategyConfig(_Section):
 
     @model_validator(mode="after")
     def _chain_every_counts(self) -> StrategyConfig:
-        if self.chain_every != "auto" and not 1 <= self.chain_every <= 10_000:
-            raise ValueError(f"chain_every {self.chain_every}: a count of vertices, 1 to 10000")
+        _check_vertex_count("chain_every", self.chain_every, lowest=1)
         return self
 
 
@@ -483,8 +491,7 @@ class RegistrationConfig(_Section):
 
     @model_validator(mode="after")
     def _tie_spacing_counts(self) -> RegistrationConfig:
-        if self.tie_spacing != "auto" and not 0 <= self.tie_spacing <= 10_000:
-            raise ValueError(f"tie_spacing {self.tie_spacing}: a count of vertices, 0 to 10000")
+        _check_vertex_count("tie_spacing", self.tie_spacing, lowest=0)
         return self
 
 
