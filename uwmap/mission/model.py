@@ -484,8 +484,8 @@ class RegistrationConfig(_Section):
     tie_spacing: int | Literal["auto"] = Field(
         "auto",
         description="an own frame and a peer image are not registered when an inter-robot "
-        "edge the graph holds already joins the two robots within this many vertices of "
-        "both (the odometry carries that tie on); 0 registers every pair that may overlap; "
+        "edge the graph holds already joins the two robots closer than this many vertices "
+        "to both (the odometry carries that tie on); 0 registers every pair that may overlap; "
         "auto: 0 for teams of up to 8 robots, 4 for larger ones",
     )
 

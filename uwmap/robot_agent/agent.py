@@ -693,8 +693,13 @@ class RobotAgent:
         distance = np.hypot(*(positions - xy).T)
         radius = search_radius_px(self.footprint_px)
         nearest = [held[i] for i in np.argsort(distance) if distance[i] <= radius]
-        untied = [r for r in nearest if not self._near_tie(ref.vertex, r)]
-        for peer_ref in untied[:PEER_IMAGE_CANDIDATES]:
+        untied = []  # the nearest that are not near a tie (only those looked at are counted)
+        for peer_ref in nearest:
+            if len(untied) == PEER_IMAGE_CANDIDATES:
+                break
+            if not self._near_tie(ref.vertex, peer_ref):
+                untied.append(peer_ref)
+        for peer_ref in untied:
             self._propose(
                 s.frontend.register_pair(
                     ref, peer_ref, "inter_robot", self._rotation_guess(ref, peer_ref)
@@ -725,7 +730,7 @@ class RobotAgent:
 
     def _near_tie(self, own_vertex: int, peer_ref: VertexRef) -> bool:
         """Whether the pair is left unregistered: an accepted edge already ties the two
-        robots within ``tie_spacing`` vertices of both its ends (counted)."""
+        robots closer than ``tie_spacing`` vertices to both its ends (counted)."""
         if not self.ties.near_tie(own_vertex, peer_ref):
             return False
         self.state.counters.pairs_near_ties += 1

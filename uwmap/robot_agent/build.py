@@ -51,7 +51,7 @@ HALF_IMAGE_BELOW_BPS = 1200.0
 # trajectory at every LARGE_TEAM_CHAIN-th vertex
 LARGE_TEAM = 8
 LARGE_TEAM_CHAIN = 4
-# ... and an own frame and a peer image are not registered within this many vertices of an
+# ... and an own frame and a peer image are not registered closer than this many vertices to an
 # inter-robot edge between the two robots (the soak's team made one almost every frame)
 LARGE_TEAM_TIE_SPACING = 4
 

@@ -9,8 +9,8 @@ message to every peer and an iSAM2 update across both robots' chains in every ag
 
 ``TieIndex`` holds, per peer, the own and peer vertices of every inter-robot edge the graph
 accepted (found here or by a peer): what the exchange strategy reads of where the robots are
-tied, and, with a ``spacing``, which pairs are ``near_tie``: an edge joins vertices within
-``spacing`` of both their ends. Pure.
+tied, and, with a ``spacing``, which pairs are ``near_tie``: an edge joins vertices closer
+than ``spacing`` to both their ends (so the edges left are ``spacing`` apart at least). Pure.
 """
 
 from __future__ import annotations
@@ -53,8 +53,8 @@ class TieIndex:
         return set(self._ties.get(peer, ()))
 
     def near_tie(self, own_vertex: int, peer_ref: VertexRef) -> bool:
-        """Whether an accepted edge joins the own robot and ``peer_ref``'s within
-        ``spacing`` vertices of ``own_vertex`` and of ``peer_ref`` alike."""
+        """Whether an accepted edge joins the own robot and ``peer_ref``'s closer than
+        ``spacing`` vertices to ``own_vertex`` and to ``peer_ref`` alike."""
         by_own = self._ties.get(peer_ref.robot)
         if not self.spacing or not by_own:
             return False
