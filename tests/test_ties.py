@@ -65,7 +65,7 @@ def test_the_mission_says_how_far_a_tie_reaches(robots, setting, spacing):
     )
     mission = validate_mission(data)
     assert tie_spacing(mission) == spacing
-    assert build_agent(mission, mission.robot_ids[0]).ties.spacing == spacing
+    assert build_agent(mission, mission.robot_ids[0]).state.ties.spacing == spacing
 
 
 def test_a_tie_spacing_out_of_range_is_refused_by_name():

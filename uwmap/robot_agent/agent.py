@@ -22,6 +22,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Iterable
+from itertools import islice
 
 import cv2
 import gtsam
@@ -151,11 +152,9 @@ class RobotAgent:
                 team_key=team_key,
                 broadcast=broadcast,
             ),
+            ties=TieIndex(robot, tie_spacing),
         )
         self.state.graph.set_prior(VertexRef(robot, 0), start_pose)
-        # where the robot is tied to each peer; with a spacing, pairs near a tie are not
-        # registered (large teams)
-        self.ties = TieIndex(robot, tie_spacing)
         # what the strategy sees: estimates, marginals, ties, texture, bytes per image
         self.exchange_view = AgentExchangeView(
             robot,
@@ -165,7 +164,7 @@ class RobotAgent:
             encode=lambda ref, reduction: self.codec.encode(self._image_message(ref, reduction)),
             capacity=self.state.outbox.capacity_bytes_per_step,
             graph_backlog=self.state.outbox.pending_graph_bytes,
-            ties=self.ties,
+            ties=self.state.ties,
         )
         self.state.chains = {peer: PeerChain(robot, keep_segments=corrections) for peer in peers}
         self.state.deferred = {peer: deque() for peer in peers}
@@ -214,7 +213,7 @@ class RobotAgent:
         # update that reaches deep into the graph a step, not two
         accepted = s.graph.optimize(gate=False)
         isam_ms += (time.perf_counter() - t) * 1e3
-        self.ties.note_accepted(accepted)
+        s.ties.note_accepted(accepted)
 
         t = time.perf_counter()
         own_ids, own_xy = s.graph.positions(s.robot)
@@ -228,7 +227,7 @@ class RobotAgent:
         t = time.perf_counter()
         gated = s.graph.optimize()
         isam_ms += (time.perf_counter() - t) * 1e3
-        self.ties.note_accepted(gated)
+        s.ties.note_accepted(gated)
         accepted += gated
         self._broadcast(accepted)
         if self.last_frame_step is not None and step > self.last_frame_step:
@@ -693,13 +692,9 @@ class RobotAgent:
         distance = np.hypot(*(positions - xy).T)
         radius = search_radius_px(self.footprint_px)
         nearest = [held[i] for i in np.argsort(distance) if distance[i] <= radius]
-        untied = []  # the nearest that are not near a tie (only those looked at are counted)
-        for peer_ref in nearest:
-            if len(untied) == PEER_IMAGE_CANDIDATES:
-                break
-            if not self._near_tie(ref.vertex, peer_ref):
-                untied.append(peer_ref)
-        for peer_ref in untied:
+        # lazily: only the images looked at before enough are found count as near a tie
+        untied = (r for r in nearest if not self._near_tie(ref.vertex, r))
+        for peer_ref in list(islice(untied, PEER_IMAGE_CANDIDATES)):
             self._propose(
                 s.frontend.register_pair(
                     ref, peer_ref, "inter_robot", self._rotation_guess(ref, peer_ref)
@@ -731,7 +726,7 @@ class RobotAgent:
     def _near_tie(self, own_vertex: int, peer_ref: VertexRef) -> bool:
         """Whether the pair is left unregistered: an accepted edge already ties the two
         robots closer than ``tie_spacing`` vertices to both its ends (counted)."""
-        if not self.ties.near_tie(own_vertex, peer_ref):
+        if not self.state.ties.near_tie(own_vertex, peer_ref):
             return False
         self.state.counters.pairs_near_ties += 1
         return True

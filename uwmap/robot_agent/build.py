@@ -81,20 +81,22 @@ def sends_corrections(mission: Mission) -> bool:
 def chain_every(mission: Mission) -> int:
     """Every how many own vertices a peer is told the trajectory (``strategy.chain_every``;
     auto: every vertex in a team of up to ``LARGE_TEAM`` robots, else ``LARGE_TEAM_CHAIN``)."""
-    every = mission.strategy.chain_every
-    if every == "auto":
-        return 1 if len(mission.robots) <= LARGE_TEAM else LARGE_TEAM_CHAIN
-    return every
+    return _by_team_size(mission, mission.strategy.chain_every, 1, LARGE_TEAM_CHAIN)
 
 
 def tie_spacing(mission: Mission) -> int:
     """Within how many vertices of an inter-robot edge's ends a pair of the same two robots
     is not registered (``registration.tie_spacing``; auto: none is left out in a team of up
     to ``LARGE_TEAM`` robots, else ``LARGE_TEAM_TIE_SPACING``)."""
-    spacing = mission.registration.tie_spacing
-    if spacing == "auto":
-        return 0 if len(mission.robots) <= LARGE_TEAM else LARGE_TEAM_TIE_SPACING
-    return spacing
+    return _by_team_size(mission, mission.registration.tie_spacing, 0, LARGE_TEAM_TIE_SPACING)
+
+
+def _by_team_size(mission: Mission, setting: int | str, small: int, large: int) -> int:
+    """A count setting as given, or on ``auto`` ``small`` for a team of up to ``LARGE_TEAM``
+    robots and ``large`` beyond."""
+    if setting == "auto":
+        return small if len(mission.robots) <= LARGE_TEAM else large
+    return int(setting)
 
 
 def half_images(mission: Mission) -> bool:

@@ -12,7 +12,7 @@ one chosen costs nothing more to send.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Set
 
 import numpy as np
 
@@ -111,7 +111,7 @@ class AgentExchangeView:
                 out.append((float(estimate[0]), float(estimate[1])))
         return out
 
-    def tied(self, peer: int) -> set[int]:
+    def tied(self, peer: int) -> Set[int]:
         return self._ties.tied(peer)
 
     def capacity_bytes_per_step(self, peer: int) -> float:

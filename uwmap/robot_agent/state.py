@@ -18,6 +18,7 @@ from uwmap.robot_agent.loop_search import FootprintIndex
 from uwmap.robot_agent.odometry import PeerChain
 from uwmap.robot_agent.outbox import Outbox
 from uwmap.robot_agent.strategy import ExchangeStrategy
+from uwmap.robot_agent.ties import TieIndex
 from uwmap.robot_agent.updates import Similarity
 
 
@@ -70,6 +71,7 @@ class AgentState:
     frontend: Frontend
     strategy: ExchangeStrategy
     outbox: Outbox
+    ties: TieIndex  # the inter-robot edges to each peer; with a spacing, which pairs to leave
     index: FootprintIndex = field(default_factory=FootprintIndex)
     step: int = -1
     started: bool = False  # Start messages queued

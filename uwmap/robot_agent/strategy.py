@@ -16,7 +16,7 @@ to that peer, so that a chosen image is handed to the modem in the same step.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Sequence, Set
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -52,7 +52,7 @@ class ExchangeView(GraphView, Protocol):
         """Where inter-robot edges between the two robots hold: the own end's position."""
         ...
 
-    def tied(self, peer: int) -> set[int]:
+    def tied(self, peer: int) -> Set[int]:
         """Own vertices with an inter-robot edge to ``peer``."""
         ...
 

@@ -15,7 +15,7 @@ than ``spacing`` to both their ends (so the edges left are ``spacing`` apart at 
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Set
 
 from uwmap.common.vertex import VertexRef
 from uwmap.robot_agent.graph import Edge
@@ -48,9 +48,9 @@ class TieIndex:
         """The own vertex of each edge to ``peer``, in the order the graph accepted them."""
         return self._own_ends.get(peer, [])
 
-    def tied(self, peer: int) -> set[int]:
-        """The own vertices with an edge to ``peer``."""
-        return set(self._ties.get(peer, ()))
+    def tied(self, peer: int) -> Set[int]:
+        """The own vertices with an edge to ``peer`` (a live view, not a copy)."""
+        return self._ties.get(peer, {}).keys()
 
     def near_tie(self, own_vertex: int, peer_ref: VertexRef) -> bool:
         """Whether an accepted edge joins the own robot and ``peer_ref``'s closer than
