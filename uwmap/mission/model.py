@@ -488,6 +488,13 @@ class RegistrationConfig(_Section):
         "to both (the odometry carries that tie on); 0 registers every pair that may overlap; "
         "auto: 0 for teams of up to 8 robots, 4 for larger ones",
     )
+    peer_rotation_search: bool | Literal["auto"] = Field(
+        "auto",
+        description="an other robot's image whose registration failed from the headings' "
+        "guess and from the spectral start is tried at every rotation (the search finds "
+        "edges a compass or heading error hides, at a fifth of a large team's agent step); "
+        "auto: on for teams of up to 8 robots, off for larger ones",
+    )
 
     @model_validator(mode="after")
     def _tie_spacing_counts(self) -> RegistrationConfig:

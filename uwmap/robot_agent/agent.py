@@ -101,6 +101,7 @@ class RobotAgent:
         corrections: bool = False,
         chain_every: int = 1,
         tie_spacing: int = 0,
+        peer_rotation_search: bool = True,
         prepare: PrepareFn | None = None,
         register: RegisterFn | None = None,
     ) -> None:
@@ -142,6 +143,7 @@ class RobotAgent:
                 register=register,
                 covariance_scale=covariance_scale,
                 min_ncc=min_ncc,
+                peer_rotation_search=peer_rotation_search,
             ),
             strategy=strategy,
             outbox=Outbox(

@@ -91,6 +91,14 @@ def tie_spacing(mission: Mission) -> int:
     return _by_team_size(mission, mission.registration.tie_spacing, 0, LARGE_TEAM_TIE_SPACING)
 
 
+def peer_rotation_search(mission: Mission) -> bool:
+    """Whether an inter-robot pair whose guess and spectral start both failed is searched
+    at every rotation (``registration.peer_rotation_search``; auto: in a team of up to
+    ``LARGE_TEAM`` robots, where it finds edges; beyond, a fifth of an agent's step went to
+    it for the same map)."""
+    return bool(_by_team_size(mission, mission.registration.peer_rotation_search, True, False))
+
+
 def _by_team_size(mission: Mission, setting: int | str, small: int, large: int) -> int:
     """A count setting as given, or on ``auto`` ``small`` for a team of up to ``LARGE_TEAM``
     robots and ``large`` beyond."""
@@ -175,6 +183,7 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         corrections=sends_corrections(mission),
         chain_every=chain_every(mission),
         tie_spacing=tie_spacing(mission),
+        peer_rotation_search=peer_rotation_search(mission),
         **registration,  # type: ignore[arg-type]
     )
 

@@ -71,7 +71,8 @@ BACKBONE_RETRY_KINDS = ("incremental", "skip")
 # Registered without the every-rotation search after a failed guess and spectral start: an
 # own loop's turn comes from the robot's own chain. On paper and realistic 8 and 29 loop
 # pairs reached that search and none came out trusted; in a 16-robot soak it was three
-# quarters of the loop closures' time. (Inter-robot pairs keep it: 11 and 13 edges.)
+# quarters of the loop closures' time. Inter-robot pairs keep it unless told otherwise
+# (``peer_rotation_search``): on the 4-robot missions it found 11 and 13 edges.
 GUESS_ENOUGH_KINDS = ("loop",)
 UNCONVERGED = "refinement did not converge"  # registration.pair's reason
 RETRY_MIN_ROTATION_CHANGE_RAD = 0.01  # a retry from (nearly) the guess it had would repeat it
@@ -170,8 +171,12 @@ class Frontend:
         register: RegisterFn | None = None,
         covariance_scale: float = 1.0,
         min_ncc: float | None = None,
+        peer_rotation_search: bool = True,
     ) -> None:
         self.robot = robot
+        # the kinds of pair registered without the every-rotation search
+        peer_kinds: tuple[EdgeKind, ...] = () if peer_rotation_search else ("inter_robot",)
+        self.guess_enough_kinds = GUESS_ENOUGH_KINDS + peer_kinds
         # the trust gate for pairs without a motion prior (None: the registration's own)
         self.min_ncc = min_ncc
         # the camera's calibration: registration covariances are this many times larger
@@ -247,7 +252,7 @@ class Frontend:
         prepared = self.prepared(reference), self.prepared(moving)
         gate = self.min_ncc if expected_motion is None else MOTION_CHECKED_MIN_NCC
         options: dict[str, bool] = {} if search else {"search": False}
-        if kind in GUESS_ENOUGH_KINDS:
+        if kind in self.guess_enough_kinds:
             options["every_rotation"] = False
         reg = self._register(*prepared, guess=guess, min_ncc=gate, **options)  # None: default
         self.counters.guided += guess is not None
