@@ -12,7 +12,7 @@ memory at 25%, 50% and 100% of the mission and its peak (VmHWM), what the reside
 at the end is made of (anonymous: heaps, Python's objects; file-backed: the libraries;
 shared: Zenoh's shared-memory pools), the ratio of the end to the half-way mark (what
 memory that grows with the map only keeps near 1-2), the run's figures and its real-time
-factor.
+factor. ``--set``, ``--strategy`` and ``--viewer-off`` go to ``uwmap run`` as they are.
 """
 
 from __future__ import annotations
@@ -125,8 +125,22 @@ def main() -> int:
     )
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--speed-factor", type=float, default=0.4)
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one mission value, as `uwmap run --set` (repeatable)",
+    )
+    parser.add_argument("--strategy", help="the strategy flown (default: the mission's)")
+    parser.add_argument(
+        "--viewer-off", action="store_true", help="the processes log nothing to Rerun"
+    )
     parser.add_argument("--json", metavar="OUT", help="also write the figures to this file")
     args = parser.parse_args()
+    run_options = [word for item in args.set for word in ("--set", item)]
+    run_options += ["--strategy", args.strategy] if args.strategy else []
+    run_options += ["--viewer-off"] if args.viewer_off else []
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     uwmap = [sys.executable, "-m", "uwmap.cli"]
     with tempfile.TemporaryDirectory(prefix="uwmap-soak-") as tmp:
@@ -135,7 +149,7 @@ def main() -> int:
         out_dir = Path(tmp) / "run"
         run = subprocess.Popen(
             [*uwmap, "run", "--mission", str(mission), "--set",
-             f"clock.max_steps={args.steps}", "--out", str(out_dir)],
+             f"clock.max_steps={args.steps}", "--out", str(out_dir), *run_options],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, cwd=REPO,
         )  # fmt: skip
         progress = {"step": 0, "of": None}
@@ -172,6 +186,7 @@ def main() -> int:
     }
     figures = {
         "robots": args.robots,
+        "run_options": run_options,
         "steps": metrics.get("steps"),
         "completed": metrics.get("mission_ended"),
         "wall_s": round(wall_s, 1),
