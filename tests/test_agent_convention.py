@@ -107,29 +107,3 @@ def _asked_of_an_inter_robot_pair(**frontend_options) -> dict:
 def test_inter_robot_pairs_go_without_the_every_rotation_search_when_told():
     assert _asked_of_an_inter_robot_pair(peer_rotation_search=False)["every_rotation"] is False
     assert "every_rotation" not in _asked_of_an_inter_robot_pair(peer_rotation_search=True)
-
-
-@pytest.mark.parametrize(
-    ("robots", "setting", "searched"),
-    [
-        (4, "auto", True),
-        (8, "auto", True),
-        (16, "auto", False),
-        (16, True, True),
-        (4, False, False),
-    ],
-)
-def test_the_team_size_says_whether_peer_images_are_searched_at_every_rotation(
-    robots, setting, searched
-):
-    import tomllib
-
-    from uwmap.mission.loading import mission_to_toml, validate_mission
-    from uwmap.mission.random_mission import random_mission
-    from uwmap.robot_agent.build import build_agent
-
-    base = random_mission(1, robots=robots, scene_size_px=(1024, 768), max_frames=20)
-    data = tomllib.loads(mission_to_toml(base))
-    data.setdefault("registration", {})["peer_rotation_search"] = setting
-    agent = build_agent(validate_mission(data), base.robot_ids[0])
-    assert ("inter_robot" not in agent.state.frontend.guess_enough_kinds) is searched

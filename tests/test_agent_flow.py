@@ -671,3 +671,26 @@ def test_pairs_near_an_inter_robot_edge_are_left_unregistered():
         # what the strategy is shown: one tie per inter-robot edge the graph accepted
         accepted = [e for e in fewer.state.graph.accepted.values() if e.kind == "inter_robot"]
         assert len(fewer.exchange_view.ties(fewer.state.robot, peer)) == len(accepted)
+
+
+def test_a_graph_solved_every_fourth_step_places_between_and_finds_the_same_ties():
+    every_step = two_robot_run(16, SIDE_BY_SIDE)[1:3]
+    _, *fourth = two_robot_run(16, SIDE_BY_SIDE, solve_every=4)[:3]
+    for each, sparse in zip(every_step, fourth, strict=True):
+        # steps 0, 4, 8 and 12 solve: one iSAM2 update each, where every step had one
+        assert sparse.state.graph.counters.updates == 4 < each.state.graph.counters.updates
+        assert sparse.state.counters.found_edges["inter_robot"] > 0
+        # the vertices of the steps since the last solve are placed, not waiting
+        robot = sparse.state.robot
+        ids, _ = sparse.state.graph.positions(robot)
+        assert ids == list(range(16))
+        # the edges of the steps since (13-15) wait to be gated; the outputs' solve takes them
+        graph = sparse.state.graph
+        waiting = [edge for edge in graph.pending.values() if edge.kind == "inter_robot"]
+        accepted = len(graph.accepted)
+        final = graph.final_estimate()
+        assert waiting and not graph.pending and len(graph.accepted) > accepted
+        for vertex in range(16):
+            truth = np.array(SIDE_BY_SIDE[robot][vertex])
+            got = final[VertexRef(robot, vertex)]
+            assert np.hypot(*(got[:2] - truth[:2])) < 1.0

@@ -398,13 +398,14 @@ class LinkConfig(_Section):
         return self
 
 
-MAX_VERTEX_COUNT = 10_000
+MAX_COUNT = 10_000  # of vertices or steps, for the settings counted in them
 
 
-def _check_vertex_count(name: str, value: int | str, lowest: int) -> None:
-    """A setting that is a count of vertices or ``auto``: in range, or a ValueError naming it."""
-    if value != "auto" and not lowest <= int(value) <= MAX_VERTEX_COUNT:
-        raise ValueError(f"{name} {value}: a count of vertices, {lowest} to {MAX_VERTEX_COUNT}")
+def _check_count(name: str, value: int | str, lowest: int, unit: str = "vertices") -> None:
+    """A setting that is a count (of ``unit``) or ``auto``: in range, or a ValueError naming
+    it."""
+    if value != "auto" and not lowest <= int(value) <= MAX_COUNT:
+        raise ValueError(f"{name} {value}: a count of {unit}, {lowest} to {MAX_COUNT}")
 
 
 StrategyName = Literal["none", "full", "multi", "gain"]
@@ -450,12 +451,12 @@ class StrategyConfig(_Section):
 
     @model_validator(mode="after")
     def _chain_every_counts(self) -> StrategyConfig:
-        _check_vertex_count("chain_every", self.chain_every, lowest=1)
+        _check_count("chain_every", self.chain_every, lowest=1)
         return self
 
 
 class RegistrationConfig(_Section):
-    """How each agent treats its own frames before it registers them."""
+    """How each agent treats its frames, registers them and solves its graph."""
 
     condition_frames: bool = Field(
         True,
@@ -496,9 +497,19 @@ class RegistrationConfig(_Section):
         "auto: on for teams of up to 8 robots, off for larger ones",
     )
 
+    solve_every: int | Literal["auto"] = Field(
+        "auto",
+        description="the graph is solved (one iSAM2 update with the loop and inter-robot "
+        "edges gated since the last) every this many steps, and every step once the "
+        "frames end; in between, new vertices are placed where their edges put them; "
+        "auto: 1 for teams of up to 8 robots, 4 for larger ones, whose every update "
+        "re-eliminates hundreds of variables",
+    )
+
     @model_validator(mode="after")
-    def _tie_spacing_counts(self) -> RegistrationConfig:
-        _check_vertex_count("tie_spacing", self.tie_spacing, lowest=0)
+    def _counts_in_range(self) -> RegistrationConfig:
+        _check_count("tie_spacing", self.tie_spacing, lowest=0)
+        _check_count("solve_every", self.solve_every, lowest=1, unit="steps")
         return self
 
 

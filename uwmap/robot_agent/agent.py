@@ -102,6 +102,7 @@ class RobotAgent:
         chain_every: int = 1,
         tie_spacing: int = 0,
         peer_rotation_search: bool = True,
+        solve_every: int = 1,
         prepare: PrepareFn | None = None,
         register: RegisterFn | None = None,
     ) -> None:
@@ -132,6 +133,9 @@ class RobotAgent:
         # or an image needs it), the own loops carried in the told poses, not sent: what a
         # peer holds of each robot then grows as its keys, not as its frames (large teams)
         self.chain_every = max(1, int(chain_every))
+        # the graph is solved every this many steps (and every step of the drain): between
+        # solves new vertices are placed and the loop and inter-robot edges wait to be gated
+        self.solve_every = max(1, int(solve_every))
         self.state = AgentState(
             robot=robot,
             peers=peers,
@@ -227,7 +231,7 @@ class RobotAgent:
         self._register_received_images(step)
 
         t = time.perf_counter()
-        gated = s.graph.optimize()
+        gated = s.graph.optimize(gate=self._solve_due(step))
         isam_ms += (time.perf_counter() - t) * 1e3
         s.ties.note_accepted(gated)
         accepted += gated
@@ -243,6 +247,13 @@ class RobotAgent:
         s.times.loop_search_ms.append(loop_ms)
         s.times.registrations.append(s.frontend.counters.registrations - regs0)
         return out
+
+    def _solve_due(self, step: int) -> bool:
+        """Whether this step solves the graph: every ``solve_every``-th, and each one from
+        the last frame on (the drain's, whose edges are the last to reach the map)."""
+        if self.last_frame_step is not None and step >= self.last_frame_step:
+            return True
+        return step % self.solve_every == 0
 
     def graph_holdings(self) -> dict[str, int]:
         """What the graph holds now: the edges this agent made and broadcast, the distinct

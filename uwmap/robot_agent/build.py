@@ -54,6 +54,10 @@ LARGE_TEAM_CHAIN = 4
 # ... and an own frame and a peer image are not registered closer than this many vertices to an
 # inter-robot edge between the two robots (the soak's team made one almost every frame)
 LARGE_TEAM_TIE_SPACING = 4
+# ... and the graph is solved every this many steps: each update re-eliminated some 500
+# variables a step by step 500, and one update for four steps' edges re-eliminates about
+# half of what four would (docs/results.md, "A solve every fourth step")
+LARGE_TEAM_SOLVE_EVERY = 4
 
 
 def _lean_on_slow_link(mission: Mission, choice: str, lean: str, below_bps: float) -> bool:
@@ -89,6 +93,12 @@ def tie_spacing(mission: Mission) -> int:
     is not registered (``registration.tie_spacing``; auto: none is left out in a team of up
     to ``LARGE_TEAM`` robots, else ``LARGE_TEAM_TIE_SPACING``)."""
     return _by_team_size(mission, mission.registration.tie_spacing, 0, LARGE_TEAM_TIE_SPACING)
+
+
+def solve_every(mission: Mission) -> int:
+    """Every how many steps an agent solves its graph (``registration.solve_every``; auto:
+    every step in a team of up to ``LARGE_TEAM`` robots, else ``LARGE_TEAM_SOLVE_EVERY``)."""
+    return _by_team_size(mission, mission.registration.solve_every, 1, LARGE_TEAM_SOLVE_EVERY)
 
 
 def peer_rotation_search(mission: Mission) -> bool:
@@ -184,6 +194,7 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         chain_every=chain_every(mission),
         tie_spacing=tie_spacing(mission),
         peer_rotation_search=peer_rotation_search(mission),
+        solve_every=solve_every(mission),
         **registration,  # type: ignore[arg-type]
     )
 

@@ -611,8 +611,8 @@ class PoseGraph:
         estimate, and each vertex's marginal as stored)."""
         if not len(self._estimate):
             return {}
-        if self._staged_refs:
-            self.optimize()
+        if self._staged_refs or self.pending:
+            self.optimize()  # what waits to be solved or gated (``solve_every``)
         initial = self._estimate_values()
         if release_solver:
             self._estimate.detach()
