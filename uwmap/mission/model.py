@@ -491,12 +491,11 @@ class RegistrationConfig(_Section):
     )
     peer_rotation_search: bool | Literal["auto"] = Field(
         "auto",
-        description="an other robot's image whose registration failed from the headings' "
+        description="another robot's image whose registration failed from the headings' "
         "guess and from the spectral start is tried at every rotation (the search finds "
         "edges a compass or heading error hides, at a fifth of a large team's agent step); "
         "auto: on for teams of up to 8 robots, off for larger ones",
     )
-
     solve_every: int | Literal["auto"] = Field(
         "auto",
         description="the graph is solved (one iSAM2 update with the loop and inter-robot "
