@@ -148,6 +148,39 @@ def test_a_child_that_finds_the_mission_bad_stops_the_run_with_its_error_not_res
     assert group.children[0].returncode is not None  # the others are stopped
 
 
+def test_the_run_waits_for_children_still_writing_and_gives_up_on_idle_ones(
+    tmp_path, monkeypatch
+):
+    """After the mission's end a child that keeps working (its CPU time grows) is waited
+    for past the timeout; one that only sleeps is named once the timeout passes."""
+    import sys
+    import time
+
+    from uwmap.common.errors import WaitTimeout
+    from uwmap.launch import run
+    from uwmap.launch.children import ProcessGroup
+
+    monkeypatch.setattr(run, "SHUTDOWN_TIMEOUT_S", 1.0)
+    monkeypatch.setattr(run, "BUSY_SAMPLE_S", 0.5)
+    monkeypatch.setattr(run, "BUSY_CPU_S", 0.1)
+    busy = "import time\nend = time.time() + 4\nwhile time.time() < end: pass"
+    group = ProcessGroup(tmp_path / "busy")
+    group.start("writer", [sys.executable, "-c", busy])
+    start = time.monotonic()
+    run._wait_for_exit(group)
+    assert time.monotonic() - start > 3 and group.children[0].returncode == 0
+
+    idle = ProcessGroup(tmp_path / "idle")
+    idle.start("sleeper", [sys.executable, "-c", "import time; time.sleep(60)"])
+    start = time.monotonic()
+    try:
+        with pytest.raises(WaitTimeout, match="without work.*: sleeper"):
+            run._wait_for_exit(idle)
+        assert time.monotonic() - start < 10
+    finally:
+        idle.stop(grace_s=1.0)
+
+
 def test_a_terminated_run_stops_its_children(tmp_path):
     """SIGTERM to ``uwmap run`` stops the processes it started (they run in sessions of
     their own, so nothing else would)."""

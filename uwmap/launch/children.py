@@ -20,6 +20,7 @@ _SINGLE_THREADED = {
     "MKL_NUM_THREADS": "1",
     "PYTHONUNBUFFERED": "1",
 }
+_CLOCK_TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100  # /proc's unit
 
 
 @dataclass
@@ -35,6 +36,16 @@ class Child:
     @property
     def returncode(self) -> int | None:
         return self.process.poll()
+
+    def cpu_seconds(self) -> float | None:
+        """The CPU time the child has used so far (all its threads), or None where it
+        cannot be read (no /proc, or it has exited)."""
+        try:
+            fields = Path(f"/proc/{self.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            return None
+        # after the command's name: state is field 3, utime and stime fields 14 and 15
+        return (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS
 
 
 def interrupt_on_sigterm() -> None:

@@ -45,7 +45,10 @@ from uwmap.mission.paths import clock_steps, mission_paths
 from uwmap.robot_agent.input_log import set_aside
 
 STARTUP_TIMEOUT_S = 60.0
-SHUTDOWN_TIMEOUT_S = 120.0
+SHUTDOWN_TIMEOUT_S = 120.0  # after the mission's end, or after the last child's work
+SHUTDOWN_LIMIT_S = 1800.0  # at most, however busy: 16 agents on 2 cores wrote for over 120 s
+BUSY_SAMPLE_S = 5.0  # children's CPU time sampled this often while they finish
+BUSY_CPU_S = 0.5  # ... and one that used this much since the last sample works
 AGENT_RESTARTS = 3  # a dead agent is started again this often, then the team goes on
 RESTART_DELAY_S = 1.0  # before starting it again (the lockstep clock waits for it meanwhile)
 
@@ -273,18 +276,38 @@ def _follow_mission(
 
 
 def _wait_for_exit(group: ProcessGroup) -> None:
-    """Until every child has exited after the mission's end."""
+    """Until every child has exited after the mission's end. Writing the outputs takes a
+    large team sharing few cores minutes, so the wait goes on while any child still works
+    (its CPU time grows), up to ``SHUTDOWN_LIMIT_S``; once none has for
+    ``SHUTDOWN_TIMEOUT_S`` the ones left are stuck."""
     names = {child.name for child in group.children}
-    deadline = time.monotonic() + SHUTDOWN_TIMEOUT_S
-    while not group.wait(names, max(deadline - time.monotonic(), 0.0)):
+    start = time.monotonic()
+    deadline = start + SHUTDOWN_TIMEOUT_S
+    used = _cpu_seconds(group)
+    while not group.wait(names, min(max(deadline - time.monotonic(), 0.0), BUSY_SAMPLE_S)):
         _check_children(group, started=True)  # a failure raises, or is excused
-        if time.monotonic() < deadline:
+        now, before, used = time.monotonic(), used, _cpu_seconds(group)
+        if any(used[name] - before.get(name, used[name]) >= BUSY_CPU_S for name in used):
+            deadline = min(max(deadline, now + SHUTDOWN_TIMEOUT_S), start + SHUTDOWN_LIMIT_S)
+        if now < deadline:
             continue
         stuck = ", ".join(child.name for child in group.running())
-        raise WaitTimeout(
-            f"processes did not finish within {SHUTDOWN_TIMEOUT_S:.0f} s "
-            f"of the mission's end: {stuck}"
+        why = (
+            "the longest a run waits"
+            if deadline >= start + SHUTDOWN_LIMIT_S
+            else f"the last {SHUTDOWN_TIMEOUT_S:.0f} s without work"
         )
+        raise WaitTimeout(
+            f"processes did not finish within {now - start:.0f} s of the mission's end "
+            f"({why}): {stuck}"
+        )
+
+
+def _cpu_seconds(group: ProcessGroup) -> dict[str, float]:
+    """The CPU seconds each running child has used, where it can be read."""
+    return {
+        child.name: cpu for child in group.running() if (cpu := child.cpu_seconds()) is not None
+    }
 
 
 class MissionRecord:
