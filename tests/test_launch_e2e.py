@@ -148,9 +148,7 @@ def test_a_child_that_finds_the_mission_bad_stops_the_run_with_its_error_not_res
     assert group.children[0].returncode is not None  # the others are stopped
 
 
-def test_the_run_waits_for_children_still_writing_and_gives_up_on_idle_ones(
-    tmp_path, monkeypatch
-):
+def test_the_run_waits_for_children_still_writing_and_gives_up_on_idle_ones(tmp_path, monkeypatch):
     """After the mission's end a child that keeps working (its CPU time grows) is waited
     for past the timeout; one that only sleeps is named once the timeout passes."""
     import sys
