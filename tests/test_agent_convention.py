@@ -68,27 +68,9 @@ def test_a_frame_at_its_measured_altitude_gives_world_pixels_and_updates_at_the_
     assert np.allclose(peer_edge.covariance, proposal.edge.covariance, rtol=1e-4)
 
 
-def test_own_loops_skip_the_every_rotation_search_and_inter_robot_pairs_keep_it():
-    from uwmap.common.vertex import VertexRef
-    from uwmap.robot_agent.frontend import Frontend
-
-    asked: list[dict] = []
-
-    def register(reference, moving, **options):
-        asked.append(options)
-        return registration.Registration(0.0, 0.0, 0.0, 1.0, np.eye(4), 0.0, False, "fake")
-
-    front = Frontend(1, prepare=lambda image: image, register=register)
-    for ref in (VertexRef(1, 0), VertexRef(1, 40), VertexRef(2, 7)):
-        front.add_frame(ref, np.zeros((8, 8), np.uint8))
-    front.register_pair(VertexRef(1, 0), VertexRef(1, 40), "loop", 0.1)
-    front.register_pair(VertexRef(1, 40), VertexRef(2, 7), "inter_robot", 0.1)
-    assert asked[0].get("every_rotation") is False
-    assert asked[1].get("every_rotation", True) is True
-
-
-def _asked_of_an_inter_robot_pair(**frontend_options) -> dict:
-    from uwmap.common.vertex import VertexRef
+def _registration_options(pairs, **frontend_options) -> list[dict]:
+    """What a Frontend asks the registration for each (reference, moving, kind) of
+    ``pairs``, every frame blank and every registration untrusted."""
     from uwmap.robot_agent.frontend import Frontend
 
     asked: list[dict] = []
@@ -98,10 +80,31 @@ def _asked_of_an_inter_robot_pair(**frontend_options) -> dict:
         return registration.Registration(0.0, 0.0, 0.0, 1.0, np.eye(4), 0.0, False, "fake")
 
     front = Frontend(1, prepare=lambda image: image, register=register, **frontend_options)
-    for ref in (VertexRef(1, 3), VertexRef(2, 7)):
+    for ref in {ref for pair in pairs for ref in pair[:2]}:
         front.add_frame(ref, np.zeros((8, 8), np.uint8))
-    front.register_pair(VertexRef(1, 3), VertexRef(2, 7), "inter_robot", 0.1)
-    return asked[0]
+    for reference, moving, kind in pairs:
+        front.register_pair(reference, moving, kind, 0.1)
+    return asked
+
+
+def test_own_loops_skip_the_every_rotation_search_and_inter_robot_pairs_keep_it():
+    from uwmap.common.vertex import VertexRef
+
+    asked = _registration_options(
+        [
+            (VertexRef(1, 0), VertexRef(1, 40), "loop"),
+            (VertexRef(1, 40), VertexRef(2, 7), "inter_robot"),
+        ]
+    )
+    assert asked[0].get("every_rotation") is False
+    assert asked[1].get("every_rotation", True) is True
+
+
+def _asked_of_an_inter_robot_pair(**frontend_options) -> dict:
+    from uwmap.common.vertex import VertexRef
+
+    pair = (VertexRef(1, 3), VertexRef(2, 7), "inter_robot")
+    return _registration_options([pair], **frontend_options)[0]
 
 
 def test_inter_robot_pairs_go_without_the_every_rotation_search_when_told():

@@ -251,9 +251,11 @@ class RobotAgent:
     def _solve_due(self, step: int) -> bool:
         """Whether this step solves the graph: every ``solve_every``-th, and each one from
         the last frame on (the drain's, whose edges are the last to reach the map)."""
-        if self.last_frame_step is not None and step >= self.last_frame_step:
-            return True
-        return step % self.solve_every == 0
+        return self._frames_over(step) or step % self.solve_every == 0
+
+    def _frames_over(self, step: int) -> bool:
+        """Whether ``step`` is the last frame's or after it (the drain)."""
+        return self.last_frame_step is not None and step >= self.last_frame_step
 
     def graph_holdings(self) -> dict[str, int]:
         """What the graph holds now: the edges this agent made and broadcast, the distinct
@@ -438,7 +440,7 @@ class RobotAgent:
         s = self.state
         if s.last_backbone_vertex - s.chains[peer].newest_key >= self.chain_every:
             return True
-        return self.last_frame_step is not None and s.step >= self.last_frame_step
+        return self._frames_over(s.step)
 
     def _link_keeps_up(self, peer: int) -> bool:
         """Whether ``peer``'s link carries the own edges one by one: it does if its graph
