@@ -57,6 +57,36 @@ def test_dropped_prepared_frames_are_prepared_again() -> None:
     assert front.prepared(ref) == first and len(prepared) == 2  # prepared again, the same
 
 
+def test_the_prepared_frame_cache_keeps_the_most_recently_used() -> None:
+    from uwmap.robot_agent.frontend import PREPARED_CACHE
+
+    prepared: list[VertexRef] = []
+    front = Frontend(1, prepare=lambda image: prepared.append(image) or image.copy(),
+                     register=lambda *args, **kwargs: None)  # fmt: skip
+    refs = [VertexRef(1, k) for k in range(PREPARED_CACHE + 2)]
+    for k, ref in enumerate(refs):
+        front.add_frame(ref, np.full((4, 4), k, np.uint8))
+    front.prepared(refs[0])
+    for ref in refs[2:]:
+        front.prepared(ref)
+        front.prepared(refs[0])  # used every time: kept
+    assert len(prepared) == PREPARED_CACHE + 1
+    front.prepared(refs[0])
+    front.prepared(refs[-1])
+    assert len(prepared) == PREPARED_CACHE + 1  # both still held
+    front.prepared(refs[2])  # the least recently used: prepared again
+    assert len(prepared) == PREPARED_CACHE + 2
+
+
+def test_a_logging_process_takes_arrow_buffers_from_the_c_heap() -> None:
+    import pyarrow
+
+    import uwmap.viewer.rerun_viewer  # noqa: F401
+
+    # the heap an agent trims every TRIM_EVERY steps, not mimalloc's, which keeps them
+    assert pyarrow.default_memory_pool().backend_name == "system"
+
+
 @pytest.mark.parametrize("access", [False, True])
 def test_children_use_no_zenoh_shared_memory(tmp_path: Path, access: bool) -> None:
     import json

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 _INDEX_BITS = 32
 
 
-@dataclass(frozen=True, order=True)
+@dataclass(frozen=True, order=True, slots=True)  # slots: an agent holds tens of thousands
 class VertexRef:
     """A vertex of the joint graph: the robot that made it and its index on that robot."""
 

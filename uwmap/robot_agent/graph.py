@@ -56,7 +56,7 @@ def classify(from_ref: VertexRef, to_ref: VertexRef) -> EdgeKind:
     return "incremental" if to_ref.vertex == from_ref.vertex + 1 else "loop"
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, slots=True)
 class Edge:
     """``to_ref`` seen from ``from_ref``: Pose2 (x_px, y_px, theta_rad) of
     ``pose_from^-1 * pose_to`` with its 3x3 covariance over Pose2's tangent."""
