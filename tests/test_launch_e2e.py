@@ -149,8 +149,9 @@ def test_a_child_that_finds_the_mission_bad_stops_the_run_with_its_error_not_res
 
 
 def test_the_run_waits_for_children_still_writing_and_gives_up_on_idle_ones(tmp_path, monkeypatch):
-    """After the mission's end a child that keeps working (its CPU time grows) is waited
-    for past the timeout; one that only sleeps is named once the timeout passes."""
+    """After the mission's end children that keep working (their CPU time grows, even if
+    each only a little) are waited for past the timeout; one that only sleeps is named once
+    the timeout passes."""
     import sys
     import time
 
@@ -167,6 +168,19 @@ def test_the_run_waits_for_children_still_writing_and_gives_up_on_idle_ones(tmp_
     start = time.monotonic()
     run._wait_for_exit(group)
     assert time.monotonic() - start > 3 and group.children[0].returncode == 0
+
+    # children that share few cores each get little, and together still work
+    slowed = (
+        "import time\nend = time.time() + 4\nwhile time.time() < end:\n"
+        "    t = time.time()\n    while time.time() - t < 0.003: pass\n    time.sleep(0.017)"
+    )  # about 0.075 s of CPU in each 0.5 s sample, under BUSY_CPU_S
+    shared = ProcessGroup(tmp_path / "shared")
+    for k in range(3):
+        shared.start(f"writer-{k}", [sys.executable, "-c", slowed])
+    start = time.monotonic()
+    run._wait_for_exit(shared)
+    assert time.monotonic() - start > 3
+    assert all(child.returncode == 0 for child in shared.children)
 
     idle = ProcessGroup(tmp_path / "idle")
     idle.start("sleeper", [sys.executable, "-c", "import time; time.sleep(60)"])

@@ -48,7 +48,9 @@ STARTUP_TIMEOUT_S = 60.0
 SHUTDOWN_TIMEOUT_S = 120.0  # after the mission's end, or after the last child's work
 SHUTDOWN_LIMIT_S = 1800.0  # at most, however busy: 16 agents on 2 cores wrote for over 120 s
 BUSY_SAMPLE_S = 5.0  # children's CPU time sampled this often while they finish
-BUSY_CPU_S = 0.5  # ... and one that used this much since the last sample works
+# ... and while they used this much together since the last sample, they still work (not
+# each: 32 agents on 2 cores get 0.3 s each in 5 s)
+BUSY_CPU_S = 0.5
 AGENT_RESTARTS = 3  # a dead agent is started again this often, then the team goes on
 RESTART_DELAY_S = 1.0  # before starting it again (the lockstep clock waits for it meanwhile)
 
@@ -278,7 +280,7 @@ def _follow_mission(
 def _wait_for_exit(group: ProcessGroup) -> None:
     """Until every child has exited after the mission's end. Writing the outputs takes a
     large team sharing few cores minutes, so the wait goes on while any child still works
-    (its CPU time grows), up to ``SHUTDOWN_LIMIT_S``; once none has for
+    (their CPU time grows), up to ``SHUTDOWN_LIMIT_S``; once none has for
     ``SHUTDOWN_TIMEOUT_S`` the ones left are stuck."""
     names = {child.name for child in group.children}
     start = time.monotonic()
@@ -287,7 +289,7 @@ def _wait_for_exit(group: ProcessGroup) -> None:
     while not group.wait(names, min(max(deadline - time.monotonic(), 0.0), BUSY_SAMPLE_S)):
         _check_children(group, started=True)  # a failure raises, or is excused
         now, before, used = time.monotonic(), used, _cpu_seconds(group)
-        if any(used[name] - before.get(name, used[name]) >= BUSY_CPU_S for name in used):
+        if sum(used[name] - before.get(name, used[name]) for name in used) >= BUSY_CPU_S:
             deadline = min(max(deadline, now + SHUTDOWN_TIMEOUT_S), start + SHUTDOWN_LIMIT_S)
         if now < deadline:
             continue
