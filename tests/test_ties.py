@@ -63,7 +63,7 @@ def _team_mission(robots: int, setting: str, value: object):
 
 @pytest.mark.parametrize(
     ("robots", "setting", "spacing"),
-    [(4, "auto", 0), (8, "auto", 0), (16, "auto", 4), (16, "0", 0), (4, "6", 6)],
+    [(4, "auto", 0), (8, "auto", 0), (16, "auto", 12), (16, "0", 0), (4, "6", 6)],
 )
 def test_the_mission_says_how_far_a_tie_reaches(robots, setting, spacing):
     from uwmap.robot_agent.build import build_agent, tie_spacing

@@ -487,7 +487,7 @@ class RegistrationConfig(_Section):
         description="an own frame and a peer image are not registered when an inter-robot "
         "edge the graph holds already joins the two robots closer than this many vertices "
         "to both (the odometry carries that tie on); 0 registers every pair that may overlap; "
-        "auto: 0 for teams of up to 8 robots, 4 for larger ones",
+        "auto: 0 for teams of up to 8 robots, 12 for larger ones",
     )
     peer_rotation_search: bool | Literal["auto"] = Field(
         "auto",

@@ -52,8 +52,9 @@ HALF_IMAGE_BELOW_BPS = 1200.0
 LARGE_TEAM = 8
 LARGE_TEAM_CHAIN = 4
 # ... and an own frame and a peer image are not registered closer than this many vertices to an
-# inter-robot edge between the two robots (the soak's team made one almost every frame)
-LARGE_TEAM_TIE_SPACING = 4
+# inter-robot edge between the two robots (the soak's team made one almost every frame; at
+# 12 rather than 4 its map was better and its agents 45 MB smaller, docs/results.md)
+LARGE_TEAM_TIE_SPACING = 12
 # ... and the graph is solved every this many steps: each update re-eliminated some 500
 # variables a step by step 500, and one update for four steps' edges re-eliminates about
 # half of what four would (docs/results.md, "A solve every fourth step")
