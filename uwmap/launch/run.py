@@ -279,9 +279,10 @@ def _follow_mission(
 
 def _wait_for_exit(group: ProcessGroup) -> None:
     """Until every child has exited after the mission's end. Writing the outputs takes a
-    large team sharing few cores minutes, so the wait goes on while any child still works
-    (their CPU time grows), up to ``SHUTDOWN_LIMIT_S``; once none has for
-    ``SHUTDOWN_TIMEOUT_S`` the ones left are stuck."""
+    large team sharing few cores minutes, so the wait goes on while the children still
+    work (their CPU time, summed, grows by ``BUSY_CPU_S`` a sample), up to
+    ``SHUTDOWN_LIMIT_S``; once they have not for ``SHUTDOWN_TIMEOUT_S`` the ones left are
+    stuck."""
     names = {child.name for child in group.children}
     start = time.monotonic()
     deadline = start + SHUTDOWN_TIMEOUT_S

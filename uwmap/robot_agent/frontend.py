@@ -80,8 +80,8 @@ UNCONVERGED_MAX_LOG_SCALE_ERROR = 0.05  # log; consecutive frames' altitudes are
 # turns tried about the last one when the pair fails from it: 0.03 rad apart, +-0.15 rad
 TURN_SWEEP_RAD = tuple(sign * 0.03 * k for k in range(1, 6) for sign in (-1, 1))
 TURN_SWEEP_MIN_TURN_RAD = 0.03  # ... only in a turn: on a straight leg a failure is the texture's
-# Prepared frames kept, 153 KB each for 128 px frames. In a 16-robot soak 32 miss 11% more
-# often than 96 (0.15 more frames prepared a step, about 0.25 ms) and hold 10 MB less.
+# Prepared frames kept, 153 KB each for 128 px frames. Over a 16-robot mission 32 miss 11%
+# more often than 96 (0.15 more frames prepared a step, about 0.25 ms) and hold 10 MB less.
 PREPARED_CACHE = 32
 
 PrepareFn = Callable[[np.ndarray], Any]
