@@ -11,6 +11,8 @@ from hypothesis import strategies as st
 
 from uwmap.common.errors import WireError
 from uwmap.common.wire import Envelope
+from uwmap.link_shaper.factory import shaper_from_link_config
+from uwmap.mission.model import LinkConfig
 from uwmap.robot_agent import reliable as R
 from uwmap.robot_agent.outbox import MAC_BYTES, ChannelState, Outbox
 
@@ -146,6 +148,100 @@ def test_a_segment_overtaken_by_a_later_one_of_its_class_is_due_at_once() -> Non
     assert stream.outstanding[graph[2].seq].due_step == 20
 
 
+def test_an_ack_of_a_segment_sent_twice_makes_none_handed_between_look_lost() -> None:
+    """A segment sent again because its ack was late, then acknowledged: the ack may be
+    for its first copy, so the segments handed between its two copies are not taken for
+    overtaken (as they were, and each needless resend set off more of them)."""
+    stream, receive = R.SendStream(body_bytes=10), R.ReceiveStream()
+    for _ in range(3):
+        stream.push(bytes(5), "bulk")
+    first, second, third = (stream.queues["bulk"].popleft() for _ in range(3))
+    stream.handed(first, step=0, allowance_steps=4)
+    stream.handed(second, step=1, allowance_steps=20)
+    stream.mark_due(step=4)
+    assert stream.next_due() == first
+    stream.handed(first, step=4, allowance_steps=4)  # late, not lost: sent again
+    stream.handed(third, step=4, allowance_steps=20)
+    receive.on_segment(first)  # the first copy arrives
+    ack = receive.ack()
+    stream.on_ack(ack.cumulative, _wire_ranges(ack), step=5)
+    stream.mark_due(step=5)
+    assert stream.next_due() is None
+    assert stream.outstanding[second.seq].due_step == 21
+
+
+def test_an_image_segment_waits_for_its_own_class_round_trip() -> None:
+    """At the modem, images wait behind every graph message, even those handed after
+    them: their round trips are timed apart from the graph's, and a segment of either
+    class waits as long as its own class has taken."""
+    stream = R.SendStream(body_bytes=10)
+    step = 0
+    for _ in range(8):
+        stream.push(bytes(5), "graph")
+        stream.push(bytes(5), "bulk")
+        graph, bulk = stream.queues["graph"].popleft(), stream.queues["bulk"].popleft()
+        stream.handed(graph, step=step, allowance_steps=3)
+        stream.handed(bulk, step=step, allowance_steps=3)
+        stream.on_ack(graph.seq + 1, step=step + 2)  # the graph back in 2 steps
+        stream.on_ack(bulk.seq + 1, step=step + 12)  # the image in 12
+        step += 12
+    assert stream.measured_allowance("graph") <= 4
+    assert stream.measured_allowance("bulk") >= 12
+    stream.push(bytes(5), "bulk")
+    bulk = stream.queues["bulk"].popleft()
+    stream.handed(bulk, step=step, allowance_steps=3)
+    assert stream.outstanding[bulk.seq].due_step >= step + 12
+
+
+def test_a_lossless_slow_link_carries_updates_and_images_without_resends() -> None:
+    """Two robots on a lossless half-duplex link at 1200 bit/s, through the link shaper,
+    each with an Update every step and an image when the strategy is asked: nothing is
+    sent twice while they do. (Images waiting behind the graph messages timed out on the
+    graph's round trip, and more than a third of the images' bytes went twice.)"""
+    link = LinkConfig(rate_bps=1200, frame_bytes=256)
+    shaper = shaper_from_link_config(link, [1, 2], 1.0)
+    capacity = 1200 / 8 / 2  # a half-duplex channel's share of each end
+    boxes = {r: Outbox(r, [3 - r], default_capacity_bytes_per_step=capacity) for r in (1, 2)}
+    rng = random.Random(5)
+    images = {r: 0 for r in (1, 2)}
+    got = {1: 0, 2: 0}
+    backlogs: dict = {}
+    resent_while_busy = {}
+    for step in range(400):
+        if step == 300:  # (an idle link's probe may then send an ack's segment early)
+            resent_while_busy = {r: box.counters.resent_msgs for r, box in boxes.items()}
+        output = shaper.advance(step, float(step))
+        backlogs = {report.robot: report for report in output.backlogs}
+        for dst, raw in output.deliveries:
+            envelope = Envelope.decode(raw)
+            if boxes[dst].take(envelope.src, envelope.payload, step) is not None:
+                got[dst] += 1
+        for robot, box in boxes.items():
+            if robot in backlogs:
+                box.set_channels(
+                    {
+                        c.peer: ChannelState(c.queued_bytes, c.capacity_bytes_per_step)
+                        for c in backlogs[robot].channels
+                    }
+                )
+            if step < 300:
+                box.queue_graph(rng.randbytes(rng.randint(30, 50)))
+
+            def pick(peer: int, count: int, robot: int = robot, step: int = step) -> list[bytes]:
+                if step >= 300:
+                    return []
+                images[robot] += 1
+                return [rng.randbytes(530)]
+
+            for envelope in box.step(step, pick):
+                shaper.offer(robot, envelope.encode())
+    assert min(images.values()) >= 10
+    assert got[1] > 300 and got[2] > 300
+    assert resent_while_busy == {1: 0, 2: 0}
+    for box in boxes.values():
+        assert box.unacked(3 - box.robot) == 0
+
+
 def _wire_ranges(ack: R.Ack) -> tuple[tuple[int, int], ...]:
     return tuple((start - ack.cumulative, end - start) for start, end in ack.ranges)
 
@@ -213,7 +309,7 @@ def test_the_last_segment_lost_goes_again_as_soon_as_the_link_is_idle() -> None:
     empty queue's round trip, not after the allowance."""
     box = Outbox(1, [2], default_capacity_bytes_per_step=CAPACITY, frame_bytes=64)
     stream = box.send[2]
-    stream.rtt_steps, stream.rtt_deviation = 30.0, 5.0  # a long round trip measured earlier
+    stream.rtt_steps["graph"], stream.rtt_deviation["graph"] = 30.0, 5.0  # measured earlier
     box.queue_graph(b"the last update", [2])
     handed = {0: box.step(0, lambda peer, n: [])}
     assert len(handed[0]) == 1  # ... and lost on the way

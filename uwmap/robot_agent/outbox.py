@@ -391,7 +391,7 @@ class Outbox:
             ack = receive.ack() if receive.ack_owed else None
             payload = segment.encode(ack)
         assert stream is not None
-        allowance = self._allowance_steps(peer, len(payload))
+        allowance = self._allowance_steps(peer, len(payload), segment.cls)
         if stream.handed(segment, step, allowance):
             self.counters.resent_msgs += 1
             self.counters.recovery_bytes += len(payload) + Envelope.HEADER_BYTES
@@ -435,12 +435,16 @@ class Outbox:
             return None
         return stream.next_new(cls)  # a broadcast passes over what every peer got as repairs
 
-    def _allowance_steps(self, peer: int, size: int) -> int:
-        """Steps to wait for the ack of a segment handed now: through our queue to the
-        peer, about as long back, and the lockstep round trip."""
+    def _allowance_steps(self, peer: int, size: int, cls: R.SegmentClass = "graph") -> int:
+        """Steps to wait for the ack of a segment of ``cls`` handed now: through our queue
+        to the peer, about as long back, and the lockstep round trip. An image's segment
+        drains at the images' share only: the modem sends every graph message first,
+        those handed after it too."""
         capacity = self._state(peer).capacity_bytes_per_step
         if not math.isfinite(capacity) or capacity <= 0:
             return ACK_MARGIN_STEPS
+        if cls == "bulk":
+            capacity *= 1 - GRAPH_SHARE
         return 2 * math.ceil((self._queued(peer) + size) / capacity) + ACK_MARGIN_STEPS
 
     def _line(self, peer: int) -> int:

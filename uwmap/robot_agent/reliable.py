@@ -334,6 +334,14 @@ class Outstanding:
     tries: int = 1
     last_handed_step: int = -1
     waiting: set[int] = field(default_factory=set)  # broadcast: peers yet to acknowledge it
+    first_order: int = -1  # handed_order of its first handing
+
+    def acked_order(self) -> int:
+        """The handing an ack of this segment surely answers: the first, once it went
+        more than once (the ack cannot tell which copy arrived, as Karn's rule has it;
+        taking the last made every segment handed between the two look overtaken, and a
+        needless resend on a slow link set off more of them)."""
+        return self.handed_order if self.tries == 1 else self.first_order
 
 
 @dataclass
@@ -356,8 +364,11 @@ class SendStream:
         self.queues: dict[SegmentClass, deque[Segment]] = {"graph": deque(), "bulk": deque()}
         self.outstanding: dict[int, Outstanding] = {}
         self.due: deque[int] = deque()  # outstanding seqs to send again, oldest first
-        self.rtt_steps: float | None = None  # smoothed round trip, first tries only
-        self.rtt_deviation = 0.0
+        # smoothed round trip and its deviation per class, first tries only: images wait
+        # at the modem behind every graph message, handed before them or after
+        self.rtt_steps: dict[SegmentClass, float | None] = {"graph": None, "bulk": None}
+        self.rtt_deviation: dict[SegmentClass, float] = {"graph": 0.0, "bulk": 0.0}
+        self.shortest_rtt: dict[SegmentClass, int | None] = {"graph": None, "bulk": None}
         self.counters = SendCounters()
         self._handings = 0
         # per class, the latest handing the peer has acknowledged: the link keeps a class
@@ -421,7 +432,7 @@ class SendStream:
         True if it was a retransmission."""
         entry = self.outstanding.get(segment.seq)
         size = len(segment.body) + SEGMENT_HEADER_BYTES
-        allowance_steps = max(1, allowance_steps, self.measured_allowance())
+        allowance_steps = max(1, allowance_steps, self.measured_allowance(segment.cls))
         self._handings += 1
         if entry is None:
             self.outstanding[segment.seq] = self._new_entry(segment, step, allowance_steps)
@@ -442,7 +453,14 @@ class SendStream:
 
     def _new_entry(self, segment: Segment, step: int, allowance_steps: int) -> Outstanding:
         return Outstanding(
-            segment, step, step + allowance_steps, allowance_steps, self._handings, 1, step
+            segment,
+            step,
+            step + allowance_steps,
+            allowance_steps,
+            self._handings,
+            1,
+            step,
+            first_order=self._handings,
         )
 
     def on_ack(
@@ -463,9 +481,9 @@ class SendStream:
         for seq in held:
             entry = self.outstanding.pop(seq)
             cls = entry.segment.cls
-            self._acked_order[cls] = max(self._acked_order[cls], entry.handed_order)
-            if step is not None and entry.tries == 1:
-                self._sample_rtt(step - entry.handed_step)
+            self._acked_order[cls] = max(self._acked_order[cls], entry.acked_order())
+            if step is not None:
+                self._time_round_trip(entry, step)
             tracker = entry.segment.tracker
             if tracker is not None:
                 tracker.unconfirmed -= 1
@@ -485,18 +503,36 @@ class SendStream:
             if seq < described and entry.handed_order < self._acked_order[entry.segment.cls]:
                 entry.due_step = min(entry.due_step, step)
 
-    def _sample_rtt(self, steps: int) -> None:
-        if self.rtt_steps is None:
-            self.rtt_steps, self.rtt_deviation = float(steps), steps / 2.0
-            return
-        self.rtt_deviation += 0.25 * (abs(steps - self.rtt_steps) - self.rtt_deviation)
-        self.rtt_steps += 0.125 * (steps - self.rtt_steps)
+    def _time_round_trip(self, entry: Outstanding, step: int) -> None:
+        """Time the round trip that the ack at ``step`` of ``entry`` closes: from its
+        first handing if it went once, or if the ack came back sooner after its last
+        handing than any round trip of its class has taken (the link keeps a class in
+        order, so the ack answers the first copy). Other acks of a segment sent more than
+        once are not timed (Karn's rule); leaving out every such ack kept the round trip
+        short that had made them go twice, and more went twice."""
+        cls = entry.segment.cls
+        shortest = self.shortest_rtt[cls]
+        if entry.tries == 1 or (shortest is not None and step - entry.last_handed_step < shortest):
+            self._sample_rtt(cls, step - entry.handed_step)
 
-    def measured_allowance(self) -> int:
-        """Steps to wait for an ack, from the round trips measured (0 before the first)."""
-        if self.rtt_steps is None:
+    def _sample_rtt(self, cls: SegmentClass, steps: int) -> None:
+        shortest = self.shortest_rtt[cls]
+        self.shortest_rtt[cls] = steps if shortest is None else min(shortest, steps)
+        smoothed = self.rtt_steps[cls]
+        if smoothed is None:
+            self.rtt_steps[cls], self.rtt_deviation[cls] = float(steps), steps / 2.0
+            return
+        self.rtt_deviation[cls] += 0.25 * (abs(steps - smoothed) - self.rtt_deviation[cls])
+        self.rtt_steps[cls] = smoothed + 0.125 * (steps - smoothed)
+
+    def measured_allowance(self, cls: SegmentClass) -> int:
+        """Steps to wait for the ack of a segment of ``cls``, from the round trips
+        measured of that class (0 before the first)."""
+        smoothed = self.rtt_steps[cls]
+        if smoothed is None:
             return 0
-        return min(MAX_ALLOWANCE_STEPS, math.ceil(self.rtt_steps + 4.0 * self.rtt_deviation))
+        deviation = self.rtt_deviation[cls]
+        return min(MAX_ALLOWANCE_STEPS, math.ceil(smoothed + 4.0 * deviation))
 
     @property
     def unacked(self) -> int:
@@ -578,12 +614,12 @@ class BroadcastSendStream(SendStream):
         held = [s for s, e in self.outstanding.items() if peer in e.waiting and ack.holds(s)]
         for seq in held:
             entry = self.outstanding[seq]
-            order[entry.segment.cls] = max(order[entry.segment.cls], entry.handed_order)
+            order[entry.segment.cls] = max(order[entry.segment.cls], entry.acked_order())
             self._confirm(entry, peer)
             if not entry.waiting:
                 del self.outstanding[seq]
-                if step is not None and entry.tries == 1:
-                    self._sample_rtt(step - entry.handed_step)
+                if step is not None:
+                    self._time_round_trip(entry, step)
         if held and step is not None:
             described = held_ranges[-1][1] if len(ranges) == MAX_RANGES else math.inf
             for seq, entry in self.outstanding.items():
