@@ -514,3 +514,21 @@ def test_untrusted_results_carry_no_weight() -> None:
     r = reg(a, b)
     assert not r.trusted
     assert np.linalg.eigvalsh(r.covariance).min() >= 1.0
+
+
+def test_a_runaway_gauss_newton_step_is_a_failed_polish_not_an_exception(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A nearly singular normal matrix (a garbled peer image) solved to a log-scale step of
+    5e4, and composing it overflowed exp(): the agent's step raised. Such a step is a
+    failed polish, and the registration goes on to its other starts or says why not."""
+    real_solve = registration_refine.cv2.solve
+
+    def runaway(hess, grad):
+        ok, step = real_solve(hess, grad)
+        return ok, np.array([[1.5e6], [1.4e6], [-1.2e3], [5.4e4]])
+
+    monkeypatch.setattr(registration_refine.cv2, "solve", runaway)
+    ref, mov = (prepare_frame(x) for x in similar_pair(5.0, 3.0, 0.2, 1.0))
+    r = register(ref, mov, guess=Guess(0.2, 1.0))
+    assert not r.trusted

@@ -110,7 +110,7 @@ def refine(
             hess, grad = _normal_equations(_jacobian(sample, level), resid)
             # 3. Solve for the step S and compose it in front of T.
             ok, step = cv2.solve(hess, grad)
-            if not ok:
+            if not ok or _step_runs_away(step):
                 return _failed(start)
             params, moved = _compose(params, step, k, extent)
             # 4. Stop once every corner moved less than the tolerance; give up if T ran away.
@@ -196,6 +196,13 @@ def _compose(params: Params, step: np.ndarray, k: float, extent: float) -> tuple
     dx, dy = e * (c * dx - s * dy) + sdx, e * (s * dx + c * dy) + sdy
     moved = abs(sdx) + abs(sdy) + extent * (abs(sdr) + abs(sds))
     return (dx, dy, rot + sdr, log_s + sds), moved
+
+
+def _step_runs_away(step: np.ndarray) -> bool:
+    """Whether a step cannot be composed into a plausible T: not finite, or a change of
+    log-scale of 2 or more (from |log-scale| < 1 it leaves the range, and a nearly
+    singular H of a garbled frame gave one of 5e4, which overflowed exp)."""
+    return not (np.all(np.isfinite(step)) and abs(float(step[3, 0])) < 2.0)
 
 
 def _ran_away(params: Params, extent: float) -> bool:
