@@ -110,3 +110,30 @@ def _asked_of_an_inter_robot_pair(**frontend_options) -> dict:
 def test_inter_robot_pairs_go_without_the_every_rotation_search_when_told():
     assert _asked_of_an_inter_robot_pair(peer_rotation_search=False)["every_rotation"] is False
     assert "every_rotation" not in _asked_of_an_inter_robot_pair(peer_rotation_search=True)
+
+
+def test_an_inter_robot_edge_takes_the_peer_covariance_scale_on_top_of_the_cameras():
+    """A registration against another robot's image is as confident as the spectral peak
+    says, times the camera's scale, times the peer images' own: loops take the camera's
+    only."""
+    from uwmap.common.vertex import VertexRef
+    from uwmap.robot_agent.frontend import Frontend
+
+    covariance = np.diag([0.04, 0.09, 1e-5, 1e-4])
+
+    def register(reference, moving, **options):
+        return registration.Registration(3.0, 1.0, 0.01, 1.0, covariance, 0.95, True, "fake")
+
+    def edge_covariance(**scales) -> dict[str, np.ndarray]:
+        front = Frontend(1, prepare=lambda image: image, register=register, **scales)
+        refs = (VertexRef(1, 0), VertexRef(1, 40), VertexRef(2, 7))
+        for ref in refs:
+            front.add_frame(ref, np.zeros((8, 8), np.uint8))
+        kinds = {"loop": (refs[0], refs[1]), "inter_robot": (refs[1], refs[2])}
+        found = {kind: front.register_pair(a, b, kind, 0.01) for kind, (a, b) in kinds.items()}
+        return {kind: proposal.edge.covariance for kind, proposal in found.items()}
+
+    plain = edge_covariance()
+    scaled = edge_covariance(covariance_scale=2.0, peer_covariance_scale=3.0)
+    assert np.allclose(scaled["loop"], 2.0 * plain["loop"])
+    assert np.allclose(scaled["inter_robot"], 6.0 * plain["inter_robot"])

@@ -159,9 +159,10 @@ def test_the_ledger_spends_at_most_its_share_of_the_link():
 @pytest.mark.parametrize(
     ("strategy", "corrections", "sent"),
     [
-        ("gain", "auto", True),
+        ("gain", "auto", False),
         ("multi", "auto", False),
         ("multi", "on", True),
+        ("gain", "on", True),
         ("gain", "off", False),
     ],
 )

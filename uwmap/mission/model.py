@@ -434,7 +434,8 @@ class StrategyConfig(_Section):
         description="while a peer's link does not keep up, bring its copy of the own "
         "trajectory up to date with a fifth of the link at most: an anchor (the own estimate "
         "of a vertex it holds that moved far since it was told, 35 B) or a revision (a told "
-        "segment with the own estimate now for its mean, 39-43 B); auto: on with gain",
+        "segment with the own estimate now for its mean, 39-43 B); auto: off (they cost more "
+        "images than they mend since the headings are pooled and images go once)",
     )
     chain_every: int | Literal["auto"] = Field(
         "auto",
@@ -481,6 +482,15 @@ class RegistrationConfig(_Section):
         description="registration covariances are multiplied by this: the calibration of a "
         "camera in its water, measured on its own frames (`bench/registration.py "
         "--only-realistic` prints the NEES a value gives)",
+    )
+    peer_covariance_scale: float = Field(
+        1.0,
+        gt=0,
+        le=1e4,
+        description="the covariance of a registration against another robot's image (an "
+        "inter-robot edge) is multiplied by this as well: that image crossed the link as "
+        "a JPEG, and its edges may know their error less well than the own loops "
+        "(`bench/edge_nees.py` prints both kinds' NEES)",
     )
     tie_spacing: int | Literal["auto"] = Field(
         "auto",

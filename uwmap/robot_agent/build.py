@@ -77,9 +77,9 @@ def compact_updates(mission: Mission) -> bool:
 
 def sends_corrections(mission: Mission) -> bool:
     """Whether the agents correct their slow links' peers' copies of their trajectories
-    (``strategy.corrections``; auto: with the strategy that weighs what the link carries)."""
-    if mission.strategy.corrections == "auto":
-        return mission.strategy.name == "gain"
+    (``strategy.corrections``; auto: no. Once images no longer went twice on a lossless
+    link, ``gain`` on ``realistic`` made 3.03 px at 600 bit/s without them against 3.71
+    with, and the same at 300 and 1200 bit/s: docs/results.md)."""
     return mission.strategy.corrections == "on"
 
 
@@ -187,6 +187,7 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         half_image_quality=mission.strategy.half_image_quality,
         condition_frames=mission.registration.condition_frames,
         covariance_scale=mission.registration.covariance_scale,
+        peer_covariance_scale=mission.registration.peer_covariance_scale,
         min_ncc=mission.registration.min_ncc,
         compass_sigma_rad=compass_sigma_rad(mission),
         team_key=team_key(mission),

@@ -172,6 +172,7 @@ class Frontend:
         prepare: PrepareFn | None = None,
         register: RegisterFn | None = None,
         covariance_scale: float = 1.0,
+        peer_covariance_scale: float = 1.0,
         min_ncc: float | None = None,
         peer_rotation_search: bool = True,
     ) -> None:
@@ -183,6 +184,8 @@ class Frontend:
         self.min_ncc = min_ncc
         # the camera's calibration: registration covariances are this many times larger
         self.covariance_scale = float(covariance_scale)
+        # ... and those of registrations against another robot's image this many more
+        self.peer_covariance_scale = float(peer_covariance_scale)
         self.scales = scales if scales is not None else {}  # robot -> planned footprint scale
         self.measured_scales: dict[VertexRef, float] = {}  # own frames: the DVL's altitude
         self._own_altitude_error = 0.0  # largest |log(measured / planned)| of own frames
@@ -267,10 +270,11 @@ class Frontend:
         if not reg.trusted:
             self.counters.untrusted += 1
             return Proposal(None, "untrusted", unconverged=self._unconverged(reg, s_ref, s_mov))
-        if self.covariance_scale != 1.0:
-            reg = dataclasses.replace(
-                reg, covariance=np.asarray(reg.covariance) * self.covariance_scale
-            )
+        scale = self.covariance_scale
+        if kind == "inter_robot":
+            scale *= self.peer_covariance_scale
+        if scale != 1.0:
+            reg = dataclasses.replace(reg, covariance=np.asarray(reg.covariance) * scale)
         measurement, cov, log_scale = edge_from_registration(reg, reference_scale=s_ref)
         if expected_motion is not None and reg.quality < (self.min_ncc or MIN_NCC):
             if not lands_near(measurement, expected_motion):
