@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from uwmap.common.wire import PRIORITY_BULK, PRIORITY_GRAPH
 from uwmap.mission.model import StrategyConfig
@@ -116,3 +117,16 @@ def test_an_image_crosses_a_slow_link_over_many_steps():
     segments = len(sent)
     assert segments >= 1280 // 64  # many segments, each one modem frame
     assert all(len(e.payload) <= 64 for e in sent)
+
+
+def test_gain_gives_images_half_of_a_busy_link_and_algorithm_1_a_third():
+    """The strategy says how graph messages and images share a peer's bytes while both
+    wait; the agent's outbox shares them so."""
+    from uwmap.mission.loading import load_mission
+    from uwmap.robot_agent.build import build_agent
+
+    shares = {}
+    for name in ("multi", "gain"):
+        mission = load_mission(overrides=[f"strategy.name={name}"])
+        shares[name] = build_agent(mission, mission.robot_ids[0]).state.outbox.graph_share
+    assert shares == {"multi": pytest.approx(2 / 3), "gain": 0.5}

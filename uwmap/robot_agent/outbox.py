@@ -8,13 +8,13 @@ queued, so a message of any size crosses a slow link over as many steps as it ne
 
 At most ``SEND_WINDOW`` segments are in flight to a peer, so that its acks (a cumulative
 number and a few ranges) can always say what arrived. Airtime policy, per peer and step:
-first the segments due again (the oldest first), then
-graph messages (Start, Updates) and image segments, shared by bytes in the ratio
-``GRAPH_SHARE`` : 1 - ``GRAPH_SHARE`` whenever both wait, so that neither class starves the
-other; a class with nothing to send leaves its share to the other and earns no credit for
-it. The strategy is asked for an image at most once per peer and step, when no image
-segment to that peer is waiting. Acknowledgements ride on the first segment to a peer, or
-go alone (tiny, graph priority) when nothing else does.
+first the segments due again (the oldest first), then graph messages (Start, Updates) and
+image segments, shared by bytes in the ratio ``graph_share`` : 1 - ``graph_share``
+whenever both wait (the strategy's: ``GRAPH_SHARE``, 2 : 1, unless it says otherwise), so
+that neither class starves the other; a class with nothing to send leaves its share to
+the other and earns no credit for it. The strategy is asked for an image at most once
+per peer and step, when no image segment to that peer is waiting. Acknowledgements ride
+on the first segment to a peer, or go alone (tiny, graph priority) when nothing else does.
 
 On a channel the whole team hears (``broadcast``: the shared topology) a message for every
 peer goes once, on the agent's broadcast stream (``reliable.BroadcastSendStream``), in
@@ -98,7 +98,10 @@ class Outbox:
         frame_bytes: int = DEFAULT_FRAME_BYTES,
         team_key: bytes | None = None,
         broadcast: bool = False,
+        graph_share: float = GRAPH_SHARE,
     ) -> None:
+        if not 0.0 < graph_share < 1.0:
+            raise ValueError(f"the graph's share of the bytes is within (0, 1), got {graph_share}")
         self.robot = robot
         self.broadcast = broadcast  # the whole team hears each transmission
         self.team_key = team_key  # None: payloads go unauthenticated
@@ -131,7 +134,9 @@ class Outbox:
         self._unreported: dict[int, float] = {line: 0 for line in lines}
         self._reported: set[int] = set()  # lines with a report since the last step
         self._class_bytes = {p: {"graph": 0.0, "bulk": 0.0} for p in [*self.peers, BROADCAST]}
-        self.graph_share = GRAPH_SHARE  # 1.0: graph messages strictly first
+        # graph messages' share while they and images both wait (the strategy's)
+        self.base_graph_share = graph_share
+        self.graph_share = graph_share  # 1.0: graph messages strictly first (the drain)
         self.next_seq = 0  # per-sender number of the next envelope
         self.counters = OutboxCounters()
 
@@ -444,7 +449,7 @@ class Outbox:
         if not math.isfinite(capacity) or capacity <= 0:
             return ACK_MARGIN_STEPS
         if cls == "bulk":
-            capacity *= 1 - GRAPH_SHARE
+            capacity *= 1 - self.base_graph_share
         return 2 * math.ceil((self._queued(peer) + size) / capacity) + ACK_MARGIN_STEPS
 
     def _line(self, peer: int) -> int:

@@ -22,6 +22,8 @@ from typing import NamedTuple, Protocol
 import numpy as np
 from scipy.spatial import cKDTree
 
+from uwmap.robot_agent.outbox import GRAPH_SHARE
+
 
 class GraphView(Protocol):
     """What a strategy may look at: the current estimates of the joint graph."""
@@ -89,6 +91,8 @@ class ExchangeStrategy(Protocol):
 
     name: str
     sends_updates: bool
+    # of a peer's bytes, graph messages' share when they and images both wait
+    graph_share: float
 
     def choose(self, robot: int, peer: int, view: ExchangeView, max_images: int) -> list[ImagePick]:
         """Own images to send to ``peer`` now (at most ``max_images``); the strategy
@@ -106,6 +110,7 @@ class NoExchange:
 
     name = "none"
     sends_updates = False
+    graph_share = GRAPH_SHARE
 
     def choose(self, robot: int, peer: int, view: GraphView, max_images: int) -> list[ImagePick]:
         return []
@@ -119,6 +124,7 @@ class FullExchange:
 
     name = "full"
     sends_updates = True
+    graph_share = GRAPH_SHARE
 
     def __init__(self) -> None:
         self.sent: dict[int, set[int]] = {}
@@ -139,6 +145,7 @@ class NearestToPeer:
 
     name = "multi"
     sends_updates = True
+    graph_share = GRAPH_SHARE
 
     def __init__(self, d_max_px: float) -> None:
         self.d_max_px = d_max_px
