@@ -119,14 +119,18 @@ def test_an_image_crosses_a_slow_link_over_many_steps():
     assert all(len(e.payload) <= 64 for e in sent)
 
 
-def test_gain_gives_images_half_of_a_busy_link_and_algorithm_1_a_third():
+@pytest.mark.parametrize(
+    ("rate_bps", "gain_share"), [(300, 0.5), (1199, 0.5), (1200, 2 / 3), (4800, 2 / 3)]
+)
+def test_gain_gives_images_half_of_a_busy_slow_link_and_algorithm_1_a_third(rate_bps, gain_share):
     """The strategy says how graph messages and images share a peer's bytes while both
-    wait; the agent's outbox shares them so."""
+    wait (gain: half for images where they go at half their sides, below 1200 bit/s);
+    the agent's outbox shares them so."""
     from uwmap.mission.loading import load_mission
     from uwmap.robot_agent.build import build_agent
 
     shares = {}
     for name in ("multi", "gain"):
-        mission = load_mission(overrides=[f"strategy.name={name}"])
+        mission = load_mission(overrides=[f"strategy.name={name}", f"link.rate_bps={rate_bps}"])
         shares[name] = build_agent(mission, mission.robot_ids[0]).state.outbox.graph_share
-    assert shares == {"multi": pytest.approx(2 / 3), "gain": 0.5}
+    assert shares == {"multi": pytest.approx(2 / 3), "gain": pytest.approx(gain_share)}

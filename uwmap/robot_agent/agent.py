@@ -51,7 +51,7 @@ from uwmap.robot_agent.messages import (
     UpdateMessage,
 )
 from uwmap.robot_agent.odometry import PeerChain, backbone_parent
-from uwmap.robot_agent.outbox import ChannelState, Outbox
+from uwmap.robot_agent.outbox import GRAPH_SHARE, ChannelState, Outbox
 from uwmap.robot_agent.pose import camera_angle_from_heading
 from uwmap.robot_agent.state import AgentState
 from uwmap.robot_agent.strategy import ExchangeStrategy
@@ -452,7 +452,9 @@ class RobotAgent:
         of capacity waits in its graph queue."""
         outbox = self.state.outbox
         capacity = outbox.capacity_bytes_per_step(peer)
-        if self.state.update_bytes_per_step <= outbox.base_graph_share * capacity / 2.0:
+        # the outbox's 2 : 1 whatever the strategy's share (with gain's half on a slow
+        # link here too, it composed more and made 6.93 px at 300 bit/s against 5.72)
+        if self.state.update_bytes_per_step <= GRAPH_SHARE * capacity / 2.0:
             return True
         return outbox.pending_graph_bytes(peer) <= capacity
 

@@ -12,7 +12,8 @@ from uwmap.mission.model import Mission, StrategyConfig
 from uwmap.mission.paths import RobotPath, mission_paths, mission_steps
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.agent import RobotAgent
-from uwmap.robot_agent.gain import InformationGain
+from uwmap.robot_agent.gain import SLOW_LINK_GRAPH_SHARE, InformationGain
+from uwmap.robot_agent.outbox import GRAPH_SHARE
 from uwmap.robot_agent.strategy import (
     ExchangeStrategy,
     FullExchange,
@@ -28,9 +29,12 @@ def own_start_pose(path: RobotPath) -> tuple[float, float, float]:
     return (first.x_px, first.y_px, P.camera_angle_from_heading(first.heading_rad))
 
 
-def make_strategy(config: StrategyConfig, reductions: Sequence[int] = (1,)) -> ExchangeStrategy:
+def make_strategy(
+    config: StrategyConfig, reductions: Sequence[int] = (1,), *, slow_link: bool = False
+) -> ExchangeStrategy:
     """The strategy a mission asks for; ``reductions``: the image resolutions its link
-    offers (1 whole, 2 half sides), for a strategy that chooses among them."""
+    offers (1 whole, 2 half sides), for a strategy that chooses among them; ``slow_link``:
+    images go at half their sides on it, for one that shares such a link otherwise."""
     if config.name == "none":
         return NoExchange()
     if config.name == "full":
@@ -38,7 +42,8 @@ def make_strategy(config: StrategyConfig, reductions: Sequence[int] = (1,)) -> E
     if config.name == "multi":
         return NearestToPeer(config.d_max_px)
     if config.name == "gain":
-        return InformationGain(reductions=reductions)
+        share = SLOW_LINK_GRAPH_SHARE if slow_link else GRAPH_SHARE
+        return InformationGain(reductions=reductions, graph_share=share)
     raise ValueError(f"unknown strategy {config.name!r}")
 
 
@@ -176,7 +181,9 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         start_pose=own_start_pose(paths[robot]),
         scales={r.id: r.path.altitude for r in mission.robots},
         frame_shape=(frame_px, frame_px),
-        strategy=make_strategy(mission.strategy, image_reductions(mission)),
+        strategy=make_strategy(
+            mission.strategy, image_reductions(mission), slow_link=half_images(mission)
+        ),
         default_capacity_bytes_per_step=mission.link.rate_bps / 8.0 * mission.clock.step_s,
         frame_bytes=mission.link.frame_bytes,  # one segment per modem frame
         jpeg_quality=mission.strategy.jpeg_quality,

@@ -39,6 +39,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+from uwmap.robot_agent.outbox import GRAPH_SHARE
 from uwmap.robot_agent.strategy import ExchangeView, ImagePick
 
 PEER_MATCHES = 3  # the receiver registers an image against this many of its nearby frames
@@ -59,11 +60,12 @@ SUCCESS_PRIOR = {1: (2.0, 1.0), 2: (1.0, 1.0)}
 # An image sent that has no edge this many steps later (or this many times its airtime) failed
 RESOLVE_STEPS = 40
 RESOLVE_AIRTIMES = 4.0
-# Of a peer's bytes while graph messages and images both wait, the graph's (Algorithm 1
-# keeps the outbox's 2 : 1). The images' half bought more map than the chain's third on
-# realistic: 2.83 against 3.03 px at 600 bit/s, 6.93 against 7.31 at 300, the same at
-# 1200 (three seeds each; a graph third made 3.08 at 600; docs/results.md)
-GAIN_GRAPH_SHARE = 0.5
+# Of a peer's bytes while graph messages and images both wait, the graph's on a link so
+# slow that images go at half their sides (Algorithm 1, and gain on faster links, keep the
+# outbox's 2 : 1). On realistic, three seeds, the images' half made 2.86 against 3.10 px
+# at 600 bit/s and 5.72 against 7.21 at 300, but 2.89 against 2.62 at 1200 and 2.79
+# against 2.75 at 4800 (docs/results.md)
+SLOW_LINK_GRAPH_SHARE = 0.5
 TYPICAL_REGISTERS = 0.8  # register_probability of a frame of typical texture
 TEXTURE_SIGMA_PX = 1.0  # band of the texture energy: what phase correlation locks onto
 
@@ -129,7 +131,7 @@ class InformationGain:
     reductions: Sequence[int] = (1, 2)  # resolutions the link offers: whole, half sides
     name: str = "gain"
     sends_updates: bool = True
-    graph_share: float = GAIN_GRAPH_SHARE
+    graph_share: float = GRAPH_SHARE
     sent: dict[int, set[int]] = field(default_factory=dict)  # per peer: own vertices sent
     sent_xy: dict[int, list[tuple[float, float]]] = field(default_factory=dict)
     counters: GainCounters = field(default_factory=GainCounters)
