@@ -364,8 +364,8 @@ class SendStream:
         self.queues: dict[SegmentClass, deque[Segment]] = {"graph": deque(), "bulk": deque()}
         self.outstanding: dict[int, Outstanding] = {}
         self.due: deque[int] = deque()  # outstanding seqs to send again, oldest first
-        # smoothed round trip and its deviation per class, first tries only: images wait
-        # at the modem behind every graph message, handed before them or after
+        # smoothed round trip and its deviation per class (``_time_round_trip``): images
+        # wait at the modem behind every graph message, handed before them or after
         self.rtt_steps: dict[SegmentClass, float | None] = {"graph": None, "bulk": None}
         self.rtt_deviation: dict[SegmentClass, float] = {"graph": 0.0, "bulk": 0.0}
         self.shortest_rtt: dict[SegmentClass, int | None] = {"graph": None, "bulk": None}
