@@ -34,17 +34,14 @@ from figures import emit  # noqa: E402
 
 from uwmap.launch.in_process import TeamRun, run_team  # noqa: E402
 from uwmap.launch.run import mission_for_strategy  # noqa: E402
+from uwmap.launch.sweep import seed_overrides  # noqa: E402
 from uwmap.mission.loading import builtin_missions, load_mission  # noqa: E402
 
 
 def edge_figures(run: TeamRun) -> dict:
     """Per edge kind: count, NEES per dof (mean, median), mean errors and claimed spread;
     and the inter-robot pairs of frames with more than one edge."""
-    truth = {}
-    for path in run.paths:
-        for vertex in range(len(path.xy_px)):
-            pose = path.pose(vertex)
-            truth[(path.robot, vertex)] = gtsam.Pose2(pose.x_px, pose.y_px, pose.heading_rad)
+    truth = {ref: gtsam.Pose2(*pose) for ref, pose in run.truth_poses().items()}
     rows: dict[str, list[tuple[float, float, float, float]]] = defaultdict(list)
     seen = set()
     pairs: Counter = Counter()
@@ -102,7 +99,7 @@ def main() -> int:
     path = builtin_missions().get(args.mission, args.mission)
     figures = {}
     for seed in (int(s) for s in args.seeds.split(",")):
-        sets = [*args.set, f"link.seed={seed}", f"camera.seed={seed}"]
+        sets = [*args.set, *seed_overrides(seed)]
         mission = mission_for_strategy(load_mission(path, sets), args.strategy)
         figures[str(seed)] = edge_figures(run_team(mission))
         for kind, row in figures[str(seed)]["kinds"].items():

@@ -35,6 +35,7 @@ from uwmap.launch.evaluation import map_errors, team_errors
 from uwmap.launch.in_process import TeamRun, run_team
 from uwmap.launch.results import load_map
 from uwmap.launch.run import mission_for_strategy
+from uwmap.launch.sweep import seed_overrides
 from uwmap.mission.loading import builtin_missions, load_mission
 from uwmap.robot_agent.outputs import write_outputs
 
@@ -51,11 +52,7 @@ def team_figures(mission, out: Path) -> dict:
 def run_figures(run: TeamRun, mission, out: Path) -> dict:
     """The team's figures from the agents of a finished in-process ``run``."""
     starts = {r.id: r.path.start_step for r in mission.robots}
-    truth = {}
-    for path in run.paths:
-        for vertex in range(len(path.xy_px)):
-            pose = path.pose(vertex)
-            truth[(path.robot, vertex)] = (pose.x_px, pose.y_px, pose.heading_rad)
+    truth = run.truth_poses()
     maps = {}
     for robot, agent in run.agents.items():
         write_outputs(out, agent, start_steps=starts, step_s=mission.clock.step_s)
@@ -95,7 +92,7 @@ def main() -> int:
         runs = {None: args.set}
     else:
         seeds = [int(seed) for seed in args.seeds.split(",")]
-        runs = {s: [*args.set, f"link.seed={s}", f"camera.seed={s}"] for s in seeds}
+        runs = {s: [*args.set, *seed_overrides(s)] for s in seeds}
     rows = {}
     for seed, sets in runs.items():
         with tempfile.TemporaryDirectory() as folder:

@@ -309,7 +309,7 @@ def test_the_last_segment_lost_goes_again_as_soon_as_the_link_is_idle() -> None:
     empty queue's round trip, not after the allowance."""
     box = Outbox(1, [2], default_capacity_bytes_per_step=CAPACITY, frame_bytes=64)
     stream = box.send[2]
-    stream.rtt_steps["graph"], stream.rtt_deviation["graph"] = 30.0, 5.0  # measured earlier
+    stream.round_trips["graph"] = R.RoundTrip(30.0, 5.0)  # measured earlier
     box.queue_graph(b"the last update", [2])
     handed = {0: box.step(0, lambda peer, n: [])}
     assert len(handed[0]) == 1  # ... and lost on the way

@@ -32,6 +32,15 @@ class TeamRun:
     frames_taken: dict[int, list[int]] = field(default_factory=dict)
     steps: int = 0
 
+    def truth_poses(self) -> dict[tuple[int, int], tuple[float, float, float]]:
+        """Every vertex's true (x_px, y_px, heading_rad), by (robot, vertex)."""
+        truth = {}
+        for path in self.paths:
+            for vertex in range(len(path.xy_px)):
+                pose = path.pose(vertex)
+                truth[(path.robot, vertex)] = (pose.x_px, pose.y_px, pose.heading_rad)
+        return truth
+
 
 def run_team(
     mission: Mission,

@@ -483,8 +483,12 @@ def cell_overrides(cell: Cell, facts: MissionFacts) -> list[str]:
         if setting.outage is not None:
             outages = [*facts.outages, setting.outage.as_dict()]
             sets.append("link.outages=[" + ", ".join(_toml_outage(o) for o in outages) + "]")
-    sets += [f"link.seed={int(cell.seed)}", f"camera.seed={int(cell.seed)}"]
-    return sets
+    return sets + seed_overrides(cell.seed)
+
+
+def seed_overrides(seed: int) -> list[str]:
+    """The mission overrides of one seed: the link's loss and the camera's noise."""
+    return [f"link.seed={int(seed)}", f"camera.seed={int(seed)}"]
 
 
 # --- the figures -----------------------------------------------------------------------

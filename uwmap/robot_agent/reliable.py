@@ -345,6 +345,30 @@ class Outstanding:
 
 
 @dataclass
+class RoundTrip:
+    """The round trips of one class of a stream, in steps: smoothed mean and deviation
+    (as TCP keeps them) and the shortest."""
+
+    smoothed: float | None = None
+    deviation: float = 0.0
+    shortest: int | None = None
+
+    def sample(self, steps: int) -> None:
+        self.shortest = steps if self.shortest is None else min(self.shortest, steps)
+        if self.smoothed is None:
+            self.smoothed, self.deviation = float(steps), steps / 2.0
+            return
+        self.deviation += 0.25 * (abs(steps - self.smoothed) - self.deviation)
+        self.smoothed += 0.125 * (steps - self.smoothed)
+
+    def allowance(self) -> int:
+        """Steps to wait for an ack, from the round trips measured (0 before the first)."""
+        if self.smoothed is None:
+            return 0
+        return min(MAX_ALLOWANCE_STEPS, math.ceil(self.smoothed + 4.0 * self.deviation))
+
+
+@dataclass
 class SendCounters:
     resent: int = 0  # retransmissions
     resent_bytes: int = 0
@@ -364,11 +388,12 @@ class SendStream:
         self.queues: dict[SegmentClass, deque[Segment]] = {"graph": deque(), "bulk": deque()}
         self.outstanding: dict[int, Outstanding] = {}
         self.due: deque[int] = deque()  # outstanding seqs to send again, oldest first
-        # smoothed round trip and its deviation per class (``_time_round_trip``): images
-        # wait at the modem behind every graph message, handed before them or after
-        self.rtt_steps: dict[SegmentClass, float | None] = {"graph": None, "bulk": None}
-        self.rtt_deviation: dict[SegmentClass, float] = {"graph": 0.0, "bulk": 0.0}
-        self.shortest_rtt: dict[SegmentClass, int | None] = {"graph": None, "bulk": None}
+        # per class (``_time_round_trip``): images wait at the modem behind every graph
+        # message, handed before them or after
+        self.round_trips: dict[SegmentClass, RoundTrip] = {
+            "graph": RoundTrip(),
+            "bulk": RoundTrip(),
+        }
         self.counters = SendCounters()
         self._handings = 0
         # per class, the latest handing the peer has acknowledged: the link keeps a class
@@ -510,29 +535,15 @@ class SendStream:
         order, so the ack answers the first copy). Other acks of a segment sent more than
         once are not timed (Karn's rule); leaving out every such ack kept the round trip
         short that had made them go twice, and more went twice."""
-        cls = entry.segment.cls
-        shortest = self.shortest_rtt[cls]
+        trips = self.round_trips[entry.segment.cls]
+        shortest = trips.shortest
         if entry.tries == 1 or (shortest is not None and step - entry.last_handed_step < shortest):
-            self._sample_rtt(cls, step - entry.handed_step)
-
-    def _sample_rtt(self, cls: SegmentClass, steps: int) -> None:
-        shortest = self.shortest_rtt[cls]
-        self.shortest_rtt[cls] = steps if shortest is None else min(shortest, steps)
-        smoothed = self.rtt_steps[cls]
-        if smoothed is None:
-            self.rtt_steps[cls], self.rtt_deviation[cls] = float(steps), steps / 2.0
-            return
-        self.rtt_deviation[cls] += 0.25 * (abs(steps - smoothed) - self.rtt_deviation[cls])
-        self.rtt_steps[cls] = smoothed + 0.125 * (steps - smoothed)
+            trips.sample(step - entry.handed_step)
 
     def measured_allowance(self, cls: SegmentClass) -> int:
         """Steps to wait for the ack of a segment of ``cls``, from the round trips
         measured of that class (0 before the first)."""
-        smoothed = self.rtt_steps[cls]
-        if smoothed is None:
-            return 0
-        deviation = self.rtt_deviation[cls]
-        return min(MAX_ALLOWANCE_STEPS, math.ceil(smoothed + 4.0 * deviation))
+        return self.round_trips[cls].allowance()
 
     @property
     def unacked(self) -> int:
