@@ -14,7 +14,13 @@ from uwmap.common.wire import Envelope
 from uwmap.link_shaper.factory import shaper_from_link_config
 from uwmap.mission.model import LinkConfig
 from uwmap.robot_agent import reliable as R
-from uwmap.robot_agent.outbox import MAC_BYTES, ChannelState, Outbox
+from uwmap.robot_agent.outbox import (
+    ACK_ALONE_BYTES,
+    ACK_ALONE_SHARE,
+    MAC_BYTES,
+    ChannelState,
+    Outbox,
+)
 
 CAPACITY = 150.0  # bytes per step: a slow link, so messages cross over many steps
 
@@ -240,6 +246,67 @@ def test_a_lossless_slow_link_carries_updates_and_images_without_resends() -> No
     assert resent_while_busy == {1: 0, 2: 0}
     for box in boxes.values():
         assert box.unacked(3 - box.robot) == 0
+
+
+def test_on_a_slow_link_acks_alone_keep_to_their_share_and_cause_no_resends() -> None:
+    """Robot 1 sends an Update every fourth step over a lossless 300 bit/s link; robot 2
+    has nothing to carry its acks. One ack alone a step was a fifth of such a link's bytes:
+    now they keep within ``ACK_ALONE_SHARE`` of its capacity, and the sender, waiting as
+    long as they are held, sends nothing twice."""
+    link = LinkConfig(rate_bps=300, frame_bytes=256)
+    shaper = shaper_from_link_config(link, [1, 2], 1.0)
+    capacity = 300 / 8 / 2
+    boxes = {r: Outbox(r, [3 - r], default_capacity_bytes_per_step=capacity) for r in (1, 2)}
+    rng = random.Random(3)
+    got = 0
+    steps = 600
+    for step in range(steps + 60):
+        output = shaper.advance(step, float(step))
+        for dst, raw in output.deliveries:
+            envelope = Envelope.decode(raw)
+            got += boxes[dst].take(envelope.src, envelope.payload, step) is not None
+        for report in output.backlogs:
+            boxes[report.robot].set_channels(
+                {
+                    c.peer: ChannelState(c.queued_bytes, c.capacity_bytes_per_step)
+                    for c in report.channels
+                }
+            )
+        if step < steps and step % 4 == 0:
+            boxes[1].queue_graph(rng.randbytes(20))
+        for robot, box in boxes.items():
+            for envelope in box.step(step, lambda peer, count: []):
+                shaper.offer(robot, envelope.encode())
+    reported = boxes[2].capacity_bytes_per_step(1)  # the channel's, both ends
+    interval = boxes[2].ack_interval_steps(1)
+    assert interval == int(ACK_ALONE_BYTES / (ACK_ALONE_SHARE * reported)) > 1
+    assert got == steps // 4
+    acks = boxes[2].counters
+    assert acks.acks_sent <= (steps + 60) // interval + 1
+    assert acks.bytes_sent <= ACK_ALONE_BYTES * ((steps + 60) // interval + 1)
+    assert acks.bytes_sent <= 2 * ACK_ALONE_SHARE * reported * (steps + 60)
+    assert boxes[1].counters.resent_msgs == 0
+    assert boxes[1].unacked(2) == 0
+
+
+def test_a_duplicate_is_acknowledged_at_once_between_acks_alone() -> None:
+    """A segment that comes twice means its sender missed our ack: the ack goes alone in
+    that step, not at the next ack alone's turn."""
+    capacity = 300 / 8 / 2
+    sender = Outbox(1, [2], default_capacity_bytes_per_step=capacity)
+    receiver = Outbox(2, [1], default_capacity_bytes_per_step=capacity)
+    sender.queue_graph(b"an Update")
+    (envelope,) = sender.step(0, lambda peer, count: [])
+    receiver.take(1, envelope.payload, 1)
+    assert len(receiver.step(1, lambda peer, count: [])) == 1  # the first ack: at once
+    receiver.take(1, envelope.payload, 2)  # as if our ack were lost
+    assert len(receiver.step(2, lambda peer, count: [])) == 1
+    assert receiver.ack_interval_steps(1) > 2
+    sender.queue_graph(b"another Update")
+    (envelope,) = sender.step(3, lambda peer, count: [])
+    receiver.take(1, envelope.payload, 4)
+    assert receiver.step(4, lambda peer, count: []) == []  # new, not a duplicate: it waits
+    assert receiver.receive[1].ack_owed
 
 
 def _wire_ranges(ack: R.Ack) -> tuple[tuple[int, int], ...]:

@@ -14,7 +14,8 @@ whenever both wait (the strategy's: ``GRAPH_SHARE``, 2 : 1, unless it says other
 that neither class starves the other; a class with nothing to send leaves its share to
 the other and earns no credit for it. The strategy is asked for an image at most once
 per peer and step, when no image segment to that peer is waiting. Acknowledgements ride
-on the first segment to a peer, or go alone (tiny, graph priority) when nothing else does.
+on the first segment to a peer, or go alone (tiny, graph priority) when nothing else does,
+at most one every ``ack_interval_steps`` (within ``ACK_ALONE_SHARE`` of the capacity).
 
 On a channel the whole team hears (``broadcast``: the shared topology) a message for every
 peer goes once, on the agent's broadcast stream (``reliable.BroadcastSendStream``), in
@@ -53,6 +54,12 @@ HORIZON_STEPS = 4.0  # how much the shaper may hold for one peer, in steps of ca
 GRAPH_SHARE = 2.0 / 3.0  # of the bytes to a peer, when graph messages and images both wait
 ACK_MARGIN_STEPS = 3  # lockstep round trip: to the peer in one step, its ack back in the next
 SEND_WINDOW = 96  # segments in flight to a peer (unacknowledged): what its acks can describe
+# Acks alone take about this share of a slow line's capacity: one each step was a fifth
+# of the bytes at 300 bit/s (14 B of 37.5 B a step). Between them, acks ride on segments;
+# a duplicate (the sender gave up waiting) is answered at once.
+ACK_ALONE_SHARE = 0.05
+ACK_ALONE_BYTES = Envelope.HEADER_BYTES + len(R.ack_only(R.Ack(0)))
+MAX_ACK_INTERVAL_STEPS = 16
 DEFAULT_FRAME_BYTES = 256
 MAC_BYTES = 4  # a forgery passes with odds 2^-32 a try; the link carries a few a second
 _MAC_ADDRESS = struct.Struct("<HH")
@@ -138,6 +145,7 @@ class Outbox:
         self.base_graph_share = graph_share
         self.graph_share = graph_share  # 1.0: graph messages strictly first (the drain)
         self.next_seq = 0  # per-sender number of the next envelope
+        self._ack_alone_step: dict[int, int] = {}  # per line: when an ack last went alone
         self.counters = OutboxCounters()
 
     # --- what goes out ------------------------------------------------------------
@@ -265,13 +273,17 @@ class Outbox:
                         self._hand(peer, probe, step, out)
                         break
         owed: dict[int, tuple[R.Ack | None, R.Ack | None]] = {}
-        for peer in self.peers:
-            receive, heard = self.receive[peer], self.receive_broadcast[peer]
-            if receive.ack_owed or heard.ack_owed:
-                owed[peer] = (
-                    receive.ack() if receive.ack_owed else None,
-                    heard.ack() if heard.ack_owed else None,
-                )
+        streams = {p: (self.receive[p], self.receive_broadcast[p]) for p in self.peers}
+        owing = [p for p, (r, h) in streams.items() if r.ack_owed or h.ack_owed]
+        urgent = any(r.ack_urgent or h.ack_urgent for r, h in streams.values())
+        if owing and not self._ack_alone_due(BROADCAST, step, urgent):
+            owing = []  # they wait for a segment to ride on, or the next ack alone
+        for peer in owing:
+            receive, heard = streams[peer]
+            owed[peer] = (
+                receive.ack() if receive.ack_owed else None,
+                heard.ack() if heard.ack_owed else None,
+            )
         if owed:
             # every robot hears the channel: the acks owed to several peers go in one
             # envelope (one header, not one each); owed to one, it goes to that one alone
@@ -376,7 +388,8 @@ class Outbox:
             probe = stream.probe(step, self._allowance_steps(peer, 0) + 1)
             if probe is not None:
                 self._hand(peer, probe, step, out)
-        if receive.ack_owed:  # nothing carried it: the ack goes alone
+        if receive.ack_owed and self._ack_alone_due(peer, step, receive.ack_urgent):
+            # nothing carried it: the ack goes alone
             payload = R.ack_only(receive.ack())
             self.counters.acks_sent += 1
             self.counters.recovery_bytes += len(payload) + Envelope.HEADER_BYTES
@@ -407,6 +420,24 @@ class Outbox:
         self._class_bytes[peer][segment.cls] += len(payload)
         priority = PRIORITY_GRAPH if segment.cls == "graph" else PRIORITY_BULK
         out.append(self._envelope(peer, priority, payload))
+
+    def ack_interval_steps(self, line: int) -> int:
+        """Steps between two acks alone on ``line`` (a peer, or ``BROADCAST``): the whole
+        steps that ``ACK_ALONE_SHARE`` of its capacity takes to carry one (1 on a link
+        where that is under two steps: 1200 bit/s and faster)."""
+        capacity = self._state(line).capacity_bytes_per_step
+        if not math.isfinite(capacity) or capacity <= 0:
+            return 1
+        steps = int(ACK_ALONE_BYTES / (ACK_ALONE_SHARE * capacity))
+        return max(1, min(MAX_ACK_INTERVAL_STEPS, steps))
+
+    def _ack_alone_due(self, line: int, step: int, urgent: bool) -> bool:
+        """Whether an ack owed on ``line`` goes alone at ``step`` (and if so, note it)."""
+        last = self._ack_alone_step.get(line)
+        if urgent or last is None or step - last >= self.ack_interval_steps(line):
+            self._ack_alone_step[line] = step
+            return True
+        return False
 
     def _window_full(self, peer: int) -> bool:
         """Whether ``peer`` has as many segments in flight as its acks can describe (an
@@ -448,9 +479,11 @@ class Outbox:
         capacity = self._state(peer).capacity_bytes_per_step
         if not math.isfinite(capacity) or capacity <= 0:
             return ACK_MARGIN_STEPS
+        # the peer's ack may wait for its next ack alone (the same capacity paces it)
+        held = self.ack_interval_steps(self._line(peer)) - 1
         if cls == "bulk":
             capacity *= 1 - self.base_graph_share
-        return 2 * math.ceil((self._queued(peer) + size) / capacity) + ACK_MARGIN_STEPS
+        return 2 * math.ceil((self._queued(peer) + size) / capacity) + ACK_MARGIN_STEPS + held
 
     def _line(self, peer: int) -> int:
         """Whose report paces ``peer``: its own, or on a broadcast channel the robot's

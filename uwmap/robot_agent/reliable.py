@@ -726,6 +726,7 @@ class ReceiveStream:
         self.above: set[int] = set()  # seqs in beyond it
         self.partial: dict[int, _Partial] = {}  # by the message's first seq
         self.ack_owed = False
+        self.ack_urgent = False  # a duplicate came: its sender missed our ack, or gave up on it
         self.counters = ReceiveCounters()
 
     def on_segment(self, segment: Segment) -> bytes | None:
@@ -740,6 +741,7 @@ class ReceiveStream:
         self.ack_owed = True  # even a duplicate: its sender missed our ack
         if seq < self.cumulative or seq in self.above:
             self.counters.duplicates += 1
+            self.ack_urgent = True
             return None
         if seq >= self.cumulative + RECEIVE_WINDOW:
             self.counters.out_of_window += 1
@@ -772,7 +774,7 @@ class ReceiveStream:
     def ack(self) -> Ack:
         """What we hold: the cumulative number and the first ``MAX_RANGES`` runs beyond
         it; clears ``ack_owed``."""
-        self.ack_owed = False
+        self.ack_owed = self.ack_urgent = False
         ranges: list[tuple[int, int]] = []
         for seq in sorted(self.above):
             if ranges and ranges[-1][1] == seq:
