@@ -120,11 +120,13 @@ def test_an_image_crosses_a_slow_link_over_many_steps():
 
 
 @pytest.mark.parametrize(
-    ("rate_bps", "gain_share"), [(300, 0.5), (1199, 0.5), (1200, 2 / 3), (4800, 2 / 3)]
+    ("rate_bps", "gain_share"),
+    [(300, 0.5), (1199, 0.5), (1200, 2 / 3), (2399, 2 / 3), (2400, 0.5), (4800, 0.5)],
 )
-def test_gain_gives_images_half_of_a_busy_slow_link_and_algorithm_1_a_third(rate_bps, gain_share):
+def test_gain_gives_images_half_of_a_busy_link_but_a_third_from_1200_bit_s(rate_bps, gain_share):
     """The strategy says how graph messages and images share a peer's bytes while both
-    wait (gain: half for images where they go at half their sides, below 1200 bit/s);
+    wait (gain: half for images, but a third on links from 1200 up to 2400 bit/s, where
+    whole images meet graph messages that need most of the link; Algorithm 1: a third);
     the agent's outbox shares them so."""
     from uwmap.mission.loading import load_mission
     from uwmap.robot_agent.build import build_agent

@@ -12,7 +12,7 @@ from uwmap.mission.model import Mission, StrategyConfig
 from uwmap.mission.paths import RobotPath, mission_paths, mission_steps
 from uwmap.robot_agent import pose as P
 from uwmap.robot_agent.agent import RobotAgent
-from uwmap.robot_agent.gain import SLOW_LINK_GRAPH_SHARE, InformationGain
+from uwmap.robot_agent.gain import GAIN_GRAPH_SHARE, InformationGain
 from uwmap.robot_agent.outbox import GRAPH_SHARE
 from uwmap.robot_agent.strategy import (
     ExchangeStrategy,
@@ -30,11 +30,11 @@ def own_start_pose(path: RobotPath) -> tuple[float, float, float]:
 
 
 def make_strategy(
-    config: StrategyConfig, reductions: Sequence[int] = (1,), *, slow_link: bool = False
+    config: StrategyConfig, reductions: Sequence[int] = (1,), *, graph_share: float = GRAPH_SHARE
 ) -> ExchangeStrategy:
     """The strategy a mission asks for; ``reductions``: the image resolutions its link
-    offers (1 whole, 2 half sides), for a strategy that chooses among them; ``slow_link``:
-    images go at half their sides on it, for one that shares such a link otherwise."""
+    offers (1 whole, 2 half sides), for a strategy that chooses among them;
+    ``graph_share``: the graph messages' share of a busy link, for one that sets it."""
     if config.name == "none":
         return NoExchange()
     if config.name == "full":
@@ -42,8 +42,7 @@ def make_strategy(
     if config.name == "multi":
         return NearestToPeer(config.d_max_px)
     if config.name == "gain":
-        share = SLOW_LINK_GRAPH_SHARE if slow_link else GRAPH_SHARE
-        return InformationGain(reductions=reductions, graph_share=share)
+        return InformationGain(reductions=reductions, graph_share=graph_share)
     raise ValueError(f"unknown strategy {config.name!r}")
 
 
@@ -129,6 +128,20 @@ def half_images(mission: Mission) -> bool:
     return _lean_on_slow_link(mission, mission.strategy.image_size, "half", HALF_IMAGE_BELOW_BPS)
 
 
+def gain_graph_share(mission: Mission) -> float:
+    """The graph messages' share of a busy link under ``gain``: half, but two thirds on
+    links from ``HALF_IMAGE_BELOW_BPS`` up to twice that, where whole images meet graph
+    messages that need some two thirds of the link (realistic at 1200 bit/s: 294 of 421 kB
+    a run), and images at half drained the trajectories' Updates (2.89 against 2.62 px).
+    At 2400 bit/s the share made no difference (2.63 px either way), at 4800 paper's map
+    took the half (0.311 against 0.351 px)."""
+    rate = mission.link.rate_bps
+    band = HALF_IMAGE_BELOW_BPS <= rate < 2 * HALF_IMAGE_BELOW_BPS
+    if band and not mission.link.unlimited and not half_images(mission):
+        return GRAPH_SHARE
+    return GAIN_GRAPH_SHARE
+
+
 def image_reductions(mission: Mission) -> tuple[int, ...]:
     """The image resolutions a strategy that weighs bytes may choose from: the one the
     link's rate gives (``half_images``). Choosing per image between whole and half ones
@@ -182,7 +195,7 @@ def build_agent(mission: Mission, robot: int, **registration: object) -> RobotAg
         scales={r.id: r.path.altitude for r in mission.robots},
         frame_shape=(frame_px, frame_px),
         strategy=make_strategy(
-            mission.strategy, image_reductions(mission), slow_link=half_images(mission)
+            mission.strategy, image_reductions(mission), graph_share=gain_graph_share(mission)
         ),
         default_capacity_bytes_per_step=mission.link.rate_bps / 8.0 * mission.clock.step_s,
         frame_bytes=mission.link.frame_bytes,  # one segment per modem frame
