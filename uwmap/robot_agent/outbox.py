@@ -59,7 +59,7 @@ SEND_WINDOW = 96  # segments in flight to a peer (unacknowledged): what its acks
 # a duplicate (the sender gave up waiting) is answered at once.
 ACK_ALONE_SHARE = 0.05
 ACK_ALONE_BYTES = Envelope.HEADER_BYTES + len(R.ack_only(R.Ack(0)))
-MAX_ACK_INTERVAL_STEPS = 16
+MAX_ACK_INTERVAL_STEPS = 16  # however slow the link: the sender waits as much longer
 DEFAULT_FRAME_BYTES = 256
 MAC_BYTES = 4  # a forgery passes with odds 2^-32 a try; the link carries a few a second
 _MAC_ADDRESS = struct.Struct("<HH")
