@@ -101,12 +101,12 @@ def main() -> int:
     for seed in (int(s) for s in args.seeds.split(",")):
         sets = [*args.set, *seed_overrides(seed)]
         mission = mission_for_strategy(load_mission(path, sets), args.strategy)
-        figures[str(seed)] = edge_figures(run_team(mission))
-        for kind, row in figures[str(seed)]["kinds"].items():
+        found = figures[str(seed)] = edge_figures(run_team(mission))
+        for kind, row in found["kinds"].items():
             print(f"seed {seed} {kind:12s} " + " ".join(f"{k} {v}" for k, v in row.items()))
         print(
-            f"seed {seed} inter-robot pairs {figures[str(seed)]['inter_robot_pairs']}, "
-            f"with more than one edge {figures[str(seed)]['inter_robot_pairs_more_than_once']}"
+            f"seed {seed} inter-robot pairs {found['inter_robot_pairs']}, "
+            f"with more than one edge {found['inter_robot_pairs_more_than_once']}"
         )
     emit({"mission": args.mission, "strategy": args.strategy, **figures}, args.json, show=False)
     return 0

@@ -133,8 +133,9 @@ def gain_graph_share(mission: Mission) -> float:
     links from ``HALF_IMAGE_BELOW_BPS`` up to twice that, where whole images meet graph
     messages that need some two thirds of the link (realistic at 1200 bit/s: 294 of 421 kB
     a run), and images at half drained the trajectories' Updates (2.89 against 2.62 px).
-    At 2400 bit/s the share made no difference (2.63 px either way), at 4800 paper's map
-    took the half (0.311 against 0.351 px)."""
+    Elsewhere the images' half made the maps better or no worse (realistic, seeds 0-2:
+    2.86 against 3.10 px at 600 bit/s, 5.72 against 7.21 at 300, 2.63 either way at 2400;
+    paper at 4800: 0.311 against 0.351 px; docs/results.md)."""
     rate = mission.link.rate_bps
     band = HALF_IMAGE_BELOW_BPS <= rate < 2 * HALF_IMAGE_BELOW_BPS
     if band and not mission.link.unlimited and not half_images(mission):

@@ -60,11 +60,9 @@ SUCCESS_PRIOR = {1: (2.0, 1.0), 2: (1.0, 1.0)}
 # An image sent that has no edge this many steps later (or this many times its airtime) failed
 RESOLVE_STEPS = 40
 RESOLVE_AIRTIMES = 4.0
-# Of a peer's bytes while graph messages and images both wait, the graph's (Algorithm 1
-# keeps the outbox's 2 : 1; so does gain where ``build.gain_graph_share`` says). On
-# realistic, seeds 0-2, the images' half made 2.86 against 3.10 px at 600 bit/s, 5.72
-# against 7.21 at 300, and paper at 4800 0.311 against 0.351 px; but 2.89 against 2.62 at
-# 1200 (docs/results.md)
+# Of a peer's bytes while graph messages and images both wait, the graph's under gain
+# (Algorithm 1 keeps the outbox's 2 : 1; where gain does too, and what was measured:
+# ``build.gain_graph_share``)
 GAIN_GRAPH_SHARE = 0.5
 TYPICAL_REGISTERS = 0.8  # register_probability of a frame of typical texture
 TEXTURE_SIGMA_PX = 1.0  # band of the texture energy: what phase correlation locks onto

@@ -92,6 +92,16 @@ class OutboxCounters:
 ImagePicker = Callable[[int, int], list[bytes]]
 
 
+def _ack_interval_steps(capacity_bytes_per_step: float) -> int:
+    """Steps between two acks alone on a line of this capacity: the whole steps that
+    ``ACK_ALONE_SHARE`` of it takes to carry one (1 on a link where that is under two
+    steps: 1200 bit/s and faster, and an unlimited one)."""
+    if not math.isfinite(capacity_bytes_per_step) or capacity_bytes_per_step <= 0:
+        return 1
+    steps = int(ACK_ALONE_BYTES / (ACK_ALONE_SHARE * capacity_bytes_per_step))
+    return max(1, min(MAX_ACK_INTERVAL_STEPS, steps))
+
+
 class Outbox:
     """Per-peer reliable streams and the airtime they get (pure: no I/O)."""
 
@@ -276,14 +286,14 @@ class Outbox:
         streams = {p: (self.receive[p], self.receive_broadcast[p]) for p in self.peers}
         owing = [p for p, (r, h) in streams.items() if r.ack_owed or h.ack_owed]
         urgent = any(r.ack_urgent or h.ack_urgent for r, h in streams.values())
-        if owing and not self._ack_alone_due(BROADCAST, step, urgent):
-            owing = []  # they wait for a segment to ride on, or the next ack alone
-        for peer in owing:
-            receive, heard = streams[peer]
-            owed[peer] = (
-                receive.ack() if receive.ack_owed else None,
-                heard.ack() if heard.ack_owed else None,
-            )
+        # else they wait for a segment to ride on, or the next ack alone
+        if owing and self._ack_alone_due(BROADCAST, step, urgent):
+            for peer in owing:
+                receive, heard = streams[peer]
+                owed[peer] = (
+                    receive.ack() if receive.ack_owed else None,
+                    heard.ack() if heard.ack_owed else None,
+                )
         if owed:
             # every robot hears the channel: the acks owed to several peers go in one
             # envelope (one header, not one each); owed to one, it goes to that one alone
@@ -422,14 +432,8 @@ class Outbox:
         out.append(self._envelope(peer, priority, payload))
 
     def ack_interval_steps(self, line: int) -> int:
-        """Steps between two acks alone on ``line`` (a peer, or ``BROADCAST``): the whole
-        steps that ``ACK_ALONE_SHARE`` of its capacity takes to carry one (1 on a link
-        where that is under two steps: 1200 bit/s and faster)."""
-        capacity = self._state(line).capacity_bytes_per_step
-        if not math.isfinite(capacity) or capacity <= 0:
-            return 1
-        steps = int(ACK_ALONE_BYTES / (ACK_ALONE_SHARE * capacity))
-        return max(1, min(MAX_ACK_INTERVAL_STEPS, steps))
+        """Steps between two acks alone on ``line`` (a peer, or ``BROADCAST``)."""
+        return _ack_interval_steps(self._state(line).capacity_bytes_per_step)
 
     def _ack_alone_due(self, line: int, step: int, urgent: bool) -> bool:
         """Whether an ack owed on ``line`` goes alone at ``step`` (and if so, note it)."""
@@ -480,7 +484,7 @@ class Outbox:
         if not math.isfinite(capacity) or capacity <= 0:
             return ACK_MARGIN_STEPS
         # the peer's ack may wait for its next ack alone (the same capacity paces it)
-        held = self.ack_interval_steps(self._line(peer)) - 1
+        held = _ack_interval_steps(capacity) - 1
         if cls == "bulk":
             capacity *= 1 - self.base_graph_share
         return 2 * math.ceil((self._queued(peer) + size) / capacity) + ACK_MARGIN_STEPS + held
