@@ -49,15 +49,24 @@ def team_figures(mission, out: Path) -> dict:
     return {**run_figures(run, mission, out), "wall_s": round(wall_s, 1)}
 
 
-def run_figures(run: TeamRun, mission, out: Path) -> dict:
-    """The team's figures from the agents of a finished in-process ``run``."""
+def final_maps(run: TeamRun, mission, out: Path) -> dict:
+    """Each agent's final map as ``uwmap run`` scores it (written to ``out`` and read
+    back): robot -> {(owner, vertex): (x_px, y_px, heading_rad)}."""
     starts = {r.id: r.path.start_step for r in mission.robots}
-    truth = run.truth_poses()
     maps = {}
     for robot, agent in run.agents.items():
         write_outputs(out, agent, start_steps=starts, step_s=mission.clock.step_s)
-        estimate, _ = load_map(out, robot, mission)
-        maps[robot] = map_errors(estimate, truth)
+        maps[robot], _ = load_map(out, robot, mission)
+    return maps
+
+
+def run_figures(run: TeamRun, mission, out: Path) -> dict:
+    """The team's figures from the agents of a finished in-process ``run``."""
+    truth = run.truth_poses()
+    maps = {
+        robot: map_errors(estimate, truth)
+        for robot, estimate in final_maps(run, mission, out).items()
+    }
     errors = team_errors(maps)
     outboxes = {r: a.state.outbox.counters for r, a in run.agents.items()}
     return {
