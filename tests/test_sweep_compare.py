@@ -159,3 +159,12 @@ def test_the_bytes_and_time_plots_are_drawn(tmp_path: Path) -> None:
     plot_error_vs_bytes(tmp_path / "empty.png", [], [], settings, "nothing")
     plot_error_vs_time(tmp_path / "empty_time.png", [], settings, "nothing")
     assert (tmp_path / "empty.png").stat().st_size > 0
+
+
+def test_each_setting_of_a_sweep_has_its_own_line_style() -> None:
+    from uwmap.launch.sweep_plots import setting_style
+
+    # five rates crossed with four losses: twenty lines per strategy, none drawn alike
+    styles = [tuple(sorted(setting_style(i).items())) for i in range(24)]
+    assert len(set(styles)) == 24
+    assert setting_style(0) == {"ls": "-"} and setting_style(4)["ls"] == "-"

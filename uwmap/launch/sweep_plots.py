@@ -137,6 +137,20 @@ def _colours(strategies: Sequence[str]) -> dict[str, str]:
     return {name: cycle[i % len(cycle)] for i, name in enumerate(dict.fromkeys(strategies))}
 
 
+LINE_STYLES = ("-", "--", ":", "-.")
+LINE_MARKERS = (None, "o", "s", "^", "v", "D")  # a fifth setting gets the first style again, marked
+
+
+def setting_style(index: int) -> dict[str, Any]:
+    """The line style (and marker, past the four styles) of a sweep's ``index``-th
+    setting: distinct for the first 24 settings."""
+    marker = LINE_MARKERS[(index // len(LINE_STYLES)) % len(LINE_MARKERS)]
+    style: dict[str, Any] = {"ls": LINE_STYLES[index % len(LINE_STYLES)]}
+    if marker is not None:
+        style.update(marker=marker, ms=3.5, markevery=0.1)
+    return style
+
+
 def plot_error_vs_bytes(
     path: Path,
     aggregates: Sequence[Row],
@@ -180,17 +194,14 @@ def plot_error_vs_bytes(
             lines.setdefault((row["strategy"], settings[row["setting"]]["loss"]), []).append(row)
     losses = list(dict.fromkeys(loss for _, loss in lines))
     several_losses = len(losses) > 1
-    styles = ["-", "--", ":", "-."]
     for (strategy, loss), members in lines.items():
         members.sort(key=lambda r: r["bytes_sent_mean"])
         axes.plot(
             [r["bytes_sent_mean"] / 1000 for r in members],
             [r["error_mean_px"] for r in members],
-            marker="o",
-            ms=4,
             lw=1.2,
             color=colours[strategy],
-            ls=styles[losses.index(loss) % len(styles)],
+            **{**setting_style(losses.index(loss)), "marker": "o", "ms": 4, "markevery": None},
             label=f"{strategy}, loss {loss}" if several_losses else strategy,
         )
     sent = [r["figures"]["bytes_sent"] / 1000 for r in points if r["figures"]["bytes_sent"] > 0]
@@ -214,22 +225,21 @@ def plot_error_vs_time(
         and (r.get("error_over_time_mean") or {}).get("mission_s")
     ]
     colours = _colours([r["strategy"] for r in aggregates])
-    styles = ["-", "--", ":", "-."]
     tokens = list(dict.fromkeys(r["setting"] for r in rows if r["kind"] == "grid"))
     for row in rows:
         series = row["error_over_time_mean"]
         setting = settings[row["setting"]]
         if row["kind"] == "reference":
             link = "unlimited" if row["strategy"] == "full" else "reference"
-            style = (0, (1, 3))
+            style: dict[str, Any] = {"ls": (0, (1, 3))}
         else:
             link = f"{number_text(setting['rate_bps'])} bit/s, loss {setting['loss']}"
-            style = styles[tokens.index(row["setting"]) % len(styles)]
+            style = setting_style(tokens.index(row["setting"]))
         axes.plot(
             series["mission_s"],
             series["position_error_mean_px"],
             color=colours[row["strategy"]],
-            ls=style,
+            **style,
             lw=1.2,
             label=f"{row['strategy']}, {link}",
         )
