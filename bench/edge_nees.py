@@ -1,9 +1,9 @@
 """How well each kind of edge a mission's agents accepted knows its own error: every
 accepted edge (each once, whichever agent holds it) against the truth, in one in-process
 run (lockstep), by kind: the NEES per degree of freedom (1 for a covariance that is right),
-the mean translation and rotation errors, and the spread the covariance claims. Also how
-many robot pairs of frames carry more than one inter-robot edge (one registered by each
-robot: two measurements of one pair, not independent).
+the mean translation and rotation errors (and the rotation's spread), and the spread the
+covariance claims. Also how many robot pairs of frames carry more than one inter-robot edge
+(one registered by each robot: two measurements of one pair, not independent).
 
     .venv/bin/python bench/edge_nees.py --mission realistic --strategy multi
     .venv/bin/python bench/edge_nees.py --mission realistic --strategy gain \
@@ -23,26 +23,21 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
-import argparse  # noqa: E402
 import sys  # noqa: E402
 from collections import Counter, defaultdict  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import gtsam  # noqa: E402
 import numpy as np  # noqa: E402
-from figures import emit  # noqa: E402
+from figures import emit, mission_parser, missions_by_seed  # noqa: E402
 
 from uwmap.launch.in_process import TeamRun, run_team  # noqa: E402
-from uwmap.launch.run import mission_for_strategy  # noqa: E402
-from uwmap.launch.sweep import seed_overrides  # noqa: E402
-from uwmap.mission.loading import builtin_missions, load_mission  # noqa: E402
 
 
 def edge_figures(run: TeamRun) -> dict:
     """Per edge kind: count, NEES per dof (mean, median), mean errors and claimed spread;
     and the inter-robot pairs of frames with more than one edge."""
     truth = {ref: gtsam.Pose2(*pose) for ref, pose in run.truth_poses().items()}
-    rows: dict[str, list[tuple[float, float, float, float]]] = defaultdict(list)
+    rows: dict[str, list[tuple[float, float, float, float, float]]] = defaultdict(list)
     seen = set()
     pairs: Counter = Counter()
     for agent in run.agents.values():
@@ -68,6 +63,7 @@ def edge_figures(run: TeamRun) -> dict:
                     float(np.hypot(error[0], error[1])),
                     abs(float(error[2])),
                     float(np.sqrt(np.trace(cov[:2, :2]) / 2.0)),
+                    float(error[2]),
                 )
             )
     kinds = {}
@@ -79,6 +75,8 @@ def edge_figures(run: TeamRun) -> dict:
             "nees_per_dof_median": round(float(np.median(table[:, 0])), 3),
             "translation_error_px": round(float(table[:, 1].mean()), 3),
             "rotation_error_mrad": round(float(table[:, 2].mean()) * 1e3, 3),
+            # the spread of the signed rotation error: what a chain of them turns by
+            "rotation_error_std_mrad": round(float(table[:, 4].std()) * 1e3, 3),
             "claimed_sigma_px": round(float(table[:, 3].mean()), 3),
         }
     return {
@@ -89,18 +87,9 @@ def edge_figures(run: TeamRun) -> dict:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--mission", default="realistic", help="a built-in mission or a file")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    parser.add_argument("--strategy", default=None, help="none, full, multi or gain")
-    parser.add_argument("--seeds", default="0", help="e.g. 0,1,2: one run per seed")
-    parser.add_argument("--json", type=Path, metavar="OUT", help="also write the figures here")
-    args = parser.parse_args()
-    path = builtin_missions().get(args.mission, args.mission)
+    args = mission_parser(__doc__.split("\n")[0]).parse_args()
     figures = {}
-    for seed in (int(s) for s in args.seeds.split(",")):
-        sets = [*args.set, *seed_overrides(seed)]
-        mission = mission_for_strategy(load_mission(path, sets), args.strategy)
+    for seed, mission in missions_by_seed(args):
         found = figures[str(seed)] = edge_figures(run_team(mission))
         for kind, row in found["kinds"].items():
             print(f"seed {seed} {kind:12s} " + " ".join(f"{k} {v}" for k, v in row.items()))

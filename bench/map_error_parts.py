@@ -21,20 +21,16 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
-import argparse  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-from figures import emit  # noqa: E402
+from figures import emit, mission_parser, missions_by_seed  # noqa: E402
 from team_figures import final_maps  # noqa: E402
 
 from uwmap.launch.evaluation import Poses, vertex_errors  # noqa: E402
 from uwmap.launch.in_process import run_team  # noqa: E402
-from uwmap.launch.run import mission_for_strategy  # noqa: E402
-from uwmap.launch.sweep import seed_overrides  # noqa: E402
-from uwmap.mission.loading import builtin_missions, load_mission  # noqa: E402
 
 QUARTERS = 4
 
@@ -79,19 +75,9 @@ def map_parts(maps: dict[int, Poses], truth: Poses) -> dict:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--mission", default="realistic", help="a built-in mission or a file")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    parser.add_argument("--strategy", default=None, help="none, full, multi or gain")
-    parser.add_argument("--seeds", default="0", help="e.g. 0,1,2: one run per seed")
-    parser.add_argument("--json", type=Path, metavar="OUT", help="also write the figures here")
-    args = parser.parse_args()
-    path = builtin_missions().get(args.mission, args.mission)
+    args = mission_parser(__doc__.split("\n")[0]).parse_args()
     figures = {}
-    for seed in (int(s) for s in args.seeds.split(",")):
-        mission = mission_for_strategy(
-            load_mission(path, [*args.set, *seed_overrides(seed)]), args.strategy
-        )
+    for seed, mission in missions_by_seed(args):
         run = run_team(mission)
         with tempfile.TemporaryDirectory() as folder:
             maps = final_maps(run, mission, Path(folder))
