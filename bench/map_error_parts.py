@@ -47,6 +47,7 @@ def map_parts(maps: dict[int, Poses], truth: Poses) -> dict:
     for robot, estimate in maps.items():
         keys, errors = vertex_errors(estimate, truth)
         own = np.array([key[0] == robot for key in keys], dtype=bool)
+        own_count = int(own.sum())
         copy_gap = [
             np.hypot(
                 estimate[key][0] - maps[key[0]][key][0], estimate[key][1] - maps[key[0]][key][1]
@@ -54,15 +55,14 @@ def map_parts(maps: dict[int, Poses], truth: Poses) -> dict:
             for key in keys
             if key[0] != robot and key[0] in maps and key in maps[key[0]]
         ]
-        own_keys = [key for key in keys if key[0] == robot]
-        own_errors = errors[own] if len(keys) else np.zeros((0, 2))
-        quarters = np.array_split(np.arange(len(own_keys)), QUARTERS) if own_keys else []
+        own_errors = errors[own]  # vertex_errors gives (0, 2) for a map with no truth
+        quarters = np.array_split(np.arange(own_count), QUARTERS) if own_count else []
         robots[str(robot)] = {
-            "own_vertices": len(own_keys),
-            "copied_vertices": int((~own).sum()) if len(keys) else 0,
-            "all_px": _mean(errors[:, 0]) if len(keys) else None,
+            "own_vertices": own_count,
+            "copied_vertices": len(keys) - own_count,
+            "all_px": _mean(errors[:, 0]),
             "own_px": _mean(own_errors[:, 0]),
-            "copies_px": _mean(errors[~own, 0]) if len(keys) else None,
+            "copies_px": _mean(errors[~own, 0]),
             "copy_from_owner_px": _mean(copy_gap),
             "own_px_by_quarter": [_mean(own_errors[q, 0]) for q in quarters],
             "own_heading_mrad_by_quarter": [_mean(1e3 * own_errors[q, 1]) for q in quarters],

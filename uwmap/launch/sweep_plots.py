@@ -201,7 +201,9 @@ def plot_error_vs_bytes(
             [r["error_mean_px"] for r in members],
             lw=1.2,
             color=colours[strategy],
-            **{**setting_style(losses.index(loss)), "marker": "o", "ms": 4, "markevery": None},
+            marker="o",  # every point a cell's mean: the loss model tells the lines apart
+            ms=4,
+            ls=LINE_STYLES[losses.index(loss) % len(LINE_STYLES)],
             label=f"{strategy}, loss {loss}" if several_losses else strategy,
         )
     sent = [r["figures"]["bytes_sent"] / 1000 for r in points if r["figures"]["bytes_sent"] > 0]

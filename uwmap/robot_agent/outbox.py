@@ -283,13 +283,17 @@ class Outbox:
                         self._hand(peer, probe, step, out)
                         break
         owed: dict[int, tuple[R.Ack | None, R.Ack | None]] = {}
-        streams = {p: (self.receive[p], self.receive_broadcast[p]) for p in self.peers}
-        owing = [p for p, (r, h) in streams.items() if r.ack_owed or h.ack_owed]
-        urgent = any(r.ack_urgent or h.ack_urgent for r, h in streams.values())
+        owing = [
+            p for p in self.peers if self.receive[p].ack_owed or self.receive_broadcast[p].ack_owed
+        ]
+        # an urgent ack is an owed one (a duplicate sets both)
+        urgent = any(
+            self.receive[p].ack_urgent or self.receive_broadcast[p].ack_urgent for p in owing
+        )
         # else they wait for a segment to ride on, or the next ack alone
         if owing and self._ack_alone_due(BROADCAST, step, urgent):
             for peer in owing:
-                receive, heard = streams[peer]
+                receive, heard = self.receive[peer], self.receive_broadcast[peer]
                 owed[peer] = (
                     receive.ack() if receive.ack_owed else None,
                     heard.ack() if heard.ack_owed else None,
